@@ -1,0 +1,335 @@
+"""Real measurement data: EIDORS layouts and calibration against a forward model.
+
+Two steps turn a measurement file into the difference data the trackers expect:
+
+1. :func:`from_eidors_layout` selects and reorders the ``L * L`` slots of an EIDORS
+   adjacent-drive / adjacent-measurement file (``mk_stim_patterns(L, 1, '{ad}', '{ad}',
+   {'meas_current'})``) into the order of ``Protocol.adjacent(L)`` (pyEIT's
+   ``protocol.create(L, dist_exc=1, step_meas=1, parser_meas="std")``), dropping the slots
+   whose measurement pair touches a driven electrode. It never changes a value or a sign.
+2. :func:`calibrate` turns absolute frames and a reference (empty-tank) frame into
+   difference data in the model's units and signs, channel by channel.
+
+Pure numpy: nothing here needs the compiled core. ``forward_model`` is duck-typed (anything
+with ``.solve(sigma)`` returning the ``(n_meas,)`` empty-surface voltages), so an
+``eittrack_rs.ForwardModel`` or a small wrapper around pyEIT's ``EITForward`` both work.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import numpy as np
+
+__all__ = ["calibrate", "eidors_adjacent_slots", "from_eidors_layout"]
+
+_PARTS = ("real", "abs")
+
+
+def _check_n_electrodes(n_electrodes: Any) -> int:
+    if isinstance(n_electrodes, bool) or not isinstance(n_electrodes, numbers.Integral):
+        raise TypeError(
+            f"n_electrodes: expected an integer, got {type(n_electrodes).__name__}"
+        )
+    n = int(n_electrodes)
+    if n < 4:
+        raise ValueError(
+            f"n_electrodes: expected at least 4 electrodes (adjacent drive and "
+            f"measurement keep L - 3 pairs per pattern), got {n}"
+        )
+    return n
+
+
+def eidors_adjacent_slots(n_electrodes: int = 16) -> np.ndarray:
+    """Slot indices of the EIDORS adjacent layout, in ``Protocol.adjacent(L)`` order.
+
+    EIDORS slot ``L * i + j`` holds stimulation ``i`` (electrodes ``i, i + 1 mod L``) and
+    measurement ``j`` (electrodes ``j, j + 1 mod L``). ``Protocol.adjacent(L)`` runs over drive
+    patterns ``i = 0 .. L-1`` (drive pair ``(i, i + 1)``) and, within a pattern, over the
+    measurement pairs ``(n, m) = (j + 1, j)`` for ``j = 0 .. L-1``, dropping pairs that touch
+    a driven electrode (``L - 3`` per pattern). Row ``r`` of that protocol is slot
+    ``eidors_adjacent_slots(L)[r]``.
+
+    Returns an ``(L * (L - 3),)`` int64 array (208 entries for ``L = 16``), increasing.
+    """
+    n_el = _check_n_electrodes(n_electrodes)
+    slots = []
+    for i in range(n_el):
+        driven = {i, (i + 1) % n_el}
+        for j in range(n_el):
+            if j in driven or (j + 1) % n_el in driven:
+                continue
+            slots.append(n_el * i + j)
+    return np.asarray(slots, dtype=np.int64)
+
+
+def _as_numeric(name: str, a: Any) -> np.ndarray:
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "iufc":
+        raise TypeError(
+            f"{name}: expected a real or complex numeric array, got dtype {arr.dtype}"
+        )
+    if arr.dtype.kind in "iu":
+        arr = arr.astype(np.float64)
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        first = np.unravel_index(int(np.argmax(bad)), arr.shape)
+        raise ValueError(
+            f"{name}: expected finite values, got {int(bad.sum())} non-finite "
+            f"(first at index {tuple(int(k) for k in first)})"
+        )
+
+
+def from_eidors_layout(x: Any, n_electrodes: int = 16) -> np.ndarray:
+    """Map EIDORS adjacent-drive/adjacent-measurement data to ``Protocol.adjacent(L)`` order.
+
+    Parameters
+    ----------
+    x : array_like, shape ``(L*L,)``, ``(L*L, T)`` or ``(T, L*L)``
+        Voltages in the EIDORS layout: slot ``L * i + j`` is stimulation ``i`` (drive
+        electrodes ``i, i + 1 mod L``) and measurement ``j`` (electrodes ``j, j + 1 mod L``),
+        as stored by ``mk_stim_patterns(L, 1, '{ad}', '{ad}', {'meas_current'})``.
+        ``(L*L, T)`` is EIDORS's own storage (slots by frames); a ``(L*L, L*L)`` array is read
+        that way too. Real or complex; integers are converted to float64.
+    n_electrodes : int
+        Number of electrodes ``L`` (default 16).
+
+    Returns
+    -------
+    numpy.ndarray, shape ``(L*(L-3),)`` or ``(T, L*(L-3))``
+        ``(208,)`` or ``(T, 208)`` for ``L = 16``, time-major, in ``Protocol.adjacent(L)``
+        order: drive patterns ``i = 0 .. L-1`` (pair ``(i, i+1)``), and within each the
+        measurement pairs ``(n, m) = (j + 1, j)``, ``j = 0 .. L-1``, without the pairs that
+        touch a driven electrode. A 1-D input gives a 1-D result. Complex input stays
+        complex; floating dtypes are kept.
+
+    Notes
+    -----
+    The mapping only selects and reorders slots; it never flips a sign or rescales. The
+    protocol's value for pair ``(j + 1, j)`` is ``U_{j+1} - U_j``; what a file stores in the
+    slot for electrodes ``(j, j + 1)`` depends on the instrument and on EIDORS's drive and
+    measurement sign conventions. In the IIRC 2006 sample (``iirc_data_2006.mat``) the stored
+    values are, channel by channel, of the opposite sign to the model's
+    ``U_{j+1} - U_j`` with +1 A into electrode ``i`` (they read ``U_j - U_{j+1}``, up to the
+    channel's gain). :func:`calibrate` absorbs any per-channel sign and gain, so no global
+    flip is applied or needed here.
+
+    Raises
+    ------
+    ValueError
+        If ``x`` has more than 2 dimensions, no axis of length ``L*L``, no frames, or
+        non-finite values in the kept slots. The dropped slots (measurement pair touching a
+        driven electrode) are not data and are not read, so a NaN there is allowed.
+    TypeError
+        If ``x`` is not numeric or ``n_electrodes`` is not an integer.
+    """
+    n_el = _check_n_electrodes(n_electrodes)
+    arr = _as_numeric("x", x)
+    n_slots = n_el * n_el
+    if arr.ndim == 1:
+        if arr.shape[0] != n_slots:
+            raise ValueError(
+                f"x: expected {n_slots} slots for {n_el} electrodes (EIDORS adjacent "
+                f"layout), got shape {arr.shape}"
+            )
+        frames = arr[None, :]
+    elif arr.ndim == 2:
+        if arr.shape[0] == n_slots:
+            frames = arr.T  # EIDORS storage: slots by frames (also for (L*L, L*L))
+        elif arr.shape[1] == n_slots:
+            frames = arr
+        else:
+            raise ValueError(
+                f"x: expected shape ({n_slots}, T) (slots by frames, as EIDORS stores it) "
+                f"or (T, {n_slots}) for {n_el} electrodes, got shape {arr.shape}"
+            )
+        if frames.shape[0] == 0:
+            raise ValueError(f"x: expected at least one frame, got shape {arr.shape}")
+    else:
+        raise ValueError(
+            f"x: expected a 1-D or 2-D array ({n_slots},), ({n_slots}, T) or "
+            f"(T, {n_slots}), got {arr.ndim}-D shape {arr.shape}"
+        )
+    slots = eidors_adjacent_slots(n_el)
+    out = np.ascontiguousarray(frames[:, slots])
+    bad = ~np.isfinite(out)
+    if bad.any():
+        t, row = np.unravel_index(int(np.argmax(bad)), out.shape)
+        slot = int(slots[row])
+        raise ValueError(
+            f"x: expected finite values in the kept slots, got {int(bad.sum())} non-finite "
+            f"(first: frame {int(t)}, slot {slot} = stimulation {slot // n_el}, "
+            f"measurement {slot % n_el})"
+        )
+    return out[0] if arr.ndim == 1 else out
+
+
+def _model_n_meas(forward_model: Any) -> int | None:
+    """Total measurement count declared by ``forward_model.protocol``, if any.
+
+    pyEIT protocols call the per-pattern count ``n_meas`` and the total ``n_meas_tot``;
+    prefer the latter where it exists.
+    """
+    protocol = getattr(forward_model, "protocol", None)
+    if protocol is None:
+        return None
+    for attr in ("n_meas_tot", "n_meas"):
+        n = getattr(protocol, attr, None)
+        if isinstance(n, numbers.Integral) and not isinstance(n, bool):
+            return int(n)
+    return None
+
+
+def calibrate(
+    frames: Any,
+    reference: Any,
+    forward_model: Any,
+    part: str = "real",
+    sigma0: Any = 1.0,
+) -> np.ndarray:
+    """Turn absolute measured frames into difference data in the model's units and signs.
+
+    For each channel ``k``::
+
+        y_k(t) = v0_k * (f_k(t) - r_k) / r_k,      v0 = forward_model.solve(sigma0)
+
+    ``f`` are the measured frames, ``r`` the measured reference (empty tank) frame and ``v0``
+    the model's noise-free empty-surface voltages. Dividing by the reference removes each
+    channel's gain, including its sign; multiplying by ``v0`` puts the relative change back
+    in the model's units and signs, so that ``y ~ J x`` with the model's Jacobian.
+
+    Parameters
+    ----------
+    frames : array_like, shape ``(T, n_meas)`` (or ``(n_meas,)`` for one frame)
+        Absolute measured voltages, in the model's protocol order (see
+        :func:`from_eidors_layout`). Real or complex.
+    reference : array_like, shape ``(n_meas,)`` (or ``(1, n_meas)``)
+        Absolute voltages of the reference frame (homogeneous / empty tank), same channels.
+    forward_model : object
+        Anything with ``.solve(sigma)`` returning the ``(n_meas,)`` model voltages
+        (e.g. ``eittrack_rs.ForwardModel``). If it has ``.protocol.n_meas`` (or a pyEIT-style
+        ``.protocol.n_meas_tot``), that is checked against the data before solving.
+    part : {"real", "abs"}
+        How complex data become real, applied to ``frames`` and ``reference`` before
+        anything else: ``"real"`` takes the real parts (default), ``"abs"`` the magnitudes.
+        Real data are used as they are with ``"real"``; ``"abs"`` takes their absolute value.
+    sigma0 : float or array_like
+        Background conductivity passed to ``forward_model.solve`` (default 1.0).
+
+    Returns
+    -------
+    numpy.ndarray, float64, shape ``(T, n_meas)`` (or ``(n_meas,)`` for a 1-D ``frames``)
+        Difference data. A frame equal to the reference gives exact zeros.
+
+    Notes
+    -----
+    Assumptions:
+
+    - each channel's response is multiplicative: ``f_k = g_k * u_k`` with an unknown gain
+      ``g_k`` (any sign, any scale) and no additive offset; an offset is not removed;
+    - the reference is the empty surface, and the model's empty-surface voltages ``v0``
+      match the true ones up to those gains (same geometry, electrode positions and
+      protocol); model errors then enter as a per-channel relative error only;
+    - the linear regime: ``(f - r) / r`` is a small relative change, so that
+      ``y ~ v(sigma) - v(sigma0)`` of the model and ``y ~ J x``.
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, ``n_meas`` mismatch with ``forward_model``, ``part`` not in
+        ``{"real", "abs"}``, non-finite ``frames`` or model voltages, or a reference channel
+        that is zero, tiny (``|r_k| <= 1e-12 * median(|r|)``) or non-finite (the message
+        names the channel index).
+    TypeError
+        Non-numeric input, or ``forward_model`` without a ``solve`` method.
+    """
+    if not isinstance(part, str) or part not in _PARTS:
+        raise ValueError(f'part: expected "real" or "abs", got {part!r}')
+
+    f = _as_numeric("frames", frames)
+    if f.ndim not in (1, 2):
+        raise ValueError(
+            f"frames: expected a 2-D array (T, n_meas) or one frame (n_meas,), got "
+            f"{f.ndim}-D shape {f.shape}"
+        )
+    single = f.ndim == 1
+    f2 = f[None, :] if single else f
+    n_meas = f2.shape[1]
+    if f2.shape[0] == 0 or n_meas == 0:
+        raise ValueError(
+            f"frames: expected at least one frame and one channel, got {f.shape}"
+        )
+
+    r = _as_numeric("reference", reference)
+    if r.ndim == 2 and r.shape[0] == 1:
+        r = r[0]
+    if r.ndim != 1 or r.shape[0] != n_meas:
+        raise ValueError(
+            f"reference: expected shape ({n_meas},) to match frames {f.shape}, got shape "
+            f"{np.shape(reference)}"
+        )
+
+    model_n = _model_n_meas(forward_model)
+    if model_n is not None and model_n != n_meas:
+        raise ValueError(
+            f"frames: expected {model_n} channels (forward_model.protocol's measurement "
+            f"count), got {n_meas}"
+        )
+    solve = getattr(forward_model, "solve", None)
+    if not callable(solve):
+        raise TypeError(
+            "forward_model: expected an object with a .solve(sigma) method, got "
+            f"{type(forward_model).__name__}"
+        )
+    if isinstance(sigma0, numbers.Number) and not isinstance(sigma0, bool):
+        s = complex(sigma0)
+        if s.imag != 0 or not np.isfinite(s.real) or s.real <= 0:
+            raise ValueError(
+                f"sigma0: expected a finite positive conductivity, got {sigma0!r}"
+            )
+
+    v0 = np.asarray(solve(sigma0))
+    if v0.dtype.kind == "c":
+        if np.any(v0.imag != 0):
+            raise ValueError(
+                "forward_model.solve: expected real voltages, got complex values"
+            )
+        v0 = v0.real
+    if v0.dtype.kind not in "iuf":
+        raise TypeError(
+            f"forward_model.solve: expected real voltages, got dtype {v0.dtype}"
+        )
+    if v0.shape != (n_meas,):
+        raise ValueError(
+            f"forward_model.solve(sigma0): expected shape ({n_meas},) to match frames, got "
+            f"shape {v0.shape}"
+        )
+    v0 = v0.astype(np.float64)
+    _check_finite("forward_model.solve(sigma0)", v0)
+
+    bad = np.flatnonzero(~np.isfinite(r))
+    if bad.size:
+        raise ValueError(
+            f"reference: channel {int(bad[0])} is not finite ({r[bad[0]].item()!r}); "
+            f"{bad.size} non-finite channel(s): {bad[:10].tolist()}"
+        )
+    _check_finite("frames", f2)
+
+    take = np.real if part == "real" else np.abs
+    fr = np.asarray(take(f2), dtype=np.float64)
+    rr = np.asarray(take(r), dtype=np.float64)
+    tol = 1e-12 * float(np.median(np.abs(rr)))
+    bad = np.flatnonzero(np.abs(rr) <= tol)
+    if bad.size:
+        raise ValueError(
+            f"reference: channel {int(bad[0])} is zero or too small to divide by "
+            f"({float(rr[bad[0]])!r} with part={part!r}; need |r_k| > {tol:.3g}); "
+            f"{bad.size} such channel(s): {bad[:10].tolist()}"
+        )
+    y = v0 * ((fr - rr) / rr)
+    return y[0] if single else y

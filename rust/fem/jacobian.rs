@@ -1,0 +1,56 @@
+//! The Jacobian dv/dsigma by the adjoint method.
+//!
+//! For drive (a, b) and measurement (n, m), v = (e_n - e_m)^T K^-1 (e_a - e_b), so
+//! dv/dsigma_k = -(x_n - x_m)^T K_k (x_a - x_b) with x_l = K^-1 e_l the unit-current field
+//! of electrode l and K_k = area_k G_k^T G_k. All rows therefore follow from the L x L
+//! matrix area_k (G_k x_l) . (G_k x_l') per element: one factorisation, L solves.
+
+use super::{element, ForwardModel};
+use crate::error::Result;
+
+impl ForwardModel {
+    /// J (n_meas x E, row-major): J[r, k] = dv_r / dsigma_k, the true sign.
+    pub fn jacobian(&self, sigma: &[f64]) -> Result<Vec<f64>> {
+        let f = self.fields(sigma)?;
+        let l = f.x.ncols();
+        let n_meas = self.n_meas();
+        let n_elem = self.mesh().n_elements();
+        let rows: Vec<[usize; 4]> = self.protocol().rows().collect();
+        let mut jt = vec![0.0; n_elem * n_meas];
+        let mut grad = vec![[0.0; 2]; l];
+        let mut m = vec![0.0; l * l];
+        for (k, (tri, g)) in self.mesh().elements().iter().zip(&self.grads).enumerate() {
+            for (c, gc) in grad.iter_mut().enumerate() {
+                *gc = element::gradient(g, tri.map(|v| f.x[(v, c)]));
+            }
+            let area = self.mesh().areas()[k];
+            for i in 0..l {
+                for j in 0..=i {
+                    let s = area * (grad[i][0] * grad[j][0] + grad[i][1] * grad[j][1]);
+                    m[i * l + j] = s;
+                    m[j * l + i] = s;
+                }
+            }
+            for (o, &[a, b, n, mm]) in jt[k * n_meas..(k + 1) * n_meas].iter_mut().zip(&rows) {
+                *o = -(m[n * l + a] - m[n * l + b] - m[mm * l + a] + m[mm * l + b]);
+            }
+        }
+        Ok(transpose(&jt, n_elem, n_meas))
+    }
+}
+
+/// Blocked transpose of a row-major (rows x cols) matrix.
+pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
+    const B: usize = 32;
+    let mut t = vec![0.0; a.len()];
+    for r0 in (0..rows).step_by(B) {
+        for c0 in (0..cols).step_by(B) {
+            for r in r0..(r0 + B).min(rows) {
+                for c in c0..(c0 + B).min(cols) {
+                    t[c * rows + r] = a[r * cols + c];
+                }
+            }
+        }
+    }
+    t
+}
