@@ -13,3 +13,11 @@ pub use error::{Error, Result};
 pub use fem::ForwardModel;
 pub use mesh::Mesh;
 pub use protocol::Protocol;
+pub mod hmm;
+pub mod kalman;
+pub mod reconstruct;
+pub mod transition;
+pub mod viterbi;
+pub mod emission;
+#[cfg(feature = "python")]
+mod python;

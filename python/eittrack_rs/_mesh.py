@@ -1,0 +1,131 @@
+"""Meshes: the validated Rust mesh with pyEIT interop, scipy adjacency and disk generators."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import _core
+from ._validate import index_array, positive_scalar, real_array
+
+
+class Mesh(_core.Mesh):
+    """A 2-D triangle mesh with electrodes.
+
+    Parameters
+    ----------
+    nodes : (N, 2) float array of coordinates.
+    elements : (E, 3) int array of node indices. Clockwise triangles are re-ordered to
+        counter-clockwise (element indices are kept); ``n_reoriented`` says how many were.
+    electrodes : one node-index array per electrode: one node is a point electrode, two or
+        more consecutive boundary nodes a complete-electrode-model electrode.
+
+    Invalid input (indices out of range or repeated, zero-area triangles, electrode nodes off
+    the boundary, fewer than 2 electrodes, unused nodes, a disconnected mesh) raises
+    ``ValueError`` naming the argument.
+    """
+
+    def __new__(cls, nodes, elements, electrodes):
+        nodes = real_array("nodes", nodes, ndim=2)
+        elements = index_array("elements", elements, ndim=2)
+        if isinstance(electrodes, np.ndarray) and electrodes.ndim == 1:
+            electrodes = [[int(v)] for v in index_array("electrodes", electrodes)]
+        elec = [index_array("electrodes", np.atleast_1d(e), ndim=1).tolist() for e in electrodes]
+        return super().__new__(cls, nodes, elements, elec)
+
+    @classmethod
+    def from_pyeit(cls, m) -> Mesh:
+        """From a ``pyeit.mesh.PyEITMesh``: its nodes, elements and point electrodes ``el_pos``."""
+        if isinstance(m, Mesh):
+            return m
+        for attr in ("node", "element", "el_pos"):
+            if not hasattr(m, attr):
+                raise TypeError(f"m: expected a PyEITMesh (with .{attr}), got {type(m).__name__}")
+        node = np.asarray(m.node)
+        return cls(node[:, :2], m.element, [[int(i)] for i in np.asarray(m.el_pos)])
+
+    def adjacency(self) -> sp.csr_matrix:
+        """S (E, E): S[i, j] = 1 when elements i != j share an edge or a node."""
+        indptr, indices = self.adjacency_csr()
+        e = self.n_elements
+        return sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(e, e))
+
+    def __repr__(self) -> str:
+        kind = "point" if all(len(e) == 1 for e in self.electrodes) else "CEM"
+        return (
+            f"Mesh({self.n_nodes} nodes, {self.n_elements} elements, "
+            f"{self.n_electrodes} {kind} electrodes)"
+        )
+
+
+def as_mesh(mesh) -> Mesh:
+    """Accepts our Mesh, a core mesh or a pyEIT mesh."""
+    if isinstance(mesh, Mesh):
+        return mesh
+    if isinstance(mesh, _core.Mesh):
+        return Mesh(mesh.nodes, mesh.elements, mesh.electrodes)
+    return Mesh.from_pyeit(mesh)
+
+
+def electrode_angles(n_electrodes: int) -> np.ndarray:
+    """pyEIT's electrode angles on the unit circle: electrode 0 at (-1, 0), then clockwise."""
+    return np.pi - 2.0 * np.pi * np.arange(n_electrodes) / n_electrodes
+
+
+def disk_mesh(
+    n_electrodes: int = 16,
+    h0: float = 0.1,
+    electrode_width: float | None = None,
+    *,
+    seed: int = 0,
+) -> Mesh:
+    """The unit disk meshed by pyEIT's distmesh, with ``n_electrodes`` equispaced electrodes
+    at pyEIT's positions.
+
+    ``electrode_width=None`` gives point electrodes (pyEIT's ``el_pos``); a width (arc length
+    on the unit circle, i.e. radians) gives complete-electrode-model electrodes, each the
+    boundary nodes on its arc (fixed points along the arc, spaced at most ``h0``).
+    distmesh draws random numbers; ``seed`` fixes them, leaving numpy's global state as it was.
+    """
+    import pyeit.mesh as pm
+
+    if isinstance(n_electrodes, bool) or not isinstance(n_electrodes, (int, np.integer)):
+        raise TypeError(f"n_electrodes: expected an int, got {type(n_electrodes).__name__}")
+    if n_electrodes < 2:
+        raise ValueError(f"n_electrodes: expected at least 2, got {n_electrodes}")
+    h0 = positive_scalar("h0", h0)
+    angles = electrode_angles(int(n_electrodes))
+    p_fix = None
+    if electrode_width is not None:
+        w = positive_scalar("electrode_width", electrode_width)
+        if w * n_electrodes >= 2 * np.pi:
+            raise ValueError(
+                f"electrode_width: {n_electrodes} electrodes of width {w} overlap on the circle"
+            )
+        k = max(2, int(np.ceil(w / h0)) + 1)
+        offsets = np.linspace(-w / 2, w / 2, k)
+        arcs = angles[:, None] + offsets[None, :]
+        p_fix = np.stack([np.cos(arcs.ravel()), np.sin(arcs.ravel())], axis=1)
+    state = np.random.get_state()
+    try:
+        np.random.seed(seed)
+        m = pm.create(int(n_electrodes), h0=h0, p_fix=p_fix)
+    finally:
+        np.random.set_state(state)
+    if electrode_width is None:
+        return Mesh.from_pyeit(m)
+    node = np.asarray(m.node)[:, :2]
+    electrodes = []
+    for a in angles:
+        d = np.abs(np.angle(np.exp(1j * (np.arctan2(node[:, 1], node[:, 0]) - a))))
+        on_arc = (d <= w / 2 + 1e-9) & (np.hypot(node[:, 0], node[:, 1]) > 1 - 1e-6)
+        electrodes.append(np.flatnonzero(on_arc))
+    return Mesh(node, m.element, electrodes)
+
+
+def ring_disk_mesh(n_rings: int, n_electrodes: int = 16) -> Mesh:
+    """A structured unit-disk mesh of 6 n_rings^2 triangles (any size, no mesh generator):
+    for benchmarks and convergence studies. Point electrodes sit on the boundary nodes nearest
+    to pyEIT's electrode angles."""
+    m = _core.ring_disk(int(n_rings), int(n_electrodes))
+    return Mesh(m.nodes, m.elements, m.electrodes)

@@ -1,0 +1,32 @@
+//! The paper's emission: E_it = ((H y_t)_+)_i / (||(H y_t)_+||_1 pi_i), in log space.
+//!
+//! The p_Z(y_t) factor of the paper is the same for every state at time t; it is left out
+//! here (it changes the sequence likelihood, never the path) and added by the caller.
+
+use crate::error::{Error, Result};
+
+/// Log-emissions (T x M, row-major) from reconstructions `x` (T x M, row-major, e.g. H y
+/// per frame). `sign` = +1 for conductive targets ((x)_+), -1 for insulating ((-x)_+).
+/// Normalised entries below `floor` are raised to it so that every state stays possible;
+/// a frame with no positive entry gets a uniform emission (log 1 = 0 for every state).
+pub fn paper_log_emission(x: &mut [f64], m: usize, log_pi: &[f64], floor: f64, sign: f64) -> Result<()> {
+    if !(floor.is_finite() && floor > 0.0 && floor < 1.0) {
+        return Err(Error::arg("floor", format!("expected 0 < floor < 1, got {floor}")));
+    }
+    if log_pi.len() != m || m == 0 || x.len() % m != 0 {
+        return Err(Error::arg("H", "reconstruction and stationary distribution sizes differ"));
+    }
+    let log_floor = floor.ln();
+    for row in x.chunks_mut(m) {
+        let total: f64 = row.iter().map(|&v| (sign * v).max(0.0)).sum();
+        if total > 0.0 && total.is_finite() {
+            for (v, lp) in row.iter_mut().zip(log_pi) {
+                let p = (sign * *v).max(0.0) / total;
+                *v = p.ln().max(log_floor) - lp;
+            }
+        } else {
+            row.fill(0.0);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,189 @@
+//! Log-space Viterbi over a sparse transition: O(T nnz(P)) time, one small back-pointer per
+//! (frame, state).
+//!
+//! Ties are broken deterministically towards the smaller state index, both for the best
+//! predecessor and for the final state.
+
+use crate::error::{Error, Result};
+use crate::transition::Transition;
+
+/// Checks a (T x M) row-major log-emission table: -inf allowed, NaN and +inf refused.
+pub fn check_log_table(arg: &str, values: &[f64], m: usize) -> Result<usize> {
+    if m == 0 || values.len() % m != 0 {
+        return Err(Error::arg(
+            arg,
+            format!("expected rows of {m} states, got {} values", values.len()),
+        ));
+    }
+    let t = values.len() / m;
+    if t == 0 {
+        return Err(Error::arg(arg, "expected at least one frame, got 0"));
+    }
+    if let Some(k) = values.iter().position(|v| v.is_nan() || *v == f64::INFINITY) {
+        return Err(Error::arg(
+            arg,
+            format!(
+                "log-probabilities must be < +inf and not NaN, got {} at frame {}, state {}",
+                values[k],
+                k / m,
+                k % m
+            ),
+        ));
+    }
+    Ok(t)
+}
+
+/// The most likely state sequence and its log-probability (log prior + transitions +
+/// emissions). `log_prior` has one entry per state.
+pub fn viterbi(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+) -> Result<(Vec<usize>, f64)> {
+    let m = trans.n_states();
+    check_log_table("log_emission", log_emission, m)?;
+    if log_prior.len() != m {
+        return Err(Error::arg(
+            "log_prior",
+            format!("expected {m} entries (one per state), got {}", log_prior.len()),
+        ));
+    }
+    check_log_table("log_prior", log_prior, m)?;
+    match trans.max_in_degree() {
+        0..=256 => run::<u8>(log_emission, trans, log_prior),
+        257..=65536 => run::<u16>(log_emission, trans, log_prior),
+        _ => run::<u32>(log_emission, trans, log_prior),
+    }
+}
+
+/// A back-pointer: the position of the best predecessor within the state's incoming list.
+trait BackPointer: Copy + Default {
+    fn from_pos(k: usize) -> Self;
+    fn pos(self) -> usize;
+}
+
+macro_rules! back_pointer {
+    ($t:ty) => {
+        impl BackPointer for $t {
+            fn from_pos(k: usize) -> Self {
+                k as $t
+            }
+            fn pos(self) -> usize {
+                self as usize
+            }
+        }
+    };
+}
+back_pointer!(u8);
+back_pointer!(u16);
+back_pointer!(u32);
+
+fn run<B: BackPointer>(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+) -> Result<(Vec<usize>, f64)> {
+    let m = trans.n_states();
+    let t_len = log_emission.len() / m;
+    let mut delta: Vec<f64> = log_prior
+        .iter()
+        .zip(&log_emission[..m])
+        .map(|(a, b)| a + b)
+        .collect();
+    let mut next = vec![f64::NEG_INFINITY; m];
+    let mut back = vec![B::default(); (t_len - 1) * m];
+    for t in 1..t_len {
+        let em = &log_emission[t * m..(t + 1) * m];
+        let bp = &mut back[(t - 1) * m..t * m];
+        for i in 0..m {
+            let (src, lp) = trans.incoming(i);
+            let (mut best, mut arg) = (f64::NEG_INFINITY, 0);
+            for (k, (&j, &l)) in src.iter().zip(lp).enumerate() {
+                let v = delta[j] + l;
+                if v > best {
+                    best = v;
+                    arg = k;
+                }
+            }
+            next[i] = best + em[i];
+            bp[i] = B::from_pos(arg);
+        }
+        std::mem::swap(&mut delta, &mut next);
+    }
+    let (mut state, mut best) = (0, f64::NEG_INFINITY);
+    for (i, &v) in delta.iter().enumerate() {
+        if v > best {
+            best = v;
+            state = i;
+        }
+    }
+    if best == f64::NEG_INFINITY {
+        return Err(Error::infeasible(
+            "log_emission",
+            "no state sequence has non-zero probability under the prior, transition and emissions",
+        ));
+    }
+    let mut path = vec![0; t_len];
+    path[t_len - 1] = state;
+    for t in (1..t_len).rev() {
+        let k = back[(t - 1) * m + state].pos();
+        state = trans.incoming(state).0[k];
+        path[t - 1] = state;
+    }
+    Ok((path, best))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Brute force over all M^T sequences.
+    fn brute(le: &[f64], p: &[[f64; 3]; 3], prior: &[f64]) -> (Vec<usize>, f64) {
+        let t = le.len() / 3;
+        let mut best = (vec![], f64::NEG_INFINITY);
+        for code in 0..3usize.pow(t as u32) {
+            let s: Vec<usize> = (0..t).map(|k| code / 3usize.pow(k as u32) % 3).collect();
+            let mut lp = prior[s[0]].ln() + le[s[0]];
+            for k in 1..t {
+                lp += p[s[k]][s[k - 1]].ln() + le[k * 3 + s[k]];
+            }
+            if lp > best.1 {
+                best = (s, lp);
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn matches_brute_force() {
+        let p = [[0.5, 0.2, 0.0], [0.5, 0.3, 0.4], [0.0, 0.5, 0.6]];
+        let (mut ptr, mut idx, mut val) = (vec![0], vec![], vec![]);
+        for j in 0..3 {
+            for (i, row) in p.iter().enumerate() {
+                if row[j] > 0.0 {
+                    idx.push(i);
+                    val.push(row[j]);
+                }
+            }
+            ptr.push(idx.len());
+        }
+        let tr = Transition::from_csc(3, &ptr, &idx, &val).unwrap();
+        let le: Vec<f64> = (0..15).map(|k| -(((k * 37) % 11) as f64) / 3.0).collect();
+        let prior = [0.2, 0.5, 0.3];
+        let (path, lp) = viterbi(&le, &tr, &prior.map(f64::ln)).unwrap();
+        let (bp, blp) = brute(&le, &p, &prior);
+        assert_eq!(path, bp);
+        assert!((lp - blp).abs() < 1e-12);
+    }
+
+    #[test]
+    fn impossible_sequences_are_an_error() {
+        let tr = Transition::from_csc(2, &[0, 1, 2], &[0, 1], &[1.0, 1.0]).unwrap();
+        let ninf = f64::NEG_INFINITY;
+        // Start in state 0 only, then state 0 is impossible at frame 1: no path.
+        let r = viterbi(&[0.0, 0.0, ninf, 0.0], &tr, &[0.0, ninf]);
+        assert!(matches!(r, Err(Error::Infeasible { .. })));
+        assert!(viterbi(&[0.0, f64::NAN], &tr, &[0.0, 0.0]).is_err());
+        assert!(viterbi(&[], &tr, &[0.0, 0.0]).is_err());
+    }
+}
