@@ -30,3 +30,36 @@ pub fn paper_log_emission(x: &mut [f64], m: usize, log_pi: &[f64], floor: f64, s
     }
     Ok(())
 }
+
+/// The profiled Gaussian log-likelihood (up to a per-frame constant) of a target in each
+/// state: with unit-norm dictionary columns d_i and y = a d_i + noise, a >= 0, maximising
+/// over a leaves log p(y | i) = ((d_i . y)_+)^2 / (2 var) + const(y).
+/// `y` is (T x n), `d` is (M x n) with unit rows; returns (T x M) row-major.
+pub fn profiled_log_likelihood(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    var: f64,
+    par: faer::Par,
+) -> Result<Vec<f64>> {
+    if !(var.is_finite() && var > 0.0) {
+        return Err(Error::arg("variance", format!("expected a positive variance, got {var}")));
+    }
+    if y.ncols() != d.ncols() {
+        return Err(Error::arg(
+            "y",
+            format!("expected {} columns, got {}", d.ncols(), y.ncols()),
+        ));
+    }
+    let (t, m) = (y.nrows(), d.nrows());
+    let mut s = faer::Mat::<f64>::zeros(t, m);
+    faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Replace, y, d.transpose(), 1.0, par);
+    let inv = 0.5 / var;
+    let mut out = Vec::with_capacity(t * m);
+    for r in 0..t {
+        out.extend((0..m).map(|c| {
+            let p = s[(r, c)].max(0.0);
+            p * p * inv
+        }));
+    }
+    Ok(out)
+}

@@ -379,6 +379,17 @@ fn paper_log_emission<'py>(py: Python<'py>, recon: PyReadonlyArray2<'py, f64>, l
     to_array2(py, x, t, m)
 }
 
+/// Profiled Gaussian log-likelihoods (T x M) of frames `y` (T x n) against unit-norm
+/// dictionary rows `d` (M x n) with noise variance `variance`.
+#[pyfunction]
+fn profiled_log_likelihood<'py>(py: Python<'py>, y: PyReadonlyArray2<'py, f64>, d: PyReadonlyArray2<'py, f64>, variance: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (t, n) = y.as_array().dim();
+    let (m, nd) = d.as_array().dim();
+    let (yv, dv) = (slice2(&y), slice2(&d));
+    let out = py.detach(|| emission::profiled_log_likelihood(mat_ref(&yv, t, n), mat_ref(&dv, m, nd), variance, Par::rayon(0)))?;
+    to_array2(py, out, t, m)
+}
+
 #[pyclass(name = "KalmanFilter", module = "eittrack_rs._core", frozen)]
 pub struct PyKalmanFilter {
     inner: kalman::KalmanFilter,
@@ -479,5 +490,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(forward_step, m)?)?;
     m.add_function(wrap_pyfunction!(paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(neighbour_state_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(profiled_log_likelihood, m)?)?;
     Ok(())
 }

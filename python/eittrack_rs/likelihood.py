@@ -1,0 +1,125 @@
+"""A likelihood emission for the HMM (beyond the paper; derivation in docs/likelihood.md).
+
+For a target in state element i, the predicted difference voltages are a * d_i, with d_i the
+forward model's response to a single-element target there (``ForwardModel.dictionary`` on
+the state mesh, minus the empty-surface voltages) and a >= 0 an unknown amplitude that
+absorbs the target's size and contrast. With y_t = a d_i + e, e ~ N(0, v I):
+
+    log p(y_t | i, a) = -|y_t - a d_i|^2 / (2 v) - (n / 2) log(2 pi v).
+
+Maximising over a >= 0 (a = (u_i . y_t)_+ / |d_i|, u_i = d_i / |d_i|) leaves
+
+    log p(y_t | i) = ((u_i . y_t)_+)^2 / (2 v) + [-|y_t|^2 / (2 v) - (n / 2) log(2 pi v)],
+
+whose bracket is the same for every state: only the first term is kept. The variance
+v = sigma^2 + tau^2 has two parts, both estimated from the frames themselves:
+
+- measurement noise sigma^2: isotropic and independent across frames, it sets the floor
+  of the frames' covariance spectrum. Its eigenvalues follow the Marchenko-Pastur law, so
+  sigma^2 = (a low quantile of the sample eigenvalues) / (the same quantile of the MP law);
+  the signal occupies only the leading eigenvalues and leaves that quantile alone.
+- model mismatch tau^2: the part of the best-fit residual that the noise does not explain
+  (the state mesh is not the true surface; the target is not exactly an element). At high
+  SNR it dominates; without it the emission would be overconfident.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import integrate, optimize
+
+from . import _core
+from ._forward import ForwardModel
+from ._mesh import as_mesh
+from ._protocol import as_protocol
+from ._validate import choice, frames
+
+#: Target conductivity relative to the background used for the dictionary's shapes.
+TARGET_CONTRAST = 1000.0
+#: The eigenvalue quantile that estimates the noise floor.
+NOISE_QUANTILE = 0.25
+
+
+def marchenko_pastur_quantile(q: float, gamma: float) -> float:
+    """The q-quantile of the Marchenko-Pastur law with ratio gamma = n / T <= 1, unit variance."""
+    lo, hi = (1 - np.sqrt(gamma)) ** 2, (1 + np.sqrt(gamma)) ** 2
+
+    def density(x):
+        return np.sqrt(max((hi - x) * (x - lo), 0.0)) / (2 * np.pi * gamma * x)
+
+    def cdf(x):
+        return integrate.quad(density, lo, x, limit=200)[0]
+
+    return float(optimize.brentq(lambda x: cdf(x) - q, lo, hi, xtol=1e-12))
+
+
+def noise_variance(y: np.ndarray, quantile: float = NOISE_QUANTILE) -> float:
+    """The per-channel measurement-noise variance from the frames' covariance spectrum."""
+    t, n = y.shape
+    yc = y - y.mean(axis=0)
+    if t - 1 < n:
+        # Fewer frames than channels: the spectrum has only t - 1 non-zero eigenvalues;
+        # the law is the same with the roles of n and T swapped.
+        ev = np.linalg.svd(yc, compute_uv=False) ** 2 / n
+        gamma = (t - 1) / n
+    else:
+        ev = np.linalg.eigvalsh(yc.T @ yc / (t - 1))
+        gamma = n / (t - 1)
+    ev = np.sort(ev)[::-1][: min(t - 1, n)]
+    if gamma >= 1.0:
+        gamma = 1.0 - 1e-9
+    if len(ev) < 4:
+        return float(np.mean(yc**2))
+    return float(np.quantile(ev, quantile) / marchenko_pastur_quantile(quantile, gamma))
+
+
+class LikelihoodEmission:
+    """Log-emissions log p(y_t | target in state i) over the elements of ``state_mesh``.
+
+    The dictionary is built once (``ForwardModel.dictionary`` at the background ``sigma0``
+    and a target ``TARGET_CONTRAST`` times more, or less for ``contrast="insulating"``,
+    conductive). ``noise_var_`` and ``mismatch_var_`` are set by :meth:`log_emission` (or
+    fixed by passing ``noise_var`` / ``mismatch_var``).
+    """
+
+    def __init__(
+        self,
+        state_mesh,
+        *,
+        protocol=None,
+        contrast: str = "conductive",
+        sigma0: float = 1.0,
+        noise_var: float | None = None,
+        mismatch_var: float | None = None,
+    ):
+        self.state_mesh = as_mesh(state_mesh)
+        self.protocol = as_protocol(protocol, self.state_mesh.n_electrodes)
+        self.contrast = choice("contrast", contrast, ("conductive", "insulating"))
+        self.sigma0 = float(sigma0)
+        self.noise_var = noise_var
+        self.mismatch_var = mismatch_var
+        fwd = ForwardModel(self.state_mesh, self.protocol)
+        ratio = TARGET_CONTRAST if contrast == "conductive" else 1.0 / TARGET_CONTRAST
+        d = fwd.dictionary(self.sigma0, self.sigma0 * ratio) - fwd.solve(self.sigma0)
+        norms = np.linalg.norm(d, axis=1)
+        if (norms == 0).any():
+            raise ValueError("state_mesh: an element has no effect on any measurement")
+        self.directions_ = np.ascontiguousarray(d / norms[:, None])
+
+    def variances(self, y: np.ndarray) -> tuple[float, float]:
+        """(noise, mismatch) per-channel variances for frames ``y`` (T, n_meas)."""
+        noise = self.noise_var if self.noise_var is not None else noise_variance(y)
+        if self.mismatch_var is not None:
+            return float(noise), float(self.mismatch_var)
+        proj = np.clip(y @ self.directions_.T, 0.0, None).max(axis=1)
+        resid = (np.einsum("ij,ij->i", y, y) - proj**2).mean() / y.shape[1]
+        return float(noise), float(max(resid - noise, 0.0))
+
+    def log_emission(self, y) -> np.ndarray:
+        """(T, M) log-emissions, up to a per-frame constant."""
+        yv = frames("y", y, self.protocol.n_meas)
+        self.noise_var_, self.mismatch_var_ = self.variances(yv)
+        var = self.noise_var_ + self.mismatch_var_
+        if not var > 0:
+            raise ValueError("y: the frames carry no signal and no noise (all identical)")
+        return _core.profiled_log_likelihood(yv, self.directions_, var)
