@@ -4,6 +4,7 @@
 //! here (it changes the sequence likelihood, never the path) and added by the caller.
 
 use crate::error::{Error, Result};
+use rayon::prelude::*;
 
 /// Log-emissions (T x M, row-major) from reconstructions `x` (T x M, row-major, e.g. H y
 /// per frame). `sign` = +1 for conductive targets ((x)_+), -1 for insulating ((-x)_+).
@@ -17,7 +18,7 @@ pub fn paper_log_emission(x: &mut [f64], m: usize, log_pi: &[f64], floor: f64, s
         return Err(Error::arg("H", "reconstruction and stationary distribution sizes differ"));
     }
     let log_floor = floor.ln();
-    for row in x.chunks_mut(m) {
+    x.par_chunks_mut(m).for_each(|row| {
         let total: f64 = row.iter().map(|&v| (sign * v).max(0.0)).sum();
         if total > 0.0 && total.is_finite() {
             for (v, lp) in row.iter_mut().zip(log_pi) {
@@ -27,7 +28,7 @@ pub fn paper_log_emission(x: &mut [f64], m: usize, log_pi: &[f64], floor: f64, s
         } else {
             row.fill(0.0);
         }
-    }
+    });
     Ok(())
 }
 

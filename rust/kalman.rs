@@ -102,18 +102,35 @@ impl KalmanFilter {
             ));
         }
         ensure_finite("y", y)?;
+        // From the steady state on, K y(t) for every frame is one large product; only the
+        // recursion x <- F x + K y(t) remains sequential.
+        let t_ss = self.gains.len() - 1;
+        let steady = MatRef::from_row_major_slice(y, b * t_len, m);
+        let mut ky = Mat::<f64>::zeros(b * t_len, n);
+        if t_len > t_ss {
+            matmul(ky.as_mut(), Accum::Replace, steady, self.gains[t_ss].transpose(), 1.0, par);
+        }
         let mut x = Mat::<f64>::zeros(n, b);
         let mut x_next = Mat::<f64>::zeros(n, b);
         let mut yt = Mat::<f64>::zeros(m, b);
         for t in 0..t_len {
-            for s in 0..b {
-                let row = &y[(s * t_len + t) * m..(s * t_len + t + 1) * m];
-                for (i, &v) in row.iter().enumerate() {
-                    yt[(i, s)] = v;
+            let k = t.min(t_ss);
+            if t < t_ss {
+                for s in 0..b {
+                    let row = &y[(s * t_len + t) * m..(s * t_len + t + 1) * m];
+                    for (i, &v) in row.iter().enumerate() {
+                        yt[(i, s)] = v;
+                    }
+                }
+                matmul(x_next.as_mut(), Accum::Replace, self.gains[k].as_ref(), yt.as_ref(), 1.0, par);
+            } else {
+                for s in 0..b {
+                    let row = ky.row(s * t_len + t);
+                    for i in 0..n {
+                        x_next[(i, s)] = row[i];
+                    }
                 }
             }
-            let k = t.min(self.gains.len() - 1);
-            matmul(x_next.as_mut(), Accum::Replace, self.gains[k].as_ref(), yt.as_ref(), 1.0, par);
             if t > 0 {
                 matmul(x_next.as_mut(), Accum::Add, self.transitions[k].as_ref(), x.as_ref(), 1.0, par);
             }

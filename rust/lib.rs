@@ -21,3 +21,4 @@ pub mod viterbi;
 pub mod emission;
 #[cfg(feature = "python")]
 mod python;
+pub mod simulate;

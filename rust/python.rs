@@ -6,7 +6,7 @@ use crate::error::Error;
 use crate::{emission, fem, hmm, kalman, mesh, protocol, reconstruct, transition};
 use faer::{MatRef, Par};
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{IntoPyArray, PyUntypedArrayMethods, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyValueError};
 use pyo3::prelude::*;
@@ -24,18 +24,23 @@ impl From<Error> for PyErr {
     }
 }
 
-fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>) -> Cow<'a, [f64]> {
+/// The array's elements in C order: borrowed when it is C-contiguous, else copied
+/// (`as_slice` alone would also accept Fortran-ordered memory and misread it).
+fn c_slice<'a, T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
+    a: &'a numpy::PyReadonlyArray<'_, T, D>,
+) -> Cow<'a, [T]> {
     match a.as_slice() {
-        Ok(s) => Cow::Borrowed(s),
-        Err(_) => Cow::Owned(a.as_array().iter().copied().collect()),
+        Ok(s) if a.is_c_contiguous() => Cow::Borrowed(s),
+        _ => Cow::Owned(a.as_array().iter().copied().collect()),
     }
 }
 
+fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>) -> Cow<'a, [f64]> {
+    c_slice(a)
+}
+
 fn slice2<'a>(a: &'a PyReadonlyArray2<'_, f64>) -> Cow<'a, [f64]> {
-    match a.as_slice() {
-        Ok(s) => Cow::Borrowed(s),
-        Err(_) => Cow::Owned(a.as_array().iter().copied().collect()),
-    }
+    c_slice(a)
 }
 
 fn shape_err(arg: &str, msg: String) -> PyErr {
@@ -336,6 +341,54 @@ fn viterbi<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f64>, trans
     Ok((Array1::from_iter(path.into_iter().map(|v| v as i64)).into_pyarray(py), score))
 }
 
+/// Viterbi paths for B independent sequences sharing one transition and prior:
+/// `log_emission` (B, T, M) -> (paths (B, T), log-probabilities (B,)), split over threads.
+#[pyfunction]
+#[pyo3(signature = (log_emission, transition, log_prior, threads=2))]
+fn viterbi_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>, threads: usize) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
+    let (b, t, m) = log_emission.as_array().dim();
+    check_states("log_emission", m, transition.inner.n_states())?;
+    let le = c_slice(&log_emission);
+    let lp = slice1(&log_prior);
+    let tr = &transition.inner;
+    let mut paths = vec![0i64; b * t];
+    let mut scores = vec![0.0; b];
+    py.detach(|| -> Result<(), Error> {
+        if b == 0 || t == 0 {
+            return Ok(());
+        }
+        let per = b.div_ceil(threads.max(1));
+        std::thread::scope(|s| {
+            let handles: Vec<_> = paths
+                .chunks_mut(per * t)
+                .zip(scores.chunks_mut(per))
+                .zip(le.chunks(per * t * m))
+                .map(|((pc, sc), lc)| {
+                    let lp = &lp;
+                    s.spawn(move || -> Result<(), Error> {
+                        for ((p, sv), l) in pc.chunks_mut(t).zip(sc.iter_mut()).zip(lc.chunks(t * m)) {
+                            let (path, score) = crate::viterbi::viterbi(l, tr, lp)?;
+                            for (o, v) in p.iter_mut().zip(path) {
+                                *o = v as i64;
+                            }
+                            *sv = score;
+                        }
+                        Ok(())
+                    })
+                })
+                .collect();
+            handles.into_iter().try_for_each(|h| h.join().unwrap_or_else(|_| Err(Error::Singular("worker failed".into()))))
+        })
+    })?;
+    Ok((to_array2_i64(py, paths, b, t)?, PyArray1::from_vec(py, scores)))
+}
+
+fn to_array2_i64(py: Python<'_>, v: Vec<i64>, rows: usize, cols: usize) -> PyResult<Bound<'_, PyArray2<i64>>> {
+    Ok(Array2::from_shape_vec((rows, cols), v)
+        .map_err(|e| shape_err("output", e.to_string()))?
+        .into_pyarray(py))
+}
+
 fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {
     if got != m {
         return Err(shape_err(arg, format!("expected {m} columns (one per state), got {got}")));
@@ -361,6 +414,9 @@ fn forward_backward<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f6
 fn forward_step(transition: PyRef<'_, PyTransition>, mut p: numpy::PyReadwriteArray1<'_, f64>, log_em: PyReadonlyArray1<'_, f64>) -> PyResult<f64> {
     let m = transition.inner.n_states();
     let le = slice1(&log_em);
+    if !p.is_c_contiguous() {
+        return Err(shape_err("p", "expected a C-contiguous array".into()));
+    }
     let ps = p.as_slice_mut().map_err(|_| shape_err("p", "expected a contiguous array".into()))?;
     if ps.len() != m || le.len() != m {
         return Err(shape_err("log_em", format!("expected {m} states")));
@@ -388,6 +444,40 @@ fn profiled_log_likelihood<'py>(py: Python<'py>, y: PyReadonlyArray2<'py, f64>, 
     let (yv, dv) = (slice2(&y), slice2(&d));
     let out = py.detach(|| emission::profiled_log_likelihood(mat_ref(&yv, t, n), mat_ref(&dv, m, nd), variance, Par::rayon(0)))?;
     to_array2(py, out, t, m)
+}
+
+/// Simulated frames (R, T, n) for trajectories `paths` (R, T) at `snr_db`; see
+/// `simulate::noisy_frames`.
+#[pyfunction]
+fn noisy_frames<'py>(py: Python<'py>, dictionary: PyReadonlyArray2<'py, f64>, v0: PyReadonlyArray1<'py, f64>, paths: PyReadonlyArray2<'py, i64>, snr_db: f64, seeds: PyReadonlyArray1<'py, u64>) -> PyResult<Bound<'py, PyArray3<f64>>> {
+    let n = dictionary.as_array().ncols();
+    let (r, t) = paths.as_array().dim();
+    let p = paths
+        .as_array()
+        .iter()
+        .map(|&k| usize::try_from(k).map_err(|_| shape_err("paths", format!("negative index {k}"))))
+        .collect::<PyResult<Vec<_>>>()?;
+    let sd: Vec<u64> = seeds.as_array().to_vec();
+    let (d, v) = (slice2(&dictionary), slice1(&v0));
+    let out = py.detach(|| crate::simulate::noisy_frames(&d, n, &v, &p, t, snr_db, &sd))?;
+    Ok(Array3::from_shape_vec((r, t, n), out).map_err(|e| shape_err("output", e.to_string()))?.into_pyarray(py))
+}
+
+/// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.
+#[pyfunction]
+fn reconstruct_frames<'py>(py: Python<'py>, h: PyReadonlyArray2<'py, f64>, y: PyReadonlyArray2<'py, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (m, n) = h.as_array().dim();
+    let (k, ny) = y.as_array().dim();
+    if ny != n {
+        return Err(shape_err("y", format!("expected {n} columns, got {ny}")));
+    }
+    let (hv, yv) = (slice2(&h), slice2(&y));
+    let x = py.detach(|| {
+        let mut x = faer::Mat::<f64>::zeros(k, m);
+        faer::linalg::matmul::matmul(x.as_mut(), faer::Accum::Replace, mat_ref(&yv, k, n), mat_ref(&hv, m, n).transpose(), 1.0, Par::rayon(0));
+        x
+    });
+    Ok(mat_to_array2(py, x.as_ref()))
 }
 
 #[pyclass(name = "KalmanFilter", module = "eittrack_rs._core", frozen)]
@@ -424,7 +514,7 @@ impl PyKalmanFilter {
     fn filter<'py>(&self, py: Python<'py>, y: PyReadonlyArray3<'py, f64>) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let (b, t, _) = y.as_array().dim();
         let n = self.n;
-        let yv = y.as_slice().map(Cow::Borrowed).unwrap_or_else(|_| Cow::Owned(y.as_array().iter().copied().collect()));
+        let yv = c_slice(&y);
         let mut out = vec![0.0; b * t * n];
         py.detach(|| {
             self.inner.filter_batch(&yv, b, t, Par::rayon(0), |ti, x| {
@@ -443,7 +533,7 @@ impl PyKalmanFilter {
     fn filter_argmax<'py>(&self, py: Python<'py>, y: PyReadonlyArray3<'py, f64>, sign: f64) -> PyResult<Bound<'py, PyArray2<i64>>> {
         let (b, t, _) = y.as_array().dim();
         let n = self.n;
-        let yv = y.as_slice().map(Cow::Borrowed).unwrap_or_else(|_| Cow::Owned(y.as_array().iter().copied().collect()));
+        let yv = c_slice(&y);
         let mut out = vec![0i64; b * t];
         py.detach(|| {
             self.inner.filter_batch(&yv, b, t, Par::rayon(0), |ti, x| {
@@ -486,10 +576,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(jac_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(neighbour_stationary, m)?)?;
     m.add_function(wrap_pyfunction!(viterbi, m)?)?;
+    m.add_function(wrap_pyfunction!(viterbi_batch, m)?)?;
     m.add_function(wrap_pyfunction!(forward_backward, m)?)?;
     m.add_function(wrap_pyfunction!(forward_step, m)?)?;
     m.add_function(wrap_pyfunction!(paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(neighbour_state_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(profiled_log_likelihood, m)?)?;
+    m.add_function(wrap_pyfunction!(noisy_frames, m)?)?;
+    m.add_function(wrap_pyfunction!(reconstruct_frames, m)?)?;
     Ok(())
 }

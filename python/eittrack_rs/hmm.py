@@ -73,10 +73,8 @@ def _log_table(log_emission) -> np.ndarray:
     return le
 
 
-def prior_vector(log_prior, transition, n_states: int) -> np.ndarray:
-    """exp(log_prior) checked to be a distribution, or the stationary distribution."""
-    if log_prior is None:
-        return transition.stationary()
+def checked_log_prior(log_prior, n_states: int) -> np.ndarray:
+    """log_prior as given, checked: shape (n_states,), no NaN / +inf, exp sums to 1."""
     lp = real_array("log_prior", log_prior, ndim=1, finite=False)
     if lp.shape != (n_states,):
         raise ValueError(f"log_prior: expected shape ({n_states},), got {lp.shape}")
@@ -85,7 +83,14 @@ def prior_vector(log_prior, transition, n_states: int) -> np.ndarray:
     p = np.exp(lp)
     if abs(p.sum() - 1.0) > 1e-9:
         raise ValueError(f"log_prior: exp(log_prior) must sum to 1, sums to {p.sum()}")
-    return p
+    return lp
+
+
+def prior_vector(log_prior, transition, n_states: int) -> np.ndarray:
+    """exp(log_prior) checked to be a distribution, or the stationary distribution."""
+    if log_prior is None:
+        return transition.stationary()
+    return np.exp(checked_log_prior(log_prior, n_states))
 
 
 def viterbi(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float]:
@@ -105,9 +110,13 @@ def viterbi(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float
     """
     le = _log_table(log_emission)
     t = core_transition(transition, le.shape[1])
-    prior = prior_vector(log_prior, t, le.shape[1])
-    with np.errstate(divide="ignore"):
-        return _core.viterbi(le, t, np.log(prior))
+    if log_prior is None:
+        with np.errstate(divide="ignore"):
+            lp = np.log(t.stationary())
+    else:
+        # Passed on as given: exp() would underflow log-probabilities below about -745.
+        lp = checked_log_prior(log_prior, le.shape[1])
+    return _core.viterbi(le, t, lp)
 
 
 def forward_backward(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float]:

@@ -65,7 +65,12 @@ impl ForwardModel {
             }
             self.voltages_into(&r, row);
         }
-        ensure_finite("dictionary", &out)?;
+        if out.iter().any(|v| !v.is_finite()) {
+            return Err(Error::arg(
+                "background",
+                "the dictionary is not finite for this background and target (over- or underflow)",
+            ));
+        }
         Ok(out)
     }
 

@@ -6,7 +6,7 @@
 //! matrix area_k (G_k x_l) . (G_k x_l') per element: one factorisation, L solves.
 
 use super::{element, ForwardModel};
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 impl ForwardModel {
     /// J (n_meas x E, row-major): J[r, k] = dv_r / dsigma_k, the true sign.
@@ -34,6 +34,12 @@ impl ForwardModel {
             for (o, &[a, b, n, mm]) in jt[k * n_meas..(k + 1) * n_meas].iter_mut().zip(&rows) {
                 *o = -(m[n * l + a] - m[n * l + b] - m[mm * l + a] + m[mm * l + b]);
             }
+        }
+        if jt.iter().any(|v| !v.is_finite()) {
+            return Err(Error::arg(
+                "sigma",
+                "the Jacobian is not finite at these conductivities (over- or underflow)",
+            ));
         }
         Ok(transpose(&jt, n_elem, n_meas))
     }

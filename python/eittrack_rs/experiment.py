@@ -1,0 +1,317 @@
+"""The paper's numerical experiment (section 4), end to end.
+
+A target (one forward-mesh element at ``target`` S/m in a ``background`` of 1 S/m) starts
+in a random element and at every frame moves to a uniformly random adjacent element. Its
+difference voltages come from ``ForwardModel.dictionary`` on the forward mesh, with Gaussian
+noise on the absolute voltages at each SNR. The trackers only know the coarser inverse mesh
+(no inverse crime). The error of a frame is the distance between the true element's
+centroid and the estimate; a repetition's score is its mean over frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _core
+from ._forward import ForwardModel
+from ._mesh import disk_mesh
+from ._protocol import Protocol
+from .likelihood import LikelihoodEmission
+from .simulate import neighbour_table, random_walk
+from .trackers import DEFAULT_FLOOR, DEFAULT_LAM, jac_matrix
+
+PAPER_METHODS = ("jac", "kf", "hmm")
+ALL_METHODS = ("jac", "kf", "hmm", "hmm-likelihood", "hmm-likelihood-viterbi")
+LAM_GRID = tuple(float(x) for x in np.logspace(-5, 0, 11))
+NOISE_RATIO_GRID = tuple(float(x) for x in np.logspace(-6, 2, 9))
+
+
+@dataclass
+class Config:
+    """Everything that defines a run; defaults are the paper's setup."""
+
+    reps: int = 100
+    frames: int = 500
+    snrs: tuple = (100.0, 80.0, 60.0, 40.0, 20.0)
+    methods: tuple = PAPER_METHODS
+    lam: float = DEFAULT_LAM
+    q: float = 1.0
+    r: float = 1.0
+    floor: float = DEFAULT_FLOOR
+    forward_h0: float = 0.15
+    inverse_h0: float = 0.212
+    mesh_seed: int = 0
+    n_electrodes: int = 16
+    background: float = 1.0
+    target: float = 1000.0
+    seed: int = 0
+    tune: bool = False
+    tune_seed: int = 1
+    tune_reps: int = 20
+    step: float | None = None
+
+    def validate(self) -> Config:
+        if self.reps < 1:
+            raise ValueError(f"reps: expected at least 1, got {self.reps}")
+        if self.frames < 2:
+            raise ValueError(f"frames: expected at least 2, got {self.frames}")
+        if not self.snrs:
+            raise ValueError("snr: expected at least one SNR")
+        for m in self.methods:
+            if m not in ALL_METHODS:
+                raise ValueError(f"methods: unknown method {m!r}; choose from {ALL_METHODS}")
+        if self.tune and self.tune_seed == self.seed:
+            raise ValueError("tune_seed: must differ from seed (tuning and evaluation data)")
+        return self
+
+
+@dataclass
+class Setup:
+    """The meshes and every matrix that does not depend on the data."""
+
+    forward_mesh: object
+    inverse_mesh: object
+    dictionary: np.ndarray
+    v0: np.ndarray
+    jacobian: np.ndarray
+    table: np.ndarray
+    degree: np.ndarray
+    transition: object
+    log_pi: np.ndarray
+    a_matrix: np.ndarray
+    timings: dict = field(default_factory=dict)
+    _h: dict = field(default_factory=dict)
+    _kf: dict = field(default_factory=dict)
+    _lik: object = None
+
+    def h(self, lam: float) -> np.ndarray:
+        if lam not in self._h:
+            self._h[lam] = jac_matrix(self.jacobian, lam)
+        return self._h[lam]
+
+    def kalman(self, q: float, r: float):
+        if (q, r) not in self._kf:
+            self._kf[(q, r)] = _core.KalmanFilter(self.a_matrix, self.jacobian, q, r)
+        return self._kf[(q, r)]
+
+    def likelihood(self):
+        if self._lik is None:
+            self._lik = LikelihoodEmission(self.inverse_mesh)
+        return self._lik
+
+
+def build_setup(cfg: Config) -> Setup:
+    t0 = time.perf_counter()
+    fwd_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.forward_h0, seed=cfg.mesh_seed)
+    inv_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.inverse_h0, seed=cfg.mesh_seed)
+    t1 = time.perf_counter()
+    protocol = Protocol.opposite_adjacent(cfg.n_electrodes)
+    fwd = ForwardModel(fwd_mesh, protocol)
+    dictionary = fwd.dictionary(cfg.background, cfg.target)
+    v0 = fwd.solve(cfg.background)
+    jac = ForwardModel(inv_mesh, protocol).jacobian(cfg.background)
+    table, degree = neighbour_table(fwd_mesh)
+    trans = _core.Transition.neighbour(inv_mesh)
+    t2 = time.perf_counter()
+    return Setup(
+        forward_mesh=fwd_mesh,
+        inverse_mesh=inv_mesh,
+        dictionary=dictionary,
+        v0=v0,
+        jacobian=jac,
+        table=table,
+        degree=degree,
+        transition=trans,
+        log_pi=np.log(_core.neighbour_stationary(inv_mesh)),
+        a_matrix=_core.neighbour_state_matrix(trans),
+        timings={"meshes": t1 - t0, "forward models": t2 - t1},
+    )
+
+
+def simulate_paths(setup: Setup, cfg: Config, seed: int, reps: int) -> np.ndarray:
+    """True paths (R, T): repetition r draws its start and the walk's uniforms from
+    ``default_rng([seed, r])``."""
+    n_el = setup.forward_mesh.n_elements
+    starts = np.empty(reps, dtype=np.int64)
+    u = np.empty((reps, cfg.frames - 1))
+    for r in range(reps):
+        rng = np.random.default_rng([seed, r])
+        starts[r] = rng.integers(n_el)
+        u[r] = rng.random(cfg.frames - 1)
+    return random_walk(setup.table, setup.degree, starts, u)
+
+
+def noise_seeds(seed: int, reps: int, snr_index: int) -> np.ndarray:
+    """One 64-bit noise seed per repetition for the SNR at ``snr_index``."""
+    return np.array(
+        [
+            np.random.SeedSequence([seed, r, snr_index]).generate_state(1, np.uint64)[0]
+            for r in range(reps)
+        ],
+        dtype=np.uint64,
+    )
+
+
+def simulate_frames(setup: Setup, paths: np.ndarray, snr: float, seeds: np.ndarray) -> np.ndarray:
+    """Frames (R, T, n_meas) for the true paths at one SNR (noise drawn in Rust)."""
+    return _core.noisy_frames(setup.dictionary, setup.v0, paths, float(snr), seeds)
+
+
+class Frames:
+    """One SNR's frames and the reconstructions H y shared by the methods that use them."""
+
+    def __init__(self, y: np.ndarray, setup: Setup):
+        self.y, self.setup, self._x = y, setup, {}
+
+    def recon(self, lam: float) -> np.ndarray:
+        if lam not in self._x:
+            r, t, n = self.y.shape
+            self._x[lam] = _core.reconstruct_frames(self.setup.h(lam), self.y.reshape(-1, n))
+        return self._x[lam]
+
+
+def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarray:
+    """Estimated centres (R, T, 2) for one SNR's frames."""
+    r, t, n = frames.y.shape
+    cent = setup.inverse_mesh.centroids
+    if method == "jac":
+        return cent[np.argmax(frames.recon(params["lam"]), axis=1)].reshape(r, t, 2)
+    if method == "kf":
+        return cent[setup.kalman(params["q"], params["r"]).filter_argmax(frames.y, 1.0)]
+    if method == "hmm":
+        le = _core.paper_log_emission(
+            frames.recon(params["lam"]), setup.log_pi, params["floor"], 1.0
+        )
+        paths, _ = _core.viterbi_batch(
+            le.reshape(r, t, -1), setup.transition, setup.log_pi, threads=2
+        )
+        return cent[paths]
+    lik = setup.likelihood()
+    trans = setup.transition
+    prior = np.exp(setup.log_pi)
+    out = np.empty((r, t, 2))
+    for k in range(r):
+        le = lik.log_emission(frames.y[k])
+        if method == "hmm-likelihood":
+            post, _ = _core.forward_backward(le, trans, prior, smooth=True)
+            out[k] = post @ cent
+        else:
+            path, _ = _core.viterbi(le, trans, setup.log_pi)
+            out[k] = cent[path]
+    return out
+
+
+def mean_errors(paths: np.ndarray, centers: np.ndarray, setup: Setup) -> np.ndarray:
+    """Per repetition, the mean distance between true and estimated centres (R,)."""
+    truth = setup.forward_mesh.centroids[paths]
+    return np.linalg.norm(truth - centers, axis=-1).mean(axis=1)
+
+
+def default_params(cfg: Config) -> dict:
+    return {"lam": cfg.lam, "q": cfg.q, "r": cfg.r, "floor": cfg.floor}
+
+
+def tune(setup: Setup, cfg: Config, progress=None) -> dict:
+    """Per (method, snr), the parameters with the lowest mean error on the tuning seed:
+    lambda for JAC and HMM, the noise ratio q / r for the Kalman filter (only the ratio
+    changes its estimates)."""
+    paths = simulate_paths(setup, cfg, cfg.tune_seed, cfg.tune_reps)
+    frames = {
+        s: Frames(simulate_frames(setup, paths, s, noise_seeds(cfg.tune_seed, cfg.tune_reps, k)), setup)
+        for k, s in enumerate(cfg.snrs)
+    }
+    chosen = {}
+    for method in cfg.methods:
+        if method == "kf":
+            grid = [dict(default_params(cfg), q=g, r=1.0) for g in NOISE_RATIO_GRID]
+        elif method in ("jac", "hmm"):
+            grid = [dict(default_params(cfg), lam=g) for g in LAM_GRID]
+        else:
+            grid = [default_params(cfg)]
+        for s in cfg.snrs:
+            scores = [mean_errors(paths, locate(method, frames[s], setup, p), setup).mean() for p in grid]
+            chosen[(method, s)] = grid[int(np.argmin(scores))]
+            if progress is not None:
+                progress.update(1)
+    return chosen
+
+
+def nearest_centroid_floor(paths: np.ndarray, setup: Setup) -> float:
+    """The error of always picking the inverse-mesh centroid nearest the truth."""
+    truth = setup.forward_mesh.centroids[paths].reshape(-1, 2)
+    cent = setup.inverse_mesh.centroids
+    d = np.linalg.norm(truth[:, None, :] - cent[None, :, :], axis=-1)
+    return float(d.min(axis=1).mean())
+
+
+@dataclass
+class Results:
+    config: Config
+    rows: list  # (rep, snr, method, variant, mae)
+    params: dict
+    floor: float
+    timings: dict
+    sample: dict  # one repetition's true and estimated centres, for the trajectory figure
+    meshes: tuple
+
+    def mae(self, method: str, snr: float, variant: str) -> np.ndarray:
+        return np.array(
+            [row[4] for row in self.rows if row[1:4] == (snr, method, variant)], dtype=float
+        )
+
+
+def run(cfg: Config, progress: bool = False) -> Results:
+    """Runs the experiment: the paper-literal parameters, and with ``cfg.tune`` also the
+    per-SNR tuned ones (picked on ``cfg.tune_seed``, evaluated on ``cfg.seed``)."""
+    from tqdm.auto import tqdm
+
+    cfg.validate()
+    timings = {}
+    setup = build_setup(cfg)
+    timings.update(setup.timings)
+    variants = {"paper": {(m, s): default_params(cfg) for m in cfg.methods for s in cfg.snrs}}
+    n_steps = len(cfg.methods) * len(cfg.snrs) * (2 if cfg.tune else 1)
+    bar = tqdm(total=n_steps, desc="experiment", disable=not progress, unit="step")
+    if cfg.tune:
+        t0 = time.perf_counter()
+        variants["tuned"] = tune(setup, cfg, bar)
+        timings["tuning"] = time.perf_counter() - t0
+    paths = simulate_paths(setup, cfg, cfg.seed, cfg.reps)
+    rows, sample = [], {"truth": setup.forward_mesh.centroids[paths[0]]}
+    timings["simulation"] = 0.0
+    for k, s in enumerate(cfg.snrs):
+        t0 = time.perf_counter()
+        frames = Frames(simulate_frames(setup, paths, s, noise_seeds(cfg.seed, cfg.reps, k)), setup)
+        timings["simulation"] += time.perf_counter() - t0
+        for method in cfg.methods:
+            t0 = time.perf_counter()
+            for variant, params in variants.items():
+                centers = locate(method, frames, setup, params[(method, s)])
+                for rep, e in enumerate(mean_errors(paths, centers, setup)):
+                    rows.append((rep, s, method, variant, float(e)))
+                sample[(method, s, variant)] = centers[0]
+            key = f"method {method}"
+            timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
+            if not cfg.tune:
+                bar.update(1)
+    bar.close()
+    return Results(
+        config=cfg,
+        rows=rows,
+        params={v: {f"{m}@{s:g}": p for (m, s), p in ps.items()} for v, ps in variants.items()},
+        floor=nearest_centroid_floor(paths, setup),
+        timings=timings,
+        sample=sample,
+        meshes=(setup.forward_mesh, setup.inverse_mesh),
+    )
+
+
+def config_dict(cfg: Config) -> dict:
+    d = dataclasses.asdict(cfg)
+    d["snrs"] = list(cfg.snrs)
+    d["methods"] = list(cfg.methods)
+    return d

@@ -1,0 +1,94 @@
+"""Figures: the paper's Fig. 3 (boxplots per SNR) and Fig. 4 (mean error vs SNR), and a
+trajectory drawn on the mesh."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _labels(res):
+    return [(m, v) for v in res.params for m in res.config.methods]
+
+
+def boxplots(res, path: str) -> str:
+    snrs = res.config.snrs
+    fig, axes = plt.subplots(1, len(snrs), figsize=(3.2 * len(snrs), 3.6), squeeze=False)
+    for ax, s in zip(axes[0], snrs):
+        keys = _labels(res)
+        ax.boxplot([res.mae(m, s, v) for m, v in keys], showfliers=True)
+        ax.set_xticks(range(1, len(keys) + 1))
+        ax.set_xticklabels(
+            [m if v == "paper" else f"{m}\n({v})" for m, v in keys], rotation=45, fontsize=7
+        )
+        ax.set_title(f"SNR {s:g} dB")
+        ax.set_ylabel("mean error per repetition")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def mae_vs_snr(res, path: str) -> str:
+    snrs = np.array(res.config.snrs, dtype=float)
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for m, v in _labels(res):
+        means = [res.mae(m, s, v).mean() for s in res.config.snrs]
+        ax.plot(snrs, means, marker="o", ls="-" if v == "paper" else "--", label=f"{m} ({v})")
+    ax.axhline(res.floor, color="grey", lw=0.8, ls=":", label="nearest-centroid floor")
+    ax.set_xlabel("SNR (dB)")
+    ax.set_ylabel("mean absolute error")
+    ax.invert_xaxis()
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def draw_mesh(ax, mesh):
+    nodes, tri = mesh.nodes, mesh.elements
+    ax.triplot(nodes[:, 0], nodes[:, 1], tri, color="0.85", lw=0.5)
+    el = np.array([nodes[e].mean(axis=0) for e in mesh.electrodes])
+    ax.plot(el[:, 0], el[:, 1], "ks", ms=3)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def trajectory(res, path: str, snr=None, n_frames: int = 60) -> str:
+    """Repetition 0: the true path and each method's estimate, over its first frames."""
+    s = res.config.snrs[len(res.config.snrs) // 2] if snr is None else snr
+    variant = "tuned" if "tuned" in res.params else "paper"
+    methods = res.config.methods
+    fig, axes = plt.subplots(1, len(methods), figsize=(3.3 * len(methods), 3.5), squeeze=False)
+    truth = res.sample["truth"][:n_frames]
+    for ax, m in zip(axes[0], methods):
+        draw_mesh(ax, res.meshes[1])
+        est = res.sample[(m, s, variant)][:n_frames]
+        ax.plot(truth[:, 0], truth[:, 1], "-", color="tab:green", lw=1.2, label="true")
+        ax.plot(est[:, 0], est[:, 1], ".-", color="tab:red", lw=0.8, ms=3, label="estimate")
+        ax.set_title(f"{m}, {s:g} dB ({variant})", fontsize=9)
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def track_figure(mesh, centers, path: str, title: str = "", others=None) -> str:
+    """A tracked trajectory (T, 2) on the mesh, coloured by time; ``others`` adds named ones."""
+    series = {"estimate": centers} if others is None else dict(others)
+    fig, axes = plt.subplots(1, len(series), figsize=(4 * len(series), 4), squeeze=False)
+    for ax, (name, c) in zip(axes[0], series.items()):
+        draw_mesh(ax, mesh)
+        ax.plot(c[:, 0], c[:, 1], "-", color="0.5", lw=0.6)
+        sc = ax.scatter(c[:, 0], c[:, 1], c=np.arange(len(c)), cmap="viridis", s=12, zorder=3)
+        ax.set_title(f"{title} {name}".strip(), fontsize=9)
+    fig.colorbar(sc, ax=axes[0].tolist(), label="frame", shrink=0.8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
