@@ -1,55 +1,105 @@
-//! Forward-backward over a sparse transition, scaled so that it stays finite however
-//! peaked the emissions are: each step combines predicted probabilities with the emission
-//! in log space and renormalises by the step's largest term before leaving log space.
+//! Forward-backward over a sparse transition, in log space, finite however peaked the
+//! emissions are. Each step sums probabilities shifted by the largest log term (cheap and
+//! exact when nothing underflows); a state whose shifted sum underflows is redone as an exact
+//! log-sum-exp over its own neighbours, so no reachable state is lost to rounding.
 
 use crate::error::{Error, Result};
 use crate::transition::Transition;
 use crate::viterbi::check_log_table;
 
-/// One forward step: the filtered distribution `p` (sums to 1) becomes the filtered
-/// distribution after propagating and weighting by `log_em`; returns log p(y_t | y_<t).
-pub fn forward_step(
-    trans: &Transition,
-    p: &mut [f64],
-    log_em: &[f64],
-    scratch: &mut [f64],
-) -> Result<f64> {
-    trans.propagate(p, scratch);
-    weigh(scratch, log_em, p)
+/// Below this a shifted sum may have lost terms to underflow: recompute exactly.
+const UNDERFLOW: f64 = 1e-280;
+
+fn log_sum_exp(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let top = values.clone().fold(f64::NEG_INFINITY, f64::max);
+    if top == f64::NEG_INFINITY {
+        return top;
+    }
+    top + values.map(|v| (v - top).exp()).sum::<f64>().ln()
 }
 
-/// p <- normalise(pred * exp(log_em)); returns the log of the normaliser.
-fn weigh(pred: &[f64], log_em: &[f64], out: &mut [f64]) -> Result<f64> {
-    let mut top = f64::NEG_INFINITY;
-    for ((o, &q), &e) in out.iter_mut().zip(pred).zip(log_em) {
-        *o = if q > 0.0 { q.ln() + e } else { f64::NEG_INFINITY };
-        top = top.max(*o);
+/// out_i = log sum_j P(i | j) exp(log_p_j): the predicted log-distribution.
+fn predict(trans: &Transition, log_p: &[f64], shifted: &mut [f64], out: &mut [f64]) {
+    let top = log_p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    for (s, &l) in shifted.iter_mut().zip(log_p) {
+        *s = (l - top).exp();
     }
-    if top == f64::NEG_INFINITY {
+    for (i, o) in out.iter_mut().enumerate() {
+        let (src, val) = trans.incoming_prob(i);
+        let s: f64 = src.iter().zip(val).map(|(&j, &p)| p * shifted[j]).sum();
+        *o = if s > UNDERFLOW {
+            s.ln() + top
+        } else {
+            let (src, lp) = trans.incoming(i);
+            log_sum_exp(src.iter().zip(lp).map(|(&j, &l)| log_p[j] + l))
+        };
+    }
+}
+
+/// out_j = log sum_i P(i | j) exp(u_i): the backward message.
+fn back_propagate(trans: &Transition, u: &[f64], shifted: &mut [f64], out: &mut [f64]) {
+    let top = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    for (s, &l) in shifted.iter_mut().zip(u) {
+        *s = (l - top).exp();
+    }
+    for (j, o) in out.iter_mut().enumerate() {
+        let (dst, val) = trans.outgoing(j);
+        let s: f64 = dst.iter().zip(val).map(|(&i, &p)| p * shifted[i]).sum();
+        *o = if s > UNDERFLOW {
+            s.ln() + top
+        } else {
+            log_sum_exp(dst.iter().zip(val).map(|(&i, &p)| u[i] + p.ln()))
+        };
+    }
+}
+
+/// Normalises a log-distribution in place; returns the log of the normaliser.
+fn normalise(log_p: &mut [f64]) -> Result<f64> {
+    let c = log_sum_exp(log_p.iter().copied());
+    if c == f64::NEG_INFINITY {
         return Err(Error::infeasible(
             "log_emission",
             "no state sequence has non-zero probability under the prior, transition and emissions",
         ));
     }
-    let mut total = 0.0;
-    for o in out.iter_mut() {
-        *o = (*o - top).exp();
-        total += *o;
+    for v in log_p.iter_mut() {
+        *v -= c;
     }
-    for o in out.iter_mut() {
-        *o /= total;
-    }
-    Ok(top + total.ln())
+    Ok(c)
 }
 
-/// Filtered marginals p(q_t | y_<=t) (T x M, row-major) and the sequence log-likelihood.
-pub fn forward(log_emission: &[f64], trans: &Transition, prior: &[f64]) -> Result<(Vec<f64>, f64)> {
+/// One forward step: the filtered log-distribution `log_p` becomes that of the next frame
+/// given its log-emissions; returns log p(y_t | y_<t). `scratch` holds 2 M values.
+pub fn forward_step(
+    trans: &Transition,
+    log_p: &mut [f64],
+    log_em: &[f64],
+    scratch: &mut [f64],
+) -> Result<f64> {
+    let m = trans.n_states();
+    let (shifted, pred) = scratch.split_at_mut(m);
+    predict(trans, log_p, shifted, &mut pred[..m]);
+    for ((o, &p), &e) in log_p.iter_mut().zip(pred.iter()).zip(log_em) {
+        *o = p + e;
+    }
+    normalise(log_p)
+}
+
+/// Filtered log-marginals log p(q_t | y_<=t) (T x M, row-major) and the log-likelihood.
+pub fn forward(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+) -> Result<(Vec<f64>, f64)> {
     let m = trans.n_states();
     let t_len = check_log_table("log_emission", log_emission, m)?;
-    check_prior(prior, m)?;
+    check_log_prior(log_prior, m)?;
     let mut alpha = vec![0.0; t_len * m];
-    let mut ll = weigh(prior, &log_emission[..m], &mut alpha[..m])?;
-    let mut scratch = vec![0.0; m];
+    for ((a, &p), &e) in alpha[..m].iter_mut().zip(log_prior).zip(&log_emission[..m]) {
+        *a = p + e;
+    }
+    let mut ll = normalise(&mut alpha[..m])?;
+    let mut scratch = vec![0.0; 2 * m];
     for t in 1..t_len {
         let (done, rest) = alpha.split_at_mut(t * m);
         let cur = &mut rest[..m];
@@ -59,67 +109,63 @@ pub fn forward(log_emission: &[f64], trans: &Transition, prior: &[f64]) -> Resul
     Ok((alpha, ll))
 }
 
-/// Posterior marginals p(q_t | y_1..T) (T x M, row-major) and the sequence log-likelihood.
-pub fn forward_backward(
+/// Posterior marginals p(q_t | y_1..T) (T x M, row-major, probabilities) and the
+/// log-likelihood; `smooth = false` gives the filtered marginals instead.
+pub fn marginals(
     log_emission: &[f64],
     trans: &Transition,
-    prior: &[f64],
+    log_prior: &[f64],
+    smooth: bool,
 ) -> Result<(Vec<f64>, f64)> {
     let m = trans.n_states();
-    let (mut post, ll) = forward(log_emission, trans, prior)?;
+    let (mut post, ll) = forward(log_emission, trans, log_prior)?;
     let t_len = post.len() / m;
-    // log beta_t, kept one frame at a time.
     let mut log_beta = vec![0.0; m];
-    let mut w = vec![0.0; m];
+    let (mut u, mut shifted, mut next) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
     for t in (0..t_len).rev() {
-        if t + 1 < t_len {
-            let em = &log_emission[(t + 1) * m..(t + 2) * m];
-            let mut top = f64::NEG_INFINITY;
-            for ((wi, &e), &b) in w.iter_mut().zip(em).zip(&log_beta) {
-                *wi = e + b;
-                top = top.max(*wi);
-            }
-            for wi in w.iter_mut() {
-                *wi = (*wi - top).exp();
-            }
-            for (j, lb) in log_beta.iter_mut().enumerate() {
-                let (dst, val) = trans.outgoing(j);
-                let s: f64 = dst.iter().zip(val).map(|(&i, &p)| p * w[i]).sum();
-                *lb = s.ln() + top;
-            }
-        }
         let row = &mut post[t * m..(t + 1) * m];
-        let mut top = f64::NEG_INFINITY;
-        for (g, &b) in row.iter_mut().zip(&log_beta) {
-            *g = if *g > 0.0 { g.ln() + b } else { f64::NEG_INFINITY };
-            top = top.max(*g);
+        if smooth {
+            if t + 1 < t_len {
+                let em = &log_emission[(t + 1) * m..(t + 2) * m];
+                for ((ui, &e), &b) in u.iter_mut().zip(em).zip(&log_beta) {
+                    *ui = e + b;
+                }
+                back_propagate(trans, &u, &mut shifted, &mut next);
+                // Shift to keep log beta near 0; the posterior is normalised anyway.
+                let top = next.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                for (lb, &v) in log_beta.iter_mut().zip(&next) {
+                    *lb = v - top;
+                }
+            }
+            for (g, &b) in row.iter_mut().zip(&log_beta) {
+                *g += b;
+            }
+            normalise(row)?;
         }
-        let mut total = 0.0;
         for g in row.iter_mut() {
-            *g = (*g - top).exp();
-            total += *g;
-        }
-        for g in row.iter_mut() {
-            *g /= total;
+            *g = g.exp();
         }
     }
     Ok((post, ll))
 }
 
-/// A prior must be a probability vector over the states.
-pub fn check_prior(prior: &[f64], m: usize) -> Result<()> {
-    if prior.len() != m {
+/// A log prior must be a log-probability vector over the states.
+pub fn check_log_prior(log_prior: &[f64], m: usize) -> Result<()> {
+    if log_prior.len() != m {
         return Err(Error::arg(
             "log_prior",
-            format!("expected {m} entries (one per state), got {}", prior.len()),
+            format!("expected {m} entries (one per state), got {}", log_prior.len()),
         ));
     }
-    if prior.iter().any(|p| !p.is_finite() || *p < 0.0) {
-        return Err(Error::arg("log_prior", "probabilities must be finite and >= 0"));
+    if log_prior.iter().any(|p| p.is_nan() || *p == f64::INFINITY) {
+        return Err(Error::arg("log_prior", "log-probabilities must not be NaN or +inf"));
     }
-    let s: f64 = prior.iter().sum();
-    if (s - 1.0).abs() > 1e-9 {
-        return Err(Error::arg("log_prior", format!("exp(log_prior) sums to {s}, expected 1")));
+    let s = log_sum_exp(log_prior.iter().copied());
+    if s.abs() > 1e-9 {
+        return Err(Error::arg(
+            "log_prior",
+            format!("exp(log_prior) sums to {}, expected 1", s.exp()),
+        ));
     }
     Ok(())
 }

@@ -13,6 +13,10 @@ use faer::{Accum, Mat, MatRef, Par, Side};
 
 /// Relative change of the gain below which it counts as converged.
 pub const GAIN_TOL: f64 = 1e-13;
+/// Below this relative change, a change that stops shrinking is rounding noise: converged.
+pub const STAGNATION_TOL: f64 = 1e-9;
+/// Memory for stored gains and transitions; past it the last gain is reused (not converged).
+pub const MAX_GAIN_BYTES: usize = 1 << 30;
 
 pub struct KalmanFilter {
     /// K_t and F_t for t = 0..; the last pair is the steady state.
@@ -36,7 +40,11 @@ impl KalmanFilter {
         if max_steps == 0 {
             return Err(Error::arg("max_steps", "expected at least 1"));
         }
-        let par = Par::rayon(0);
+        // The matrices are a few hundred wide: threads cost more than they save here.
+        let par = Par::Seq;
+        let per_step = (n * m + n * n) * std::mem::size_of::<f64>();
+        let max_steps = max_steps.min((MAX_GAIN_BYTES / per_step.max(1)).max(2));
+        let mut last_change = f64::INFINITY;
         let mut p_pred = Mat::<f64>::identity(n, n) * q;
         let (mut gains, mut transitions) = (Vec::new(), Vec::new());
         let mut converged = false;
@@ -55,9 +63,13 @@ impl KalmanFilter {
             let p_filt = &ikj * &p_pred;
             let p_filt = (&p_filt + p_filt.transpose()) * 0.5;
             let f = &ikj * a;
-            let done = gains.last().is_some_and(|prev: &Mat<f64>| {
-                (&k - prev).norm_max() <= GAIN_TOL * k.norm_max()
-            });
+            let change = gains
+                .last()
+                .map_or(f64::INFINITY, |prev: &Mat<f64>| (&k - prev).norm_max() / k.norm_max());
+            // Converged when the gain has stopped changing, or when its change has reached
+            // the rounding floor (it no longer shrinks) below STAGNATION_TOL.
+            let done = change <= GAIN_TOL || (change <= STAGNATION_TOL && change >= last_change);
+            last_change = change;
             gains.push(k);
             transitions.push(f);
             if done {

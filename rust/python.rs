@@ -398,30 +398,31 @@ fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {
 
 /// Posterior marginals (filtered if `smooth` is false) and the sequence log-likelihood.
 #[pyfunction]
-#[pyo3(signature = (log_emission, transition, prior, smooth=true))]
-fn forward_backward<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f64>, transition: PyRef<'py, PyTransition>, prior: PyReadonlyArray1<'py, f64>, smooth: bool) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+#[pyo3(signature = (log_emission, transition, log_prior, smooth=true))]
+fn forward_backward<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>, smooth: bool) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let (t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
     let le = slice2(&log_emission);
-    let p = slice1(&prior);
+    let lp = slice1(&log_prior);
     let tr = &transition.inner;
-    let (post, ll) = py.detach(|| if smooth { hmm::forward_backward(&le, tr, &p) } else { hmm::forward(&le, tr, &p) })?;
+    let (post, ll) = py.detach(|| hmm::marginals(&le, tr, &lp, smooth))?;
     Ok((to_array2(py, post, t, m)?, ll))
 }
 
-/// One forward step in place on `p` (the filtered distribution); returns log p(y_t | past).
+/// One forward step in place on `log_p` (the filtered log-distribution); returns
+/// log p(y_t | past).
 #[pyfunction]
-fn forward_step(transition: PyRef<'_, PyTransition>, mut p: numpy::PyReadwriteArray1<'_, f64>, log_em: PyReadonlyArray1<'_, f64>) -> PyResult<f64> {
+fn forward_step(transition: PyRef<'_, PyTransition>, mut log_p: numpy::PyReadwriteArray1<'_, f64>, log_em: PyReadonlyArray1<'_, f64>) -> PyResult<f64> {
     let m = transition.inner.n_states();
     let le = slice1(&log_em);
-    if !p.is_c_contiguous() {
-        return Err(shape_err("p", "expected a C-contiguous array".into()));
+    if !log_p.is_c_contiguous() {
+        return Err(shape_err("log_p", "expected a C-contiguous array".into()));
     }
-    let ps = p.as_slice_mut().map_err(|_| shape_err("p", "expected a contiguous array".into()))?;
+    let ps = log_p.as_slice_mut().map_err(|_| shape_err("log_p", "expected a contiguous array".into()))?;
     if ps.len() != m || le.len() != m {
         return Err(shape_err("log_em", format!("expected {m} states")));
     }
-    let mut scratch = vec![0.0; m];
+    let mut scratch = vec![0.0; 2 * m];
     Ok(hmm::forward_step(&transition.inner, ps, &le, &mut scratch)?)
 }
 

@@ -12,8 +12,8 @@ Independent references:
   ``update(y_t)`` (read x(t|t)) then ``predict()``.
 
 Tolerance 1e-9 relative per frame (max |x - x_ref| / max |x_ref|), as the issue asks: both
-sides are the same exact recursion in double precision; their rounding differs by about
-1e-12 here (the innovation covariance has a condition number of order 1e3).
+sides are the same exact recursion in double precision, whose rounding differs by 1e-15 to
+1e-12 here (measured: 2e-15 over 60 frames, 4e-13 over 500 frames with the shortcut).
 """
 
 from __future__ import annotations

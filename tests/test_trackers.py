@@ -108,7 +108,7 @@ def numpy_paper_emission(y, H, pi, floor=FLOOR, sign=1.0):
 
 def test_jac_matrix_matches_normal_equations(jac):
     """H = (J^T J + lam diag(J^T J)^p)^-1 J^T vs numpy's solve, for p = 0.5 and 1: 1e-9
-    relative (the system's condition number is about 1e5: rounding ~1e-11)."""
+    relative (condition numbers about 7e2 and 4e4: rounding 1e-14 to 1e-12 measured)."""
     jtj = jac.T @ jac
     for p in (0.5, 1.0):
         ref = np.linalg.solve(jtj + LAM * np.diag(np.diag(jtj) ** p), jac.T)
@@ -331,6 +331,9 @@ def test_bad_input_names_the_argument(sim, mesh, H, jac):
         e,
         -1,
         2.5,
+        np.nan,
+        True,
+        "3",
     ):
         with pytest.raises(ValueError, match="prior"):
             et.track_hmm(y, mesh, H=H, prior=prior)

@@ -192,12 +192,11 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
         return cent[paths]
     lik = setup.likelihood()
     trans = setup.transition
-    prior = np.exp(setup.log_pi)
     out = np.empty((r, t, 2))
     for k in range(r):
         le = lik.log_emission(frames.y[k])
         if method == "hmm-likelihood":
-            post, _ = _core.forward_backward(le, trans, prior, smooth=True)
+            post, _ = _core.forward_backward(le, trans, setup.log_pi, smooth=True)
             out[k] = post @ cent
         else:
             path, _ = _core.viterbi(le, trans, setup.log_pi)

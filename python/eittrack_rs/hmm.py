@@ -86,11 +86,13 @@ def checked_log_prior(log_prior, n_states: int) -> np.ndarray:
     return lp
 
 
-def prior_vector(log_prior, transition, n_states: int) -> np.ndarray:
-    """exp(log_prior) checked to be a distribution, or the stationary distribution."""
+def log_prior_vector(log_prior, transition, n_states: int) -> np.ndarray:
+    """``log_prior`` checked and passed on as given (``exp`` would underflow values below
+    about -745), or the log of the transition's stationary distribution."""
     if log_prior is None:
-        return transition.stationary()
-    return np.exp(checked_log_prior(log_prior, n_states))
+        with np.errstate(divide="ignore"):
+            return np.log(transition.stationary())
+    return checked_log_prior(log_prior, n_states)
 
 
 def viterbi(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float]:
@@ -110,13 +112,7 @@ def viterbi(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float
     """
     le = _log_table(log_emission)
     t = core_transition(transition, le.shape[1])
-    if log_prior is None:
-        with np.errstate(divide="ignore"):
-            lp = np.log(t.stationary())
-    else:
-        # Passed on as given: exp() would underflow log-probabilities below about -745.
-        lp = checked_log_prior(log_prior, le.shape[1])
-    return _core.viterbi(le, t, lp)
+    return _core.viterbi(le, t, log_prior_vector(log_prior, t, le.shape[1]))
 
 
 def forward_backward(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float]:
@@ -127,13 +123,11 @@ def forward_backward(log_emission, transition, log_prior=None) -> tuple[np.ndarr
     """
     le = _log_table(log_emission)
     t = core_transition(transition, le.shape[1])
-    prior = prior_vector(log_prior, t, le.shape[1])
-    return _core.forward_backward(le, t, prior, smooth=True)
+    return _core.forward_backward(le, t, log_prior_vector(log_prior, t, le.shape[1]), smooth=True)
 
 
 def forward_filter(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float]:
     """Filtered marginals p(state_t | y_1..t) (T, M) and the sequence log-likelihood."""
     le = _log_table(log_emission)
     t = core_transition(transition, le.shape[1])
-    prior = prior_vector(log_prior, t, le.shape[1])
-    return _core.forward_backward(le, t, prior, smooth=False)
+    return _core.forward_backward(le, t, log_prior_vector(log_prior, t, le.shape[1]), smooth=False)

@@ -97,12 +97,11 @@ def track_hmm(
         sm, trans = state_model(m, state_mesh, step, transition)
         le = LikelihoodEmission(sm, protocol=prot, contrast=contrast).log_emission(yv)
     p0 = first_state_prior(prior, sm.n_elements)
-    if p0 is None:
-        p0 = trans.stationary()
-    smooth = return_posterior or estimate == "posterior_mean"
-    post, ll = _core.forward_backward(le, trans, p0, smooth=smooth)
     with np.errstate(divide="ignore"):
-        path, path_lp = _core.viterbi(le, trans, np.log(p0))
+        lp0 = np.log(trans.stationary() if p0 is None else p0)
+    smooth = return_posterior or estimate == "posterior_mean"
+    post, ll = _core.forward_backward(le, trans, lp0, smooth=smooth)
+    path, path_lp = _core.viterbi(le, trans, lp0)
     used = False
     if gmm:
         lz = _gmm.log_evidence(yv, n_components=int(gmm_components))

@@ -3,16 +3,16 @@ conductivities, and the HMM whose states are mesh elements."""
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import _core, gmm
+from . import _core
 from ._forward import ForwardModel
 from ._mesh import as_mesh
 from ._protocol import as_protocol
 from ._validate import choice, frames, positive_scalar, real_array
-from .hmm import core_transition
 
 #: Default regularisation weight; the paper does not state its lambda. ``eittrack experiment
 #: --tune`` picks one per SNR and method on a separate seed.
@@ -170,9 +170,15 @@ def first_state_prior(prior, n_states: int) -> np.ndarray | None:
     if prior is None:
         return None
     if np.ndim(prior) == 0:
-        k = int(prior)
-        if k != prior or not 0 <= k < n_states:
-            raise ValueError(f"prior: expected a state index in [0, {n_states}), got {prior}")
+        bad = ValueError(f"prior: expected a state index in [0, {n_states}), got {prior!r}")
+        if isinstance(prior, np.ndarray):
+            prior = prior.item()
+        if isinstance(prior, (bool, np.bool_)) or not isinstance(prior, numbers.Real):
+            raise bad
+        v = float(prior)
+        if not (np.isfinite(v) and v == int(v) and 0 <= v < n_states):
+            raise bad
+        k = int(v)
         p = np.zeros(n_states)
         p[k] = 1.0
         return p
