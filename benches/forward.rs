@@ -23,8 +23,12 @@ const RINGS: [usize; 4] = [7, 22, 71, 129];
 
 fn model(n_rings: usize) -> ForwardModel {
     let mesh = ring_disk(n_rings, 16).expect("ring_disk");
-    ForwardModel::new(mesh, Protocol::opposite_adjacent(16).expect("protocol"), None)
-        .expect("ForwardModel::new")
+    ForwardModel::new(
+        mesh,
+        Protocol::opposite_adjacent(16).expect("protocol"),
+        None,
+    )
+    .expect("ForwardModel::new")
 }
 
 /// A smooth, non-constant conductivity, so that no solver can special-case sigma = 1.
@@ -38,7 +42,10 @@ fn sigma(model: &ForwardModel) -> Vec<f64> {
 }
 
 /// Fewer samples and shorter windows as the mesh grows, so the whole run stays short.
-fn configure(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, n_elem: usize) {
+fn configure(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    n_elem: usize,
+) {
     if n_elem >= 20_000 {
         group
             .sample_size(10)
@@ -49,7 +56,7 @@ fn configure(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::W
         group
             .sample_size(30)
             .warm_up_time(Duration::from_millis(500))
-            .measurement_time(Duration::from_secs(2));
+            .measurement_time(Duration::from_secs(3));
     }
 }
 
@@ -77,9 +84,13 @@ fn bench_forward(c: &mut Criterion) {
         });
         if n_elem < 1_000 {
             let background = vec![1.0; n_elem];
-            group.bench_with_input(BenchmarkId::new("dictionary", n_elem), &background, |b, bg| {
-                b.iter(|| fwd.dictionary(black_box(bg), 1000.0).expect("dictionary"));
-            });
+            group.bench_with_input(
+                BenchmarkId::new("dictionary", n_elem),
+                &background,
+                |b, bg| {
+                    b.iter(|| fwd.dictionary(black_box(bg), 1000.0).expect("dictionary"));
+                },
+            );
         }
         group.finish();
     }

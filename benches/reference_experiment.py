@@ -47,9 +47,9 @@ def _setup_pyeit(seed_mesh):
     import pyeit.mesh as pmesh
     from pyeit.eit import protocol
 
-    np.random.seed(seed_mesh)
+    np.random.seed(seed_mesh)  # noqa: NPY002 (distmesh uses the global state)
     mesh_f = pmesh.create(16, h0=H0_FWD)
-    np.random.seed(seed_mesh)
+    np.random.seed(seed_mesh)  # noqa: NPY002 (distmesh uses the global state)
     mesh_i = pmesh.create(16, h0=H0_INV)
     proto = protocol.create(16, dist_exc=8, step_meas=1, parser_meas="std")
     return mesh_f, mesh_i, proto
@@ -218,9 +218,7 @@ def _measure(u_el, proto):
     """u_el (..., n_el, n_exc) electrode potentials -> (..., n_exc * n_meas_per_exc)."""
     mm = proto.meas_mat  # (n_exc, n_meas, 2) pairs (n, m): v = u[n] - u[m]
     k = np.arange(mm.shape[0])[:, None]
-    return (u_el[..., mm[:, :, 0], k] - u_el[..., mm[:, :, 1], k]).reshape(
-        *u_el.shape[:-2], -1
-    )
+    return (u_el[..., mm[:, :, 0], k] - u_el[..., mm[:, :, 1], k]).reshape(*u_el.shape[:-2], -1)
 
 
 def _numpy_model(seed_mesh):
@@ -368,9 +366,7 @@ def run_numpy_reference(
 def _table(res, methods, snrs):
     lines = ["snr_db " + " ".join(f"{m:>10}" for m in methods)]
     for s in snrs:
-        lines.append(
-            f"{s:6g} " + " ".join(f"{res[(m, s)].mean():10.5f}" for m in methods)
-        )
+        lines.append(f"{s:6g} " + " ".join(f"{res[(m, s)].mean():10.5f}" for m in methods))
     return "\n".join(lines)
 
 
@@ -386,9 +382,7 @@ def main(argv=None):
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--blas-threads", type=int, default=1, help="0: BLAS default")
     a = ap.parse_args(argv)
-    if (
-        a.blas_threads > 0
-    ):  # oversubscribed BLAS threads make these small products crawl
+    if a.blas_threads > 0:  # oversubscribed BLAS threads make these small products crawl
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(a.blas_threads)
@@ -399,13 +393,9 @@ def main(argv=None):
         if name == "numpy":
             t0 = time.perf_counter()
             _numpy_model(0)
-            print(
-                f"numpy setup (dictionary, Jacobian; cached): {time.perf_counter() - t0:.3f} s"
-            )
+            print(f"numpy setup (dictionary, Jacobian; cached): {time.perf_counter() - t0:.3f} s")
         t0, c0 = time.perf_counter(), time.process_time()
-        res = runs[name](
-            a.reps, a.frames, a.snr, a.lam, a.seed, tuple(a.methods), a.progress
-        )
+        res = runs[name](a.reps, a.frames, a.snr, a.lam, a.seed, tuple(a.methods), a.progress)
         dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         results[name] = res
         print(
@@ -415,8 +405,7 @@ def main(argv=None):
         print(_table(res, a.methods, a.snr))
     if len(results) == 2:
         diff = max(
-            np.max(np.abs(results["pyeit"][k] - results["numpy"][k]))
-            for k in results["numpy"]
+            np.max(np.abs(results["pyeit"][k] - results["numpy"][k])) for k in results["numpy"]
         )
         print(f"\nmax |MAE_pyeit - MAE_numpy| over all (method, snr, rep): {diff:.3e}")
 

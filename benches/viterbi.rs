@@ -14,7 +14,9 @@
 //!
 //! Run: `cargo bench --bench viterbi`.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput};
+use criterion::{
+    criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
+};
 use eittrack_rs::kalman::{neighbour_state_matrix, KalmanFilter};
 use eittrack_rs::mesh::ring_disk;
 use eittrack_rs::transition::{neighbour_stationary, Transition};
@@ -73,12 +75,12 @@ fn bench_viterbi(c: &mut Criterion) {
                 trans.nnz()
             );
             let per_call = work as f64 * 2e-9; // seconds at about 2 ns per (nonzero x frame)
-            if per_call > 0.2 {
+            if per_call > 0.01 {
                 group
                     .sample_size(10)
                     .sampling_mode(SamplingMode::Flat)
                     .warm_up_time(Duration::from_secs_f64(per_call.max(0.5)))
-                    .measurement_time(Duration::from_secs_f64(12.0 * per_call));
+                    .measurement_time(Duration::from_secs_f64((12.0 * per_call).max(2.0)));
             } else {
                 group
                     .sample_size(20)
@@ -100,15 +102,21 @@ fn bench_kalman(c: &mut Criterion) {
     const T_LEN: usize = 500;
     let mesh = ring_disk(5, 16).expect("ring_disk");
     let n = mesh.n_elements();
-    let fwd = ForwardModel::new(mesh.clone(), Protocol::opposite_adjacent(16).expect("protocol"), None)
-        .expect("ForwardModel::new");
+    let fwd = ForwardModel::new(
+        mesh.clone(),
+        Protocol::opposite_adjacent(16).expect("protocol"),
+        None,
+    )
+    .expect("ForwardModel::new");
     let n_meas = fwd.n_meas();
     let jac = fwd.jacobian(&vec![1.0; n]).expect("jacobian");
     let j = MatRef::from_row_major_slice(&jac, n_meas, n);
     let a = neighbour_state_matrix(&Transition::neighbour(&mesh));
     let mut rng = XorShift(0xD1B5_4A32_D192_ED03);
     // Difference frames of the size a 1000 S/m single-element target gives (1e-3..1e-1).
-    let y: Vec<f64> = (0..SEQUENCES * T_LEN * n_meas).map(|_| 1e-2 * rng.normal()).collect();
+    let y: Vec<f64> = (0..SEQUENCES * T_LEN * n_meas)
+        .map(|_| 1e-2 * rng.normal())
+        .collect();
 
     let mut group = c.benchmark_group("kalman");
     group
@@ -120,8 +128,12 @@ fn bench_kalman(c: &mut Criterion) {
         b.iter(|| KalmanFilter::new(a.as_ref(), j, 1.0, 1.0, 100_000).expect("KalmanFilter::new"));
     });
     let kf = KalmanFilter::new(a.as_ref(), j, 1.0, 1.0, 100_000).expect("KalmanFilter::new");
-    eprintln!("kalman: {n} states, {n_meas} measurements, {} gains until steady state", kf.n_gains());
+    eprintln!(
+        "kalman: {n} states, {n_meas} measurements, {} gains until steady state",
+        kf.n_gains()
+    );
     let mut arg = vec![0usize; SEQUENCES * T_LEN];
+    group.measurement_time(Duration::from_secs(16)); // about 1.5 s per call
     group.bench_function(
         BenchmarkId::new("filter_batch", format!("{SEQUENCES}x{T_LEN}")),
         |b| {

@@ -53,8 +53,27 @@ fn back_propagate(trans: &Transition, u: &[f64], shifted: &mut [f64], out: &mut 
     }
 }
 
+/// The backward message log p(y_{k+1..L} | q_k) for the frame before `log_emission`'s
+/// first row (L x M), up to a constant: the fixed-lag smoother's window.
+pub fn backward_message(log_emission: &[f64], trans: &Transition) -> Vec<f64> {
+    let m = trans.n_states();
+    let mut log_beta = vec![0.0; m];
+    let (mut u, mut shifted, mut next) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+    for em in log_emission.chunks(m).rev() {
+        for ((ui, &e), &b) in u.iter_mut().zip(em).zip(&log_beta) {
+            *ui = e + b;
+        }
+        back_propagate(trans, &u, &mut shifted, &mut next);
+        let top = next.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        for (lb, &v) in log_beta.iter_mut().zip(&next) {
+            *lb = v - top;
+        }
+    }
+    log_beta
+}
+
 /// Normalises a log-distribution in place; returns the log of the normaliser.
-fn normalise(log_p: &mut [f64]) -> Result<f64> {
+pub(crate) fn normalise(log_p: &mut [f64]) -> Result<f64> {
     let c = log_sum_exp(log_p.iter().copied());
     if c == f64::NEG_INFINITY {
         return Err(Error::infeasible(

@@ -22,3 +22,4 @@ pub mod emission;
 #[cfg(feature = "python")]
 mod python;
 pub mod simulate;
+pub mod online;

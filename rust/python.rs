@@ -409,6 +409,42 @@ fn forward_backward<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f6
     Ok((to_array2(py, post, t, m)?, ll))
 }
 
+/// Posterior-mean positions for B sequences: log_emission (B, T, M) and state positions
+/// (M, 2) -> (B, T, 2) and the log-likelihoods (B,); sequences in parallel.
+#[pyfunction]
+fn posterior_mean_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>, positions: PyReadonlyArray2<'py, f64>) -> PyResult<(Bound<'py, PyArray3<f64>>, Bound<'py, PyArray1<f64>>)> {
+    use rayon::prelude::*;
+    let (b, t, m) = log_emission.as_array().dim();
+    check_states("log_emission", m, transition.inner.n_states())?;
+    if positions.as_array().dim() != (m, 2) {
+        return Err(shape_err("positions", format!("expected shape ({m}, 2)")));
+    }
+    let le = c_slice(&log_emission);
+    let lp = slice1(&log_prior);
+    let pos = slice2(&positions);
+    let tr = &transition.inner;
+    let mut out = vec![0.0; b * t * 2];
+    let mut lls = vec![0.0; b];
+    py.detach(|| -> Result<(), Error> {
+        if b == 0 || t == 0 {
+            return Ok(());
+        }
+        out.par_chunks_mut(t * 2)
+            .zip(lls.par_iter_mut())
+            .zip(le.par_chunks(t * m))
+            .try_for_each(|((o, ll), l)| {
+                let (post, v) = hmm::marginals(l, tr, &lp, true)?;
+                *ll = v;
+                for (row, c) in post.chunks(m).zip(o.chunks_mut(2)) {
+                    c[0] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[0]).sum();
+                    c[1] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[1]).sum();
+                }
+                Ok(())
+            })
+    })?;
+    Ok((Array3::from_shape_vec((b, t, 2), out).map_err(|e| shape_err("output", e.to_string()))?.into_pyarray(py), PyArray1::from_vec(py, lls)))
+}
+
 /// One forward step in place on `log_p` (the filtered log-distribution); returns
 /// log p(y_t | past).
 #[pyfunction]
@@ -490,7 +526,7 @@ pub struct PyKalmanFilter {
 #[pymethods]
 impl PyKalmanFilter {
     #[new]
-    #[pyo3(signature = (a, jac, q=1.0, r=1.0, max_steps=100_000))]
+    #[pyo3(signature = (a, jac, q=1.0, r=1.0, max_steps=10_000))]
     fn new(py: Python<'_>, a: PyReadonlyArray2<'_, f64>, jac: PyReadonlyArray2<'_, f64>, q: f64, r: f64, max_steps: usize) -> PyResult<Self> {
         let (ar, ac) = a.as_array().dim();
         let (jr, jc) = jac.as_array().dim();
@@ -556,6 +592,62 @@ impl PyKalmanFilter {
     }
 }
 
+#[pyclass(name = "OnlineHmm", module = "eittrack_rs._core")]
+pub struct PyOnlineHmm {
+    inner: crate::online::OnlineHmm,
+}
+
+fn estimate_tuple(e: crate::online::Estimate) -> (usize, usize, (f64, f64)) {
+    (e.frame, e.state, (e.mean[0], e.mean[1]))
+}
+
+#[pymethods]
+impl PyOnlineHmm {
+    /// `kind` "paper" (weights = H, with log_pi, floor, sign) or "likelihood" (weights =
+    /// unit dictionary rows, with variance).
+    #[new]
+    #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(transition: PyRef<'_, PyTransition>, weights: PyReadonlyArray2<'_, f64>, kind: &str, positions: PyReadonlyArray2<'_, f64>, lag: usize, log_prior: PyReadonlyArray1<'_, f64>, log_pi: Option<PyReadonlyArray1<'_, f64>>, floor: f64, sign: f64, variance: f64) -> PyResult<Self> {
+        let model = match kind {
+            "paper" => {
+                let lp = log_pi.as_ref().map(|a| slice1(a).into_owned()).ok_or_else(|| shape_err("log_pi", "required for the paper's emission".into()))?;
+                crate::online::EmissionModel::Paper { log_pi: lp, floor, sign }
+            }
+            "likelihood" => crate::online::EmissionModel::Likelihood { variance },
+            other => return Err(shape_err("emission", format!("expected 'paper' or 'likelihood', got {other:?}"))),
+        };
+        let pos: Vec<[f64; 2]> = positions.as_array().rows().into_iter().map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)]).collect();
+        let inner = crate::online::OnlineHmm::new(transition.inner.clone(), slice2(&weights).into_owned(), model, pos, lag, slice1(&log_prior).into_owned())?;
+        Ok(PyOnlineHmm { inner })
+    }
+
+    /// Returns ((frame, state, mean), smoothed or None).
+    #[allow(clippy::type_complexity)]
+    fn update(&mut self, y: PyReadonlyArray1<'_, f64>) -> PyResult<((usize, usize, (f64, f64)), Option<(usize, usize, (f64, f64))>)> {
+        let (f, s) = self.inner.update(&slice1(&y))?;
+        Ok((estimate_tuple(f), s.map(estimate_tuple)))
+    }
+
+    fn flush(&self) -> Vec<(usize, usize, (f64, f64))> {
+        self.inner.flush().into_iter().map(estimate_tuple).collect()
+    }
+
+    #[pyo3(signature = (log_prior=None))]
+    fn reset(&mut self, log_prior: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
+        Ok(self.inner.reset(log_prior.as_ref().map(|a| slice1(a).into_owned()))?)
+    }
+
+    #[getter]
+    fn frames_seen(&self) -> usize {
+        self.inner.frames_seen()
+    }
+    #[getter]
+    fn log_likelihood(&self) -> f64 {
+        self.inner.log_likelihood()
+    }
+}
+
 /// A = (D + I)^-1 (S + I) (dense) from the neighbour transition.
 #[pyfunction]
 fn neighbour_state_matrix<'py>(py: Python<'py>, transition: PyRef<'py, PyTransition>) -> Bound<'py, PyArray2<f64>> {
@@ -573,6 +665,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyForwardModel>()?;
     m.add_class::<PyTransition>()?;
     m.add_class::<PyKalmanFilter>()?;
+    m.add_class::<PyOnlineHmm>()?;
     m.add_function(wrap_pyfunction!(ring_disk, m)?)?;
     m.add_function(wrap_pyfunction!(jac_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(neighbour_stationary, m)?)?;
@@ -580,6 +673,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(viterbi_batch, m)?)?;
     m.add_function(wrap_pyfunction!(forward_backward, m)?)?;
     m.add_function(wrap_pyfunction!(forward_step, m)?)?;
+    m.add_function(wrap_pyfunction!(posterior_mean_batch, m)?)?;
     m.add_function(wrap_pyfunction!(paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(neighbour_state_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(profiled_log_likelihood, m)?)?;

@@ -12,7 +12,8 @@ from ._mesh import Mesh, disk_mesh, ring_disk_mesh
 from ._protocol import Protocol
 from .hmm import forward_backward, forward_filter, transition_matrix, viterbi
 from .hmm_tracker import track_hmm
-from .likelihood import LikelihoodEmission
+from .likelihood import LikelihoodEmission, estimate_step
+from .online import OnlineEstimate, OnlineTracker
 from .realdata import calibrate, from_eidors_layout
 from .trackers import KalmanFilter, TrackResult, jac_matrix, track_jac, track_kalman
 
@@ -23,12 +24,15 @@ __all__ = [
     "KalmanFilter",
     "LikelihoodEmission",
     "Mesh",
+    "OnlineEstimate",
+    "OnlineTracker",
     "Protocol",
     "SingularSystemError",
     "TrackResult",
     "__version__",
     "calibrate",
     "disk_mesh",
+    "estimate_step",
     "forward_backward",
     "forward_filter",
     "from_eidors_layout",

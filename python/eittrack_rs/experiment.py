@@ -20,12 +20,15 @@ from . import _core
 from ._forward import ForwardModel
 from ._mesh import disk_mesh
 from ._protocol import Protocol
-from .likelihood import LikelihoodEmission
+from .likelihood import LikelihoodEmission, estimate_step
 from .simulate import neighbour_table, random_walk
 from .trackers import DEFAULT_FLOOR, DEFAULT_LAM, jac_matrix
 
 PAPER_METHODS = ("jac", "kf", "hmm")
-ALL_METHODS = ("jac", "kf", "hmm", "hmm-likelihood", "hmm-likelihood-viterbi")
+#: Beyond the paper: the likelihood emission on a finer state mesh with a distance motion
+#: model, estimated by the posterior mean (or the Viterbi path).
+LIKELIHOOD_METHODS = ("hmm-likelihood", "hmm-likelihood-viterbi")
+ALL_METHODS = PAPER_METHODS + LIKELIHOOD_METHODS
 LAM_GRID = tuple(float(x) for x in np.logspace(-5, 0, 11))
 NOISE_RATIO_GRID = tuple(float(x) for x in np.logspace(-6, 2, 9))
 
@@ -52,7 +55,8 @@ class Config:
     tune: bool = False
     tune_seed: int = 1
     tune_reps: int = 20
-    step: float | None = None
+    state_h0: float = 0.09
+    step_reps: int = 2
 
     def validate(self) -> Config:
         if self.reps < 1:
@@ -87,21 +91,44 @@ class Setup:
     _h: dict = field(default_factory=dict)
     _kf: dict = field(default_factory=dict)
     _lik: object = None
+    _state_mesh: object = None
+    _steps: dict = field(default_factory=dict)
 
     def h(self, lam: float) -> np.ndarray:
         if lam not in self._h:
             self._h[lam] = jac_matrix(self.jacobian, lam)
         return self._h[lam]
 
-    def kalman(self, q: float, r: float):
-        if (q, r) not in self._kf:
-            self._kf[(q, r)] = _core.KalmanFilter(self.a_matrix, self.jacobian, q, r)
-        return self._kf[(q, r)]
+    def kalman(self, q: float, r: float, frames: int):
+        """The filter's gains, computed for at most ``frames`` frames (all a sequence uses)."""
+        key = (q, r, frames)
+        if key not in self._kf:
+            self._kf[key] = _core.KalmanFilter(self.a_matrix, self.jacobian, q, r, max_steps=frames)
+        return self._kf[key]
 
-    def likelihood(self):
+    def state_mesh(self, cfg: Config):
+        """The likelihood methods' state mesh: finer than the inverse mesh and, with its
+        own mesh seed, never the forward mesh."""
+        if self._state_mesh is None:
+            self._state_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.state_h0, seed=cfg.mesh_seed + 1)
+        return self._state_mesh
+
+    def likelihood(self, cfg: Config):
         if self._lik is None:
-            self._lik = LikelihoodEmission(self.inverse_mesh)
+            self._lik = LikelihoodEmission(self.state_mesh(cfg))
         return self._lik
+
+    def step(self, cfg: Config, snr: float) -> float:
+        """The motion model's step at this SNR, by maximum likelihood on tuning-seed data
+        (no true positions involved)."""
+        if snr not in self._steps:
+            paths = simulate_paths(self, cfg, cfg.tune_seed, cfg.step_reps)
+            k = list(cfg.snrs).index(snr)
+            y = simulate_frames(self, paths, snr, noise_seeds(cfg.tune_seed, cfg.step_reps, k))
+            self._steps[snr] = estimate_step(
+                y, self.state_mesh(cfg), emission=self.likelihood(cfg)
+            )[0]
+        return self._steps[snr]
 
 
 def build_setup(cfg: Config) -> Setup:
@@ -181,7 +208,8 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
     if method == "jac":
         return cent[np.argmax(frames.recon(params["lam"]), axis=1)].reshape(r, t, 2)
     if method == "kf":
-        return cent[setup.kalman(params["q"], params["r"]).filter_argmax(frames.y, 1.0)]
+        kf = setup.kalman(params["q"], params["r"], frames.y.shape[1])
+        return cent[kf.filter_argmax(frames.y, 1.0)]
     if method == "hmm":
         le = _core.paper_log_emission(
             frames.recon(params["lam"]), setup.log_pi, params["floor"], 1.0
@@ -190,18 +218,14 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
             le.reshape(r, t, -1), setup.transition, setup.log_pi, threads=2
         )
         return cent[paths]
-    lik = setup.likelihood()
-    trans = setup.transition
-    out = np.empty((r, t, 2))
-    for k in range(r):
-        le = lik.log_emission(frames.y[k])
-        if method == "hmm-likelihood":
-            post, _ = _core.forward_backward(le, trans, setup.log_pi, smooth=True)
-            out[k] = post @ cent
-        else:
-            path, _ = _core.viterbi(le, trans, setup.log_pi)
-            out[k] = cent[path]
-    return out
+    sm = setup.state_mesh(params["cfg"])
+    trans = _core.Transition.gaussian(sm, params["step"], 3.0)
+    log_prior = np.log(trans.stationary())
+    le = setup.likelihood(params["cfg"]).log_emission_batch(frames.y)
+    if method == "hmm-likelihood":
+        return _core.posterior_mean_batch(le, trans, log_prior, sm.centroids)[0]
+    paths, _ = _core.viterbi_batch(le, trans, log_prior, threads=2)
+    return sm.centroids[paths]
 
 
 def mean_errors(paths: np.ndarray, centers: np.ndarray, setup: Setup) -> np.ndarray:
@@ -212,6 +236,14 @@ def mean_errors(paths: np.ndarray, centers: np.ndarray, setup: Setup) -> np.ndar
 
 def default_params(cfg: Config) -> dict:
     return {"lam": cfg.lam, "q": cfg.q, "r": cfg.r, "floor": cfg.floor}
+
+
+def method_params(method: str, cfg: Config, setup: Setup, snr: float) -> dict:
+    """The parameters a method uses at an SNR when nothing is tuned."""
+    p = default_params(cfg)
+    if method in LIKELIHOOD_METHODS:
+        p.update(cfg=cfg, step=setup.step(cfg, snr))
+    return p
 
 
 def tune(setup: Setup, cfg: Config, progress=None) -> dict:
@@ -229,11 +261,17 @@ def tune(setup: Setup, cfg: Config, progress=None) -> dict:
             grid = [dict(default_params(cfg), q=g, r=1.0) for g in NOISE_RATIO_GRID]
         elif method in ("jac", "hmm"):
             grid = [dict(default_params(cfg), lam=g) for g in LAM_GRID]
-        else:
-            grid = [default_params(cfg)]
         for s in cfg.snrs:
-            scores = [mean_errors(paths, locate(method, frames[s], setup, p), setup).mean() for p in grid]
-            chosen[(method, s)] = grid[int(np.argmin(scores))]
+            if method in LIKELIHOOD_METHODS:
+                grid = [method_params(method, cfg, setup, s)]
+            if len(grid) == 1:
+                chosen[(method, s)] = grid[0]
+            else:
+                scores = [
+                    mean_errors(paths, locate(method, frames[s], setup, p), setup).mean()
+                    for p in grid
+                ]
+                chosen[(method, s)] = grid[int(np.argmin(scores))]
             if progress is not None:
                 progress.update(1)
     return chosen
@@ -272,7 +310,9 @@ def run(cfg: Config, progress: bool = False) -> Results:
     timings = {}
     setup = build_setup(cfg)
     timings.update(setup.timings)
-    variants = {"paper": {(m, s): default_params(cfg) for m in cfg.methods for s in cfg.snrs}}
+    variants = {
+        "paper": {(m, s): method_params(m, cfg, setup, s) for m in cfg.methods for s in cfg.snrs}
+    }
     n_steps = len(cfg.methods) * len(cfg.snrs) * (2 if cfg.tune else 1)
     bar = tqdm(total=n_steps, desc="experiment", disable=not progress, unit="step")
     if cfg.tune:
@@ -301,7 +341,10 @@ def run(cfg: Config, progress: bool = False) -> Results:
     return Results(
         config=cfg,
         rows=rows,
-        params={v: {f"{m}@{s:g}": p for (m, s), p in ps.items()} for v, ps in variants.items()},
+        params={
+            v: {f"{m}@{s:g}": {k: x for k, x in p.items() if k != "cfg"} for (m, s), p in ps.items()}
+            for v, ps in variants.items()
+        },
         floor=nearest_centroid_floor(paths, setup),
         timings=timings,
         sample=sample,

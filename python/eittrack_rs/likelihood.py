@@ -106,20 +106,64 @@ class LikelihoodEmission:
             raise ValueError("state_mesh: an element has no effect on any measurement")
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
 
-    def variances(self, y: np.ndarray) -> tuple[float, float]:
+    def scores(self, y2d: np.ndarray) -> np.ndarray:
+        """((u_i . y_t)_+)^2 for frames (K, n_meas): (K, M), one matrix product."""
+        return _core.profiled_log_likelihood(y2d, self.directions_, 0.5)
+
+    def variances(self, y: np.ndarray, scores: np.ndarray | None = None) -> tuple[float, float]:
         """(noise, mismatch) per-channel variances for frames ``y`` (T, n_meas)."""
         noise = self.noise_var if self.noise_var is not None else noise_variance(y)
         if self.mismatch_var is not None:
             return float(noise), float(self.mismatch_var)
-        proj = np.clip(y @ self.directions_.T, 0.0, None).max(axis=1)
-        resid = (np.einsum("ij,ij->i", y, y) - proj**2).mean() / y.shape[1]
+        s = self.scores(y) if scores is None else scores
+        resid = (np.einsum("ij,ij->i", y, y) - s.max(axis=1)).mean() / y.shape[1]
         return float(noise), float(max(resid - noise, 0.0))
 
     def log_emission(self, y) -> np.ndarray:
-        """(T, M) log-emissions, up to a per-frame constant."""
+        """(T, M) log-emissions, up to a per-frame constant; sets ``noise_var_`` and
+        ``mismatch_var_``."""
         yv = frames("y", y, self.protocol.n_meas)
-        self.noise_var_, self.mismatch_var_ = self.variances(yv)
+        s = self.scores(yv)
+        self.noise_var_, self.mismatch_var_ = self.variances(yv, s)
         var = self.noise_var_ + self.mismatch_var_
         if not var > 0:
             raise ValueError("y: the frames carry no signal and no noise (all identical)")
-        return _core.profiled_log_likelihood(yv, self.directions_, var)
+        return s / (2.0 * var)
+
+    def log_emission_batch(self, y: np.ndarray) -> np.ndarray:
+        """(B, T, M) for B sequences (B, T, n_meas), each with its own variances."""
+        b, t, n = y.shape
+        s = self.scores(np.ascontiguousarray(y.reshape(-1, n))).reshape(b, t, -1)
+        for k in range(b):
+            noise, mismatch = self.variances(y[k], s[k])
+            s[k] /= 2.0 * (noise + mismatch)
+        return s
+
+
+#: Candidate motion-model steps (per-axis std of a frame's displacement, disk radius = 1).
+DEFAULT_STEPS = (0.03, 0.05, 0.08, 0.12, 0.18, 0.27)
+
+
+def estimate_step(
+    y,
+    state_mesh,
+    *,
+    candidates=DEFAULT_STEPS,
+    protocol=None,
+    contrast: str = "conductive",
+    emission: LikelihoodEmission | None = None,
+) -> tuple[float, dict]:
+    """The motion-model step (``transition_matrix(state_mesh, step=s)``) that maximises the
+    forward-algorithm likelihood of the frames ``y`` (T, n_meas) or (B, T, n_meas) under the
+    likelihood emission. Returns (best step, {step: log-likelihood}). Uses only the data."""
+    sm = as_mesh(state_mesh)
+    lik = emission or LikelihoodEmission(sm, protocol=protocol, contrast=contrast)
+    arr = np.asarray(y, dtype=np.float64)
+    seqs = arr[None] if arr.ndim == 2 else arr
+    les = [lik.log_emission(seq) for seq in seqs]
+    scores = {}
+    for s in candidates:
+        t = _core.Transition.gaussian(sm, float(s), 3.0)
+        lp = np.log(t.stationary())
+        scores[float(s)] = float(sum(_core.forward_backward(le, t, lp, smooth=False)[1] for le in les))
+    return max(scores, key=scores.get), scores

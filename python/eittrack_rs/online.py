@@ -1,0 +1,151 @@
+"""Online tracking: one frame at a time, as in the real-time use the paper points to."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _core
+from ._validate import choice, frames, positive_scalar, real_array
+from .hmm_tracker import ESTIMATES, state_model
+from .likelihood import LikelihoodEmission
+from .trackers import (
+    DEFAULT_FLOOR,
+    DEFAULT_LAM,
+    _model,
+    _sign,
+    first_state_prior,
+    reconstruction_for,
+)
+
+
+@dataclass
+class OnlineEstimate:
+    """The estimate of one frame: its index, the most probable state, and the centre (the
+    state's centroid, or the posterior mean with ``estimate="posterior_mean"``)."""
+
+    frame: int
+    state: int
+    center: np.ndarray
+
+
+class OnlineTracker:
+    """The HMM tracker, one frame at a time, without re-decoding the history.
+
+    ``update(y_t)`` returns ``(filtered, smoothed)``: the estimate of frame t from frames
+    0..t, and the fixed-lag estimate of frame t - lag from frames 0..t (None until t >= lag).
+    ``flush()`` gives the smoothed estimates of the frames still in the window; with
+    ``lag >= T`` they are the offline posterior. ``reset(prior=...)`` starts a new window,
+    e.g. from the last state of the previous one.
+
+    Emissions and defaults are ``track_hmm``'s: ``emission="paper"`` (H from ``lam`` unless
+    given, ``floor``, ``contrast``) or ``"likelihood"``, whose variance is fixed online: give
+    ``noise_var`` and ``mismatch_var``, or call :meth:`calibrate` on recorded frames first.
+    Online there is no Viterbi path: the estimate is the most probable state's centroid
+    (default) or the posterior mean.
+    """
+
+    def __init__(
+        self,
+        mesh,
+        *,
+        lag: int = 0,
+        H=None,
+        lam: float = DEFAULT_LAM,
+        protocol=None,
+        floor: float = DEFAULT_FLOOR,
+        contrast: str = "conductive",
+        prior=None,
+        emission: str = "paper",
+        estimate: str = "viterbi",
+        state_mesh=None,
+        step: float | None = None,
+        transition=None,
+        noise_var: float | None = None,
+        mismatch_var: float | None = None,
+    ):
+        if isinstance(lag, bool) or int(lag) != lag or lag < 0:
+            raise ValueError(f"lag: expected a non-negative integer, got {lag}")
+        self.lag = int(lag)
+        self.emission = choice("emission", emission, ("paper", "likelihood"))
+        self.estimate = choice("estimate", estimate, ESTIMATES)
+        self.mesh, self.protocol = _model(mesh, protocol)
+        self.contrast, self.floor, self.lam = contrast, positive_scalar("floor", floor), lam
+        if emission == "paper" and state_mesh is not None:
+            raise ValueError("state_mesh: the paper's emission lives on the reconstruction mesh")
+        self.state_mesh, self._trans = state_model(self.mesh, state_mesh, step, transition)
+        self.noise_var, self.mismatch_var = noise_var, mismatch_var
+        if emission == "paper":
+            self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
+        else:
+            self._lik = LikelihoodEmission(self.state_mesh, protocol=self.protocol, contrast=contrast)
+            self._weights = self._lik.directions_
+        self._log_prior = self._prior(prior)
+        self._core = None
+        if emission == "paper" or (noise_var is not None and mismatch_var is not None):
+            self._build()
+
+    def _prior(self, prior) -> np.ndarray:
+        p = first_state_prior(prior, self.state_mesh.n_elements)
+        with np.errstate(divide="ignore"):
+            return np.log(self._trans.stationary() if p is None else p)
+
+    def _build(self):
+        if self.emission == "paper":
+            kw = dict(
+                log_pi=np.log(self._trans.stationary()), floor=self.floor, sign=_sign(self.contrast)
+            )
+        else:
+            var = positive_scalar("noise_var", self.noise_var + self.mismatch_var)
+            kw = dict(variance=var)
+        self._core = _core.OnlineHmm(
+            self._trans,
+            np.ascontiguousarray(self._weights),
+            self.emission,
+            self.state_mesh.centroids,
+            self.lag,
+            self._log_prior,
+            **kw,
+        )
+
+    def calibrate(self, y) -> OnlineTracker:
+        """Fixes the likelihood emission's variances from recorded frames (T, n_meas)."""
+        yv = frames("y", y, self.protocol.n_meas)
+        self.noise_var, self.mismatch_var = self._lik.variances(yv)
+        self._build()
+        return self
+
+    def _wrap(self, e) -> OnlineEstimate:
+        frame, state, mean = e
+        center = np.array(mean) if self.estimate == "posterior_mean" else self.state_mesh.centroids[state]
+        return OnlineEstimate(frame, state, center)
+
+    def update(self, y_t):
+        """Adds one frame (n_meas,); returns (filtered, smoothed or None)."""
+        if self._core is None:
+            raise ValueError(
+                "noise_var: the likelihood emission needs noise_var and mismatch_var, or calibrate()"
+            )
+        y = real_array("y_t", y_t, ndim=1)
+        f, s = self._core.update(y)
+        return self._wrap(f), (None if s is None else self._wrap(s))
+
+    def flush(self) -> list:
+        """Smoothed estimates of the frames still in the window, oldest first."""
+        return [] if self._core is None else [self._wrap(e) for e in self._core.flush()]
+
+    def reset(self, prior=None) -> None:
+        """Starts a new sequence; ``prior``: a state index or a distribution (None: keep)."""
+        if self._core is None:
+            return
+        self._core.reset(None if prior is None else self._prior(prior))
+
+    @property
+    def frames_seen(self) -> int:
+        return 0 if self._core is None else self._core.frames_seen
+
+    @property
+    def log_likelihood(self) -> float:
+        """The forward log-likelihood of the frames since the last reset."""
+        return 0.0 if self._core is None else self._core.log_likelihood

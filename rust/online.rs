@@ -1,0 +1,213 @@
+//! Online HMM tracking: the filtered estimate of each new frame and the fixed-lag smoothed
+//! estimate of the frame `lag` steps back, without re-decoding the history.
+
+use crate::emission;
+use crate::error::{ensure_finite, Error, Result};
+use crate::hmm::{backward_message, check_log_prior, forward_step, normalise};
+use crate::transition::Transition;
+use std::collections::VecDeque;
+
+/// How a frame becomes log-emissions: the rows of `weights` (M x n) applied to y, then
+/// either the paper's normalised positive part (`Paper`) or the profiled Gaussian
+/// log-likelihood with the given variance (`Likelihood`).
+pub enum EmissionModel {
+    Paper { log_pi: Vec<f64>, floor: f64, sign: f64 },
+    Likelihood { variance: f64 },
+}
+
+/// A state estimate: the most probable state and the posterior mean position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    pub frame: usize,
+    pub state: usize,
+    pub mean: [f64; 2],
+}
+
+pub struct OnlineHmm {
+    trans: Transition,
+    weights: Vec<f64>,
+    n_meas: usize,
+    model: EmissionModel,
+    positions: Vec<[f64; 2]>,
+    lag: usize,
+    log_prior: Vec<f64>,
+    /// Filtered log-marginals of the last lag + 1 frames, oldest first.
+    alphas: VecDeque<Vec<f64>>,
+    /// Log-emissions of the same frames.
+    emissions: VecDeque<Vec<f64>>,
+    frame: usize,
+    log_likelihood: f64,
+    scratch: Vec<f64>,
+}
+
+impl OnlineHmm {
+    pub fn new(
+        trans: Transition,
+        weights: Vec<f64>,
+        model: EmissionModel,
+        positions: Vec<[f64; 2]>,
+        lag: usize,
+        log_prior: Vec<f64>,
+    ) -> Result<Self> {
+        let m = trans.n_states();
+        if positions.len() != m {
+            return Err(Error::arg("positions", format!("expected {m} state positions")));
+        }
+        if weights.is_empty() || weights.len() % m != 0 {
+            return Err(Error::arg("weights", format!("expected {m} rows")));
+        }
+        ensure_finite("weights", &weights)?;
+        check_log_prior(&log_prior, m)?;
+        if let EmissionModel::Paper { log_pi, floor, .. } = &model {
+            if log_pi.len() != m {
+                return Err(Error::arg("log_pi", format!("expected {m} entries")));
+            }
+            if !(*floor > 0.0 && *floor < 1.0) {
+                return Err(Error::arg("floor", format!("expected 0 < floor < 1, got {floor}")));
+            }
+        }
+        if let EmissionModel::Likelihood { variance } = model {
+            if !(variance.is_finite() && variance > 0.0) {
+                return Err(Error::arg("variance", format!("expected > 0, got {variance}")));
+            }
+        }
+        let n_meas = weights.len() / m;
+        Ok(OnlineHmm {
+            trans,
+            weights,
+            n_meas,
+            model,
+            positions,
+            lag,
+            log_prior,
+            alphas: VecDeque::with_capacity(lag + 1),
+            emissions: VecDeque::with_capacity(lag + 1),
+            frame: 0,
+            log_likelihood: 0.0,
+            scratch: vec![0.0; 2 * m],
+        })
+    }
+
+    pub fn n_meas(&self) -> usize {
+        self.n_meas
+    }
+    pub fn frames_seen(&self) -> usize {
+        self.frame
+    }
+    pub fn log_likelihood(&self) -> f64 {
+        self.log_likelihood
+    }
+
+    /// Starts over; `log_prior` replaces the first frame's prior when given.
+    pub fn reset(&mut self, log_prior: Option<Vec<f64>>) -> Result<()> {
+        if let Some(p) = log_prior {
+            check_log_prior(&p, self.trans.n_states())?;
+            self.log_prior = p;
+        }
+        self.alphas.clear();
+        self.emissions.clear();
+        self.frame = 0;
+        self.log_likelihood = 0.0;
+        Ok(())
+    }
+
+    fn log_emission(&self, y: &[f64]) -> Result<Vec<f64>> {
+        let mut x: Vec<f64> = self
+            .weights
+            .chunks(self.n_meas)
+            .map(|w| w.iter().zip(y).map(|(a, b)| a * b).sum())
+            .collect();
+        match &self.model {
+            EmissionModel::Paper { log_pi, floor, sign } => {
+                let m = x.len();
+                emission::paper_log_emission(&mut x, m, log_pi, *floor, *sign)?;
+            }
+            EmissionModel::Likelihood { variance } => {
+                for v in x.iter_mut() {
+                    let p = v.max(0.0);
+                    *v = p * p * 0.5 / variance;
+                }
+            }
+        }
+        Ok(x)
+    }
+
+    fn estimate(&self, frame: usize, log_p: &[f64]) -> Estimate {
+        let (mut state, mut best) = (0, f64::NEG_INFINITY);
+        let mut mean = [0.0; 2];
+        for (i, (&l, pos)) in log_p.iter().zip(&self.positions).enumerate() {
+            if l > best {
+                best = l;
+                state = i;
+            }
+            let p = l.exp();
+            mean[0] += p * pos[0];
+            mean[1] += p * pos[1];
+        }
+        Estimate { frame, state, mean }
+    }
+
+    /// Adds frame y_t; returns the filtered estimate of frame t and, once t >= lag, the
+    /// fixed-lag smoothed estimate of frame t - lag.
+    pub fn update(&mut self, y: &[f64]) -> Result<(Estimate, Option<Estimate>)> {
+        if y.len() != self.n_meas {
+            return Err(Error::arg(
+                "y",
+                format!("expected {} measurements, got {}", self.n_meas, y.len()),
+            ));
+        }
+        ensure_finite("y", y)?;
+        let em = self.log_emission(y)?;
+        let mut alpha = match self.alphas.back() {
+            Some(prev) => prev.clone(),
+            None => self.log_prior.clone(),
+        };
+        let ll = if self.frame == 0 {
+            for (a, &e) in alpha.iter_mut().zip(&em) {
+                *a += e;
+            }
+            normalise(&mut alpha)?
+        } else {
+            forward_step(&self.trans, &mut alpha, &em, &mut self.scratch)?
+        };
+        self.log_likelihood += ll;
+        let filtered = self.estimate(self.frame, &alpha);
+        self.alphas.push_back(alpha);
+        self.emissions.push_back(em);
+        if self.alphas.len() > self.lag + 1 {
+            self.alphas.pop_front();
+            self.emissions.pop_front();
+        }
+        self.frame += 1;
+        let smoothed = if self.alphas.len() == self.lag + 1 {
+            Some(self.smoothed(0))
+        } else {
+            None
+        };
+        Ok((filtered, smoothed))
+    }
+
+    /// The smoothed estimate of the k-th oldest frame in the window, given every frame seen.
+    fn smoothed(&self, k: usize) -> Estimate {
+        let m = self.trans.n_states();
+        let later: Vec<f64> = self.emissions.iter().skip(k + 1).flatten().copied().collect();
+        let mut g = self.alphas[k].clone();
+        if !later.is_empty() {
+            let beta = backward_message(&later, &self.trans);
+            for (gi, b) in g.iter_mut().zip(beta) {
+                *gi += b;
+            }
+        }
+        // The window's alpha was normalised, so normalisation cannot fail here.
+        let _ = normalise(&mut g[..m]);
+        let first = self.frame - self.alphas.len();
+        self.estimate(first + k, &g)
+    }
+
+    /// Smoothed estimates of the frames still in the window (those not yet returned as
+    /// smoothed), oldest first: at the end of a sequence, or with lag >= T.
+    pub fn flush(&self) -> Vec<Estimate> {
+        let skip = usize::from(self.alphas.len() == self.lag + 1);
+        (skip..self.alphas.len()).map(|k| self.smoothed(k)).collect()
+    }
+}
