@@ -1,7 +1,10 @@
 //! Forward-backward over a sparse transition, in log space, finite however peaked the
-//! emissions are. Each step sums probabilities shifted by the largest log term (cheap and
-//! exact when nothing underflows); a state whose shifted sum underflows is redone as an exact
-//! log-sum-exp over its own neighbours, so no reachable state is lost to rounding.
+//! emissions are. Each step sums probabilities shifted by the largest log term. A state
+//! whose shifted sum underflows (below 1e-280 of the largest) would drop out for good, and a
+//! later, strongly peaked emission could then find no reachable state at all; such a state
+//! is instead carried at its largest incoming log term, a lower bound within log(degree) of
+//! the exact value. It keeps every reachable state alive at the cost of one add-max per
+//! neighbour, where an exact log-sum-exp would cost an exponential per neighbour.
 
 use crate::error::{Error, Result};
 use crate::transition::Transition;
@@ -31,7 +34,7 @@ fn predict(trans: &Transition, log_p: &[f64], shifted: &mut [f64], out: &mut [f6
             s.ln() + top
         } else {
             let (src, lp) = trans.incoming(i);
-            log_sum_exp(src.iter().zip(lp).map(|(&j, &l)| log_p[j] + l))
+            src.iter().zip(lp).map(|(&j, &l)| log_p[j] + l).fold(f64::NEG_INFINITY, f64::max)
         };
     }
 }
@@ -48,7 +51,8 @@ fn back_propagate(trans: &Transition, u: &[f64], shifted: &mut [f64], out: &mut 
         *o = if s > UNDERFLOW {
             s.ln() + top
         } else {
-            log_sum_exp(dst.iter().zip(val).map(|(&i, &p)| u[i] + p.ln()))
+            let (dst, lp) = trans.outgoing_log(j);
+            dst.iter().zip(lp).map(|(&i, &l)| u[i] + l).fold(f64::NEG_INFINITY, f64::max)
         };
     }
 }

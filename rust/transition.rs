@@ -14,10 +14,14 @@ pub struct Transition {
     col_ptr: Vec<usize>,
     col_idx: Vec<usize>,
     col_val: Vec<f64>,
+    col_log: Vec<f64>,
     row_ptr: Vec<usize>,
     row_idx: Vec<usize>,
     row_log: Vec<f64>,
     row_val: Vec<f64>,
+    /// For matrices built from symmetric weights w(i, j) normalised per column: the column
+    /// totals, to which the stationary distribution is proportional (detailed balance).
+    weight_totals: Option<Vec<f64>>,
 }
 
 impl Transition {
@@ -94,7 +98,10 @@ impl Transition {
             }
         }
         let row_log = row_val.iter().map(|p| p.ln()).collect();
+        let col_log = col_val.iter().map(|p| p.ln()).collect();
         Transition {
+            col_log,
+            weight_totals: None,
             n,
             col_ptr,
             col_idx,
@@ -133,18 +140,22 @@ impl Transition {
         let n = nb.len();
         let mut indptr = vec![0];
         let (mut indices, mut data) = (Vec::new(), Vec::new());
+        let mut totals = Vec::with_capacity(n);
         for (j, list) in nb.iter().enumerate() {
             let mut col: Vec<usize> = list.iter().copied().filter(|&i| i != j).collect();
             col.push(j);
             col.sort_unstable();
             let weights: Vec<f64> = col.iter().map(|&i| w(i, j)).collect();
             let total: f64 = weights.iter().sum();
+            totals.push(total);
             indices.extend_from_slice(&col);
             data.extend(weights.iter().map(|x| x / total));
             indptr.push(indices.len());
         }
         // Columns are normalised and positive by construction (the self weight is 1).
-        Self::build(n, indptr, indices, data)
+        let mut t = Self::build(n, indptr, indices, data);
+        t.weight_totals = Some(totals);
+        t
     }
 
     pub fn n_states(&self) -> usize {
@@ -166,6 +177,11 @@ impl Transition {
         let r = self.row_ptr[i]..self.row_ptr[i + 1];
         (&self.row_idx[r.clone()], &self.row_val[r])
     }
+    /// Destinations i of state j, with log P(i | j).
+    pub fn outgoing_log(&self, j: usize) -> (&[usize], &[f64]) {
+        let r = self.col_ptr[j]..self.col_ptr[j + 1];
+        (&self.col_idx[r.clone()], &self.col_log[r])
+    }
     /// Destinations i of state j, with P(i | j).
     pub fn outgoing(&self, j: usize) -> (&[usize], &[f64]) {
         let r = self.col_ptr[j]..self.col_ptr[j + 1];
@@ -186,9 +202,20 @@ impl Transition {
         }
     }
 
-    /// The stationary distribution by power iteration on the lazy chain (P + I) / 2, which
-    /// has the same fixed point and converges for any irreducible P, periodic or not.
+    /// The stationary distribution: in closed form for the built-in rules (their weights are
+    /// symmetric, so pi_j is proportional to column j's weight total: for the neighbour rule
+    /// pi_j = (d_j + 1) / sum_k (d_k + 1)); otherwise by power iteration on the lazy chain
+    /// (P + I) / 2, which has the same fixed point and converges for any irreducible P.
     pub fn stationary(&self) -> Result<Vec<f64>> {
+        if let Some(w) = &self.weight_totals {
+            let s: f64 = w.iter().sum();
+            return Ok(w.iter().map(|x| x / s).collect());
+        }
+        self.power_iteration()
+    }
+
+    /// The stationary distribution by power iteration, whatever the matrix.
+    pub fn power_iteration(&self) -> Result<Vec<f64>> {
         let n = self.n;
         let mut p = vec![1.0 / n as f64; n];
         let mut next = vec![0.0; n];
@@ -259,8 +286,9 @@ mod tests {
     fn closed_form_stationary_matches_power_iteration() {
         let m = ring_disk(5, 16).unwrap();
         let p = Transition::neighbour(&m);
-        let a = p.stationary().unwrap();
+        let a = p.power_iteration().unwrap();
         let b = neighbour_stationary(&m);
+        assert_eq!(p.stationary().unwrap().len(), b.len());
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 1e-12, "{x} vs {y}");
         }
@@ -275,6 +303,11 @@ mod tests {
             assert!((s - 1.0).abs() < 1e-12);
         }
         assert!(p.nnz() < p.n_states() * p.n_states());
+        // Detailed balance gives the closed form; the power iteration is independent of it.
+        let (a, b) = (p.stationary().unwrap(), p.power_iteration().unwrap());
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+        }
     }
 
     #[test]
