@@ -17,6 +17,11 @@ construction, timed separately as "setup"). Each time is the median of ``--repea
 after one warm-up call. Every pair is checked to agree numerically (max relative difference,
 relative to the largest reference value).
 
+BLAS is pinned to 1 thread by default (``--blas-threads 0``: OpenBLAS's default), which is
+the references' best setting here: SuperLU's 16 triangular solves took 49 ms with 1 thread
+and 470 ms with 2 oversubscribed OpenBLAS threads on this 2-core machine under load; pyEIT's
+times do not change. Ours does not use BLAS.
+
     /tmp/venv/bin/python benches/bench_forward.py
 """
 
@@ -210,7 +215,8 @@ def main(argv=None):
     ap.add_argument("--big-rings", type=int, default=129, help="129: 99,846 elements")
     ap.add_argument("--dict-h0", type=float, default=0.15, help="0.15: 293 elements")
     ap.add_argument("--repeat", type=int, default=5, help="timed calls per measurement")
-    ap.add_argument("--blas-threads", type=int, default=0, help="0: BLAS default")
+    ap.add_argument("--blas-threads", type=int, default=1, help="0: BLAS default")
+    ap.add_argument("--sections", default="1234", help="which comparisons to run, e.g. 3")
     a = ap.parse_args(argv)
     if a.blas_threads > 0:
         from threadpoolctl import threadpool_limits
@@ -218,8 +224,22 @@ def main(argv=None):
         threadpool_limits(a.blas_threads)
 
     load = " ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"eittrack_rs {et.__version__}; load average {load}")
+    blas = a.blas_threads or "default"
+    print(f"eittrack_rs {et.__version__}; BLAS threads {blas}; load average {load}")
     print("times: median of the timed calls (fastest in parentheses)")
+    if "1" in a.sections:
+        section_pyeit_solve(a)
+    if "2" in a.sections:
+        section_pyeit_jac(a)
+    if "3" in a.sections:
+        section_skfem(a)
+    if "4" in a.sections:
+        section_ours(a)
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"\nload average after: {load}")
+
+
+def section_pyeit_solve(a):
     print("\n1. solve: pyEIT EITForward.solve_eit vs ForwardModel.solve (pyEIT meshes)")
     print(
         f"{'h0':>6} {'elems':>6} {'setup pyEIT':>12} {'setup ours':>11} "
@@ -231,6 +251,8 @@ def main(argv=None):
             f"{fmt_pair(*to[:2]):>20} {tp[0] / to[0]:6.0f}x {err:13.2e}"
         )
 
+
+def section_pyeit_jac(a):
     print("\n2. Jacobian: pyEIT compute_jac vs ForwardModel.jacobian (vs -compute_jac)")
     e, tp, to, err = bench_pyeit_jac(a.jac_h0, max(1, a.repeat // 2))
     print(
@@ -238,6 +260,8 @@ def main(argv=None):
         f"ratio {tp[0] / to[0]:.0f}x, max rel diff {err:.2e}"
     )
 
+
+def section_skfem(a):
     print("\n3. solve: scikit-fem + SuperLU vs ForwardModel.solve (same ring_disk mesh)")
     e, ss, so, whole, (ta, tl, tsol), ours, err = bench_skfem(a.skfem_rings, a.repeat)
     print(
@@ -250,12 +274,12 @@ def main(argv=None):
         f"{(ss + whole[0]) / (so + ours[0]):.1f}x); max rel diff {err:.2e}"
     )
 
+
+def section_ours(a):
     print("\n4. ours alone")
     e, tj, es, td, err = bench_ours(a.big_rings, a.dict_h0, a.repeat)
     print(f"jacobian, {e} elements (192 x {e}): {fmt_pair(*tj[:2])}")
     print(f"dictionary, {es} elements: {fmt_pair(*td[:2])} (rows vs solve: max rel diff {err:.2e})")
-    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"\nload average after: {load}")
 
 
 if __name__ == "__main__":

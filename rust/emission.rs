@@ -10,12 +10,24 @@ use rayon::prelude::*;
 /// per frame). `sign` = +1 for conductive targets ((x)_+), -1 for insulating ((-x)_+).
 /// Normalised entries below `floor` are raised to it so that every state stays possible;
 /// a frame with no positive entry gets a uniform emission (log 1 = 0 for every state).
-pub fn paper_log_emission(x: &mut [f64], m: usize, log_pi: &[f64], floor: f64, sign: f64) -> Result<()> {
+pub fn paper_log_emission(
+    x: &mut [f64],
+    m: usize,
+    log_pi: &[f64],
+    floor: f64,
+    sign: f64,
+) -> Result<()> {
     if !(floor.is_finite() && floor > 0.0 && floor < 1.0) {
-        return Err(Error::arg("floor", format!("expected 0 < floor < 1, got {floor}")));
+        return Err(Error::arg(
+            "floor",
+            format!("expected 0 < floor < 1, got {floor}"),
+        ));
     }
     if log_pi.len() != m || m == 0 || x.len() % m != 0 {
-        return Err(Error::arg("H", "reconstruction and stationary distribution sizes differ"));
+        return Err(Error::arg(
+            "H",
+            "reconstruction and stationary distribution sizes differ",
+        ));
     }
     let log_floor = floor.ln();
     x.par_chunks_mut(m).for_each(|row| {
@@ -43,7 +55,10 @@ pub fn profiled_log_likelihood(
     par: faer::Par,
 ) -> Result<Vec<f64>> {
     if !(var.is_finite() && var > 0.0) {
-        return Err(Error::arg("variance", format!("expected a positive variance, got {var}")));
+        return Err(Error::arg(
+            "variance",
+            format!("expected a positive variance, got {var}"),
+        ));
     }
     if y.ncols() != d.ncols() {
         return Err(Error::arg(

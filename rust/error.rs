@@ -49,7 +49,10 @@ pub fn ensure_finite(arg: &str, values: &[f64]) -> Result<()> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(i) => Err(Error::arg(
             arg,
-            format!("expected finite values, got {} at flat index {i}", values[i]),
+            format!(
+                "expected finite values, got {} at flat index {i}",
+                values[i]
+            ),
         )),
         None => Ok(()),
     }

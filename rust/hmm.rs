@@ -34,7 +34,10 @@ fn predict(trans: &Transition, log_p: &[f64], shifted: &mut [f64], out: &mut [f6
             s.ln() + top
         } else {
             let (src, lp) = trans.incoming(i);
-            src.iter().zip(lp).map(|(&j, &l)| log_p[j] + l).fold(f64::NEG_INFINITY, f64::max)
+            src.iter()
+                .zip(lp)
+                .map(|(&j, &l)| log_p[j] + l)
+                .fold(f64::NEG_INFINITY, f64::max)
         };
     }
 }
@@ -52,7 +55,10 @@ fn back_propagate(trans: &Transition, u: &[f64], shifted: &mut [f64], out: &mut 
             s.ln() + top
         } else {
             let (dst, lp) = trans.outgoing_log(j);
-            dst.iter().zip(lp).map(|(&i, &l)| u[i] + l).fold(f64::NEG_INFINITY, f64::max)
+            dst.iter()
+                .zip(lp)
+                .map(|(&i, &l)| u[i] + l)
+                .fold(f64::NEG_INFINITY, f64::max)
         };
     }
 }
@@ -177,11 +183,17 @@ pub fn check_log_prior(log_prior: &[f64], m: usize) -> Result<()> {
     if log_prior.len() != m {
         return Err(Error::arg(
             "log_prior",
-            format!("expected {m} entries (one per state), got {}", log_prior.len()),
+            format!(
+                "expected {m} entries (one per state), got {}",
+                log_prior.len()
+            ),
         ));
     }
     if log_prior.iter().any(|p| p.is_nan() || *p == f64::INFINITY) {
-        return Err(Error::arg("log_prior", "log-probabilities must not be NaN or +inf"));
+        return Err(Error::arg(
+            "log_prior",
+            "log-probabilities must not be NaN or +inf",
+        ));
     }
     let s = log_sum_exp(log_prior.iter().copied());
     if s.abs() > 1e-9 {

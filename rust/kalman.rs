@@ -27,15 +27,27 @@ pub struct KalmanFilter {
 
 impl KalmanFilter {
     /// `a`: the state transition (dense n x n); the prior is x(0|-1) = 0, P(0|-1) = q I.
-    pub fn new(a: MatRef<'_, f64>, j: MatRef<'_, f64>, q: f64, r: f64, max_steps: usize) -> Result<Self> {
+    pub fn new(
+        a: MatRef<'_, f64>,
+        j: MatRef<'_, f64>,
+        q: f64,
+        r: f64,
+        max_steps: usize,
+    ) -> Result<Self> {
         for (name, v) in [("q", q), ("r", r)] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(Error::arg(name, format!("expected a positive finite variance, got {v}")));
+                return Err(Error::arg(
+                    name,
+                    format!("expected a positive finite variance, got {v}"),
+                ));
             }
         }
         let (m, n) = (j.nrows(), j.ncols());
         if a.nrows() != n || a.ncols() != n {
-            return Err(Error::arg("A", format!("expected {n} x {n}, got {} x {}", a.nrows(), a.ncols())));
+            return Err(Error::arg(
+                "A",
+                format!("expected {n} x {n}, got {} x {}", a.nrows(), a.ncols()),
+            ));
         }
         if max_steps == 0 {
             return Err(Error::arg("max_steps", "expected at least 1"));
@@ -58,14 +70,19 @@ impl KalmanFilter {
                 .llt(Side::Lower)
                 .map_err(|e| Error::Singular(format!("innovation covariance: {e:?}")))?;
             let k = llt.solve(pjt.transpose()).transpose().to_owned();
-            ensure_finite("J", &k.col_iter().flat_map(|c| c.iter().copied()).collect::<Vec<_>>())?;
+            ensure_finite(
+                "J",
+                &k.col_iter()
+                    .flat_map(|c| c.iter().copied())
+                    .collect::<Vec<_>>(),
+            )?;
             let ikj = &eye_n - &k * j;
             let p_filt = &ikj * &p_pred;
             let p_filt = (&p_filt + p_filt.transpose()) * 0.5;
             let f = &ikj * a;
-            let change = gains
-                .last()
-                .map_or(f64::INFINITY, |prev: &Mat<f64>| (&k - prev).norm_max() / k.norm_max());
+            let change = gains.last().map_or(f64::INFINITY, |prev: &Mat<f64>| {
+                (&k - prev).norm_max() / k.norm_max()
+            });
             // Converged when the gain has stopped changing, or when its change has reached
             // the rounding floor (it no longer shrinks) below STAGNATION_TOL.
             let done = change <= GAIN_TOL || (change <= STAGNATION_TOL && change >= last_change);
@@ -82,7 +99,11 @@ impl KalmanFilter {
             }
             p_pred = next;
         }
-        Ok(KalmanFilter { gains, transitions, converged })
+        Ok(KalmanFilter {
+            gains,
+            transitions,
+            converged,
+        })
     }
 
     /// Number of distinct gains kept (the last one is reused from then on).
@@ -120,7 +141,14 @@ impl KalmanFilter {
         let steady = MatRef::from_row_major_slice(y, b * t_len, m);
         let mut ky = Mat::<f64>::zeros(b * t_len, n);
         if t_len > t_ss {
-            matmul(ky.as_mut(), Accum::Replace, steady, self.gains[t_ss].transpose(), 1.0, par);
+            matmul(
+                ky.as_mut(),
+                Accum::Replace,
+                steady,
+                self.gains[t_ss].transpose(),
+                1.0,
+                par,
+            );
         }
         let mut x = Mat::<f64>::zeros(n, b);
         let mut x_next = Mat::<f64>::zeros(n, b);
@@ -134,7 +162,14 @@ impl KalmanFilter {
                         yt[(i, s)] = v;
                     }
                 }
-                matmul(x_next.as_mut(), Accum::Replace, self.gains[k].as_ref(), yt.as_ref(), 1.0, par);
+                matmul(
+                    x_next.as_mut(),
+                    Accum::Replace,
+                    self.gains[k].as_ref(),
+                    yt.as_ref(),
+                    1.0,
+                    par,
+                );
             } else {
                 for s in 0..b {
                     let row = ky.row(s * t_len + t);
@@ -144,7 +179,14 @@ impl KalmanFilter {
                 }
             }
             if t > 0 {
-                matmul(x_next.as_mut(), Accum::Add, self.transitions[k].as_ref(), x.as_ref(), 1.0, par);
+                matmul(
+                    x_next.as_mut(),
+                    Accum::Add,
+                    self.transitions[k].as_ref(),
+                    x.as_ref(),
+                    1.0,
+                    par,
+                );
             }
             std::mem::swap(&mut x, &mut x_next);
             visit(t, x.as_ref());

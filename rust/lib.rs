@@ -13,13 +13,13 @@ pub use error::{Error, Result};
 pub use fem::ForwardModel;
 pub use mesh::Mesh;
 pub use protocol::Protocol;
+pub mod emission;
 pub mod hmm;
 pub mod kalman;
-pub mod reconstruct;
-pub mod transition;
-pub mod viterbi;
-pub mod emission;
+pub mod online;
 #[cfg(feature = "python")]
 mod python;
+pub mod reconstruct;
 pub mod simulate;
-pub mod online;
+pub mod transition;
+pub mod viterbi;

@@ -11,8 +11,14 @@ use std::collections::VecDeque;
 /// either the paper's normalised positive part (`Paper`) or the profiled Gaussian
 /// log-likelihood with the given variance (`Likelihood`).
 pub enum EmissionModel {
-    Paper { log_pi: Vec<f64>, floor: f64, sign: f64 },
-    Likelihood { variance: f64 },
+    Paper {
+        log_pi: Vec<f64>,
+        floor: f64,
+        sign: f64,
+    },
+    Likelihood {
+        variance: f64,
+    },
 }
 
 /// A state estimate: the most probable state and the posterior mean position.
@@ -51,7 +57,10 @@ impl OnlineHmm {
     ) -> Result<Self> {
         let m = trans.n_states();
         if positions.len() != m {
-            return Err(Error::arg("positions", format!("expected {m} state positions")));
+            return Err(Error::arg(
+                "positions",
+                format!("expected {m} state positions"),
+            ));
         }
         if weights.is_empty() || weights.len() % m != 0 {
             return Err(Error::arg("weights", format!("expected {m} rows")));
@@ -63,12 +72,18 @@ impl OnlineHmm {
                 return Err(Error::arg("log_pi", format!("expected {m} entries")));
             }
             if !(*floor > 0.0 && *floor < 1.0) {
-                return Err(Error::arg("floor", format!("expected 0 < floor < 1, got {floor}")));
+                return Err(Error::arg(
+                    "floor",
+                    format!("expected 0 < floor < 1, got {floor}"),
+                ));
             }
         }
         if let EmissionModel::Likelihood { variance } = model {
             if !(variance.is_finite() && variance > 0.0) {
-                return Err(Error::arg("variance", format!("expected > 0, got {variance}")));
+                return Err(Error::arg(
+                    "variance",
+                    format!("expected > 0, got {variance}"),
+                ));
             }
         }
         let n_meas = weights.len() / m;
@@ -118,7 +133,11 @@ impl OnlineHmm {
             .map(|w| w.iter().zip(y).map(|(a, b)| a * b).sum())
             .collect();
         match &self.model {
-            EmissionModel::Paper { log_pi, floor, sign } => {
+            EmissionModel::Paper {
+                log_pi,
+                floor,
+                sign,
+            } => {
                 let m = x.len();
                 emission::paper_log_emission(&mut x, m, log_pi, *floor, *sign)?;
             }
@@ -190,7 +209,13 @@ impl OnlineHmm {
     /// The smoothed estimate of the k-th oldest frame in the window, given every frame seen.
     fn smoothed(&self, k: usize) -> Estimate {
         let m = self.trans.n_states();
-        let later: Vec<f64> = self.emissions.iter().skip(k + 1).flatten().copied().collect();
+        let later: Vec<f64> = self
+            .emissions
+            .iter()
+            .skip(k + 1)
+            .flatten()
+            .copied()
+            .collect();
         let mut g = self.alphas[k].clone();
         if !later.is_empty() {
             let beta = backward_message(&later, &self.trans);
@@ -208,6 +233,8 @@ impl OnlineHmm {
     /// smoothed), oldest first: at the end of a sequence, or with lag >= T.
     pub fn flush(&self) -> Vec<Estimate> {
         let skip = usize::from(self.alphas.len() == self.lag + 1);
-        (skip..self.alphas.len()).map(|k| self.smoothed(k)).collect()
+        (skip..self.alphas.len())
+            .map(|k| self.smoothed(k))
+            .collect()
     }
 }

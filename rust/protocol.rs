@@ -18,7 +18,10 @@ impl Protocol {
         meas: Vec<Vec<[usize; 2]>>,
     ) -> Result<Self> {
         if drive.is_empty() {
-            return Err(Error::arg("drive_pairs", "expected at least one drive pair"));
+            return Err(Error::arg(
+                "drive_pairs",
+                "expected at least one drive pair",
+            ));
         }
         if meas.len() != drive.len() {
             return Err(Error::arg(

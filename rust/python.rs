@@ -1,19 +1,34 @@
 //! The Python extension `eittrack_rs._core`: the only module that knows pyo3 and numpy.
 //! Arrays come in as read-only views (copied only when not C-contiguous), long kernels run
 //! with the GIL released, and every core error becomes a `ValueError` subclass.
+// The bindings return numpy tuples, whose types are long by nature.
+#![allow(clippy::type_complexity)]
 
 use crate::error::Error;
 use crate::{emission, fem, hmm, kalman, mesh, protocol, reconstruct, transition};
 use faer::{MatRef, Par};
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyUntypedArrayMethods, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::borrow::Cow;
 
-create_exception!(_core, EitError, PyValueError, "Invalid input to an eittrack-rs kernel.");
-create_exception!(_core, SingularSystemError, EitError, "A linear system could not be factorised.");
+create_exception!(
+    _core,
+    EitError,
+    PyValueError,
+    "Invalid input to an eittrack-rs kernel."
+);
+create_exception!(
+    _core,
+    SingularSystemError,
+    EitError,
+    "A linear system could not be factorised."
+);
 
 impl From<Error> for PyErr {
     fn from(e: Error) -> PyErr {
@@ -47,7 +62,12 @@ fn shape_err(arg: &str, msg: String) -> PyErr {
     Error::arg(arg, msg).into()
 }
 
-fn to_array2(py: Python<'_>, v: Vec<f64>, rows: usize, cols: usize) -> PyResult<Bound<'_, PyArray2<f64>>> {
+fn to_array2(
+    py: Python<'_>,
+    v: Vec<f64>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'_, PyArray2<f64>>> {
     Ok(Array2::from_shape_vec((rows, cols), v)
         .map_err(|e| shape_err("output", e.to_string()))?
         .into_pyarray(py))
@@ -65,29 +85,48 @@ pub struct PyMesh {
 #[pymethods]
 impl PyMesh {
     #[new]
-    fn new(nodes: PyReadonlyArray2<'_, f64>, elements: PyReadonlyArray2<'_, i64>, electrodes: Vec<Vec<i64>>) -> PyResult<Self> {
+    fn new(
+        nodes: PyReadonlyArray2<'_, f64>,
+        elements: PyReadonlyArray2<'_, i64>,
+        electrodes: Vec<Vec<i64>>,
+    ) -> PyResult<Self> {
         let nd = nodes.as_array();
         if nd.ncols() != 2 {
-            return Err(shape_err("nodes", format!("expected shape (N, 2), got (N, {})", nd.ncols())));
+            return Err(shape_err(
+                "nodes",
+                format!("expected shape (N, 2), got (N, {})", nd.ncols()),
+            ));
         }
         let el = elements.as_array();
         if el.ncols() != 3 {
-            return Err(shape_err("elements", format!("expected shape (E, 3), got (E, {})", el.ncols())));
+            return Err(shape_err(
+                "elements",
+                format!("expected shape (E, 3), got (E, {})", el.ncols()),
+            ));
         }
         let idx = |arg: &str, v: i64| -> PyResult<usize> {
-            usize::try_from(v).map_err(|_| shape_err(arg, format!("expected non-negative indices, got {v}")))
+            usize::try_from(v)
+                .map_err(|_| shape_err(arg, format!("expected non-negative indices, got {v}")))
         };
         let nodes_v = nd.rows().into_iter().map(|r| [r[0], r[1]]).collect();
         let elems_v = el
             .rows()
             .into_iter()
-            .map(|r| Ok([idx("elements", r[0])?, idx("elements", r[1])?, idx("elements", r[2])?]))
+            .map(|r| {
+                Ok([
+                    idx("elements", r[0])?,
+                    idx("elements", r[1])?,
+                    idx("elements", r[2])?,
+                ])
+            })
             .collect::<PyResult<Vec<_>>>()?;
         let elec_v = electrodes
             .into_iter()
             .map(|e| e.into_iter().map(|v| idx("electrodes", v)).collect())
             .collect::<PyResult<Vec<_>>>()?;
-        Ok(PyMesh { inner: mesh::Mesh::new(nodes_v, elems_v, elec_v)? })
+        Ok(PyMesh {
+            inner: mesh::Mesh::new(nodes_v, elems_v, elec_v)?,
+        })
     }
 
     #[getter]
@@ -140,7 +179,10 @@ impl PyMesh {
         Array2::from_shape_fn((b.len(), 2), |(i, j)| b[i][j] as i64).into_pyarray(py)
     }
     /// Element adjacency (shares an edge or a node) as CSR (indptr, indices).
-    fn adjacency_csr<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>) {
+    fn adjacency_csr<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>) {
         let adj = self.inner.adjacency();
         let mut ptr = vec![0i64];
         let mut idx = Vec::new();
@@ -155,7 +197,9 @@ impl PyMesh {
 /// A structured disk mesh of 6 n_rings^2 triangles (for large benchmarks and convergence).
 #[pyfunction]
 fn ring_disk(n_rings: usize, n_electrodes: usize) -> PyResult<PyMesh> {
-    Ok(PyMesh { inner: mesh::ring_disk(n_rings, n_electrodes)? })
+    Ok(PyMesh {
+        inner: mesh::ring_disk(n_rings, n_electrodes)?,
+    })
 }
 
 #[pyclass(name = "Protocol", subclass, module = "eittrack_rs._core", frozen)]
@@ -167,25 +211,50 @@ pub struct PyProtocol {
 impl PyProtocol {
     #[new]
     #[pyo3(signature = (drive_pairs, meas_pairs, n_electrodes=None))]
-    fn new(drive_pairs: Vec<[i64; 2]>, meas_pairs: Vec<Vec<[i64; 2]>>, n_electrodes: Option<usize>) -> PyResult<Self> {
+    fn new(
+        drive_pairs: Vec<[i64; 2]>,
+        meas_pairs: Vec<Vec<[i64; 2]>>,
+        n_electrodes: Option<usize>,
+    ) -> PyResult<Self> {
         let conv = |arg: &str, p: [i64; 2]| -> PyResult<[usize; 2]> {
-            let f = |v: i64| usize::try_from(v).map_err(|_| shape_err(arg, format!("expected electrode indices >= 0, got {v}")));
+            let f = |v: i64| {
+                usize::try_from(v).map_err(|_| {
+                    shape_err(arg, format!("expected electrode indices >= 0, got {v}"))
+                })
+            };
             Ok([f(p[0])?, f(p[1])?])
         };
-        let drive = drive_pairs.into_iter().map(|p| conv("drive_pairs", p)).collect::<PyResult<Vec<_>>>()?;
+        let drive = drive_pairs
+            .into_iter()
+            .map(|p| conv("drive_pairs", p))
+            .collect::<PyResult<Vec<_>>>()?;
         let meas = meas_pairs
             .into_iter()
-            .map(|ms| ms.into_iter().map(|p| conv("meas_pairs", p)).collect::<PyResult<Vec<_>>>())
+            .map(|ms| {
+                ms.into_iter()
+                    .map(|p| conv("meas_pairs", p))
+                    .collect::<PyResult<Vec<_>>>()
+            })
             .collect::<PyResult<Vec<_>>>()?;
-        let max = drive.iter().chain(meas.iter().flatten()).flatten().copied().max().unwrap_or(0);
+        let max = drive
+            .iter()
+            .chain(meas.iter().flatten())
+            .flatten()
+            .copied()
+            .max()
+            .unwrap_or(0);
         let l = n_electrodes.unwrap_or(max + 1);
-        Ok(PyProtocol { inner: protocol::Protocol::new(l, drive, meas)? })
+        Ok(PyProtocol {
+            inner: protocol::Protocol::new(l, drive, meas)?,
+        })
     }
 
     /// pyEIT's `protocol.create(n_el, dist_exc, step_meas, parser_meas="std")`.
     #[staticmethod]
     fn pyeit_std(n_electrodes: usize, dist_exc: usize, step_meas: usize) -> PyResult<Self> {
-        Ok(PyProtocol { inner: protocol::Protocol::pyeit_std(n_electrodes, dist_exc, step_meas)? })
+        Ok(PyProtocol {
+            inner: protocol::Protocol::pyeit_std(n_electrodes, dist_exc, step_meas)?,
+        })
     }
 
     #[getter]
@@ -225,9 +294,14 @@ pub struct PyForwardModel {
 impl PyForwardModel {
     #[new]
     #[pyo3(signature = (mesh, protocol, contact_impedance=None))]
-    fn new(mesh: PyRef<'_, PyMesh>, protocol: PyRef<'_, PyProtocol>, contact_impedance: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<Self> {
+    fn new(
+        mesh: PyRef<'_, PyMesh>,
+        protocol: PyRef<'_, PyProtocol>,
+        contact_impedance: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<Self> {
         let z = contact_impedance.as_ref().map(slice1);
-        let inner = fem::ForwardModel::new(mesh.inner.clone(), protocol.inner.clone(), z.as_deref())?;
+        let inner =
+            fem::ForwardModel::new(mesh.inner.clone(), protocol.inner.clone(), z.as_deref())?;
         Ok(PyForwardModel { inner })
     }
 
@@ -236,27 +310,45 @@ impl PyForwardModel {
         self.inner.n_meas()
     }
 
-    fn solve<'py>(&self, py: Python<'py>, sigma: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    fn solve<'py>(
+        &self,
+        py: Python<'py>,
+        sigma: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let s = slice1(&sigma);
         let v = py.detach(|| self.inner.solve(&s))?;
         Ok(PyArray1::from_vec(py, v))
     }
 
     #[pyo3(signature = (sigmas, threads=2))]
-    fn solve_many<'py>(&self, py: Python<'py>, sigmas: PyReadonlyArray2<'py, f64>, threads: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn solve_many<'py>(
+        &self,
+        py: Python<'py>,
+        sigmas: PyReadonlyArray2<'py, f64>,
+        threads: usize,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let k = sigmas.as_array().nrows();
         let s = slice2(&sigmas);
         let v = py.detach(|| self.inner.solve_many(&s, threads))?;
         to_array2(py, v, k, self.inner.n_meas())
     }
 
-    fn jacobian<'py>(&self, py: Python<'py>, sigma: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        sigma: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let s = slice1(&sigma);
         let v = py.detach(|| self.inner.jacobian(&s))?;
         to_array2(py, v, self.inner.n_meas(), self.inner.mesh().n_elements())
     }
 
-    fn dictionary<'py>(&self, py: Python<'py>, background: PyReadonlyArray1<'py, f64>, target: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn dictionary<'py>(
+        &self,
+        py: Python<'py>,
+        background: PyReadonlyArray1<'py, f64>,
+        target: f64,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let b = slice1(&background);
         let v = py.detach(|| self.inner.dictionary(&b, target))?;
         to_array2(py, v, self.inner.mesh().n_elements(), self.inner.n_meas())
@@ -269,7 +361,12 @@ fn mat_ref<'a>(data: &'a [f64], rows: usize, cols: usize) -> MatRef<'a, f64> {
 
 #[pyfunction]
 #[pyo3(signature = (jac, lam, p=0.5))]
-fn jac_matrix<'py>(py: Python<'py>, jac: PyReadonlyArray2<'py, f64>, lam: f64, p: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn jac_matrix<'py>(
+    py: Python<'py>,
+    jac: PyReadonlyArray2<'py, f64>,
+    lam: f64,
+    p: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = jac.as_array().dim();
     let j = slice2(&jac);
     let h = py.detach(|| reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, Par::rayon(0)))?;
@@ -285,26 +382,40 @@ pub struct PyTransition {
 impl PyTransition {
     /// From scipy CSC arrays (P[i, j] = P(next = i | now = j)).
     #[new]
-    fn new(n: usize, indptr: PyReadonlyArray1<'_, i64>, indices: PyReadonlyArray1<'_, i64>, data: PyReadonlyArray1<'_, f64>) -> PyResult<Self> {
+    fn new(
+        n: usize,
+        indptr: PyReadonlyArray1<'_, i64>,
+        indices: PyReadonlyArray1<'_, i64>,
+        data: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<Self> {
         let conv = |a: &PyReadonlyArray1<'_, i64>| -> PyResult<Vec<usize>> {
             a.as_array()
                 .iter()
-                .map(|&v| usize::try_from(v).map_err(|_| shape_err("transition", format!("negative index {v}"))))
+                .map(|&v| {
+                    usize::try_from(v)
+                        .map_err(|_| shape_err("transition", format!("negative index {v}")))
+                })
                 .collect()
         };
         let d = slice1(&data);
-        Ok(PyTransition { inner: transition::Transition::from_csc(n, &conv(&indptr)?, &conv(&indices)?, &d)? })
+        Ok(PyTransition {
+            inner: transition::Transition::from_csc(n, &conv(&indptr)?, &conv(&indices)?, &d)?,
+        })
     }
 
     #[staticmethod]
     fn neighbour(mesh: PyRef<'_, PyMesh>) -> Self {
-        PyTransition { inner: transition::Transition::neighbour(&mesh.inner) }
+        PyTransition {
+            inner: transition::Transition::neighbour(&mesh.inner),
+        }
     }
 
     #[staticmethod]
     #[pyo3(signature = (mesh, step, cutoff=3.0))]
     fn gaussian(mesh: PyRef<'_, PyMesh>, step: f64, cutoff: f64) -> PyResult<Self> {
-        Ok(PyTransition { inner: transition::Transition::gaussian(&mesh.inner, step, cutoff)? })
+        Ok(PyTransition {
+            inner: transition::Transition::gaussian(&mesh.inner, step, cutoff)?,
+        })
     }
 
     #[getter]
@@ -313,7 +424,14 @@ impl PyTransition {
     }
 
     /// (indptr, indices, data) of the columns.
-    fn csc<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>) {
+    fn csc<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (
+        Bound<'py, PyArray1<i64>>,
+        Bound<'py, PyArray1<i64>>,
+        Bound<'py, PyArray1<f64>>,
+    ) {
         let (p, i, d) = self.inner.csc();
         let conv = |v: &[usize]| Array1::from_iter(v.iter().map(|&x| x as i64)).into_pyarray(py);
         (conv(p), conv(i), PyArray1::from_slice(py, d))
@@ -327,25 +445,46 @@ impl PyTransition {
 
 /// The paper's closed-form stationary distribution of the neighbour rule.
 #[pyfunction]
-fn neighbour_stationary<'py>(py: Python<'py>, mesh: PyRef<'py, PyMesh>) -> Bound<'py, PyArray1<f64>> {
+fn neighbour_stationary<'py>(
+    py: Python<'py>,
+    mesh: PyRef<'py, PyMesh>,
+) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_vec(py, transition::neighbour_stationary(&mesh.inner))
 }
 
 #[pyfunction]
-fn viterbi<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
-    check_states("log_emission", log_emission.as_array().ncols(), transition.inner.n_states())?;
+fn viterbi<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray2<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
+    check_states(
+        "log_emission",
+        log_emission.as_array().ncols(),
+        transition.inner.n_states(),
+    )?;
     let le = slice2(&log_emission);
     let lp = slice1(&log_prior);
     let tr = &transition.inner;
     let (path, score) = py.detach(|| crate::viterbi::viterbi(&le, tr, &lp))?;
-    Ok((Array1::from_iter(path.into_iter().map(|v| v as i64)).into_pyarray(py), score))
+    Ok((
+        Array1::from_iter(path.into_iter().map(|v| v as i64)).into_pyarray(py),
+        score,
+    ))
 }
 
 /// Viterbi paths for B independent sequences sharing one transition and prior:
 /// `log_emission` (B, T, M) -> (paths (B, T), log-probabilities (B,)), split over threads.
 #[pyfunction]
 #[pyo3(signature = (log_emission, transition, log_prior, threads=2))]
-fn viterbi_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>, threads: usize) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
+fn viterbi_batch<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray3<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+    threads: usize,
+) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
     let le = c_slice(&log_emission);
@@ -366,7 +505,9 @@ fn viterbi_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py, f64>,
                 .map(|((pc, sc), lc)| {
                     let lp = &lp;
                     s.spawn(move || -> Result<(), Error> {
-                        for ((p, sv), l) in pc.chunks_mut(t).zip(sc.iter_mut()).zip(lc.chunks(t * m)) {
+                        for ((p, sv), l) in
+                            pc.chunks_mut(t).zip(sc.iter_mut()).zip(lc.chunks(t * m))
+                        {
                             let (path, score) = crate::viterbi::viterbi(l, tr, lp)?;
                             for (o, v) in p.iter_mut().zip(path) {
                                 *o = v as i64;
@@ -377,13 +518,24 @@ fn viterbi_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py, f64>,
                     })
                 })
                 .collect();
-            handles.into_iter().try_for_each(|h| h.join().unwrap_or_else(|_| Err(Error::Singular("worker failed".into()))))
+            handles.into_iter().try_for_each(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(Error::Singular("worker failed".into())))
+            })
         })
     })?;
-    Ok((to_array2_i64(py, paths, b, t)?, PyArray1::from_vec(py, scores)))
+    Ok((
+        to_array2_i64(py, paths, b, t)?,
+        PyArray1::from_vec(py, scores),
+    ))
 }
 
-fn to_array2_i64(py: Python<'_>, v: Vec<i64>, rows: usize, cols: usize) -> PyResult<Bound<'_, PyArray2<i64>>> {
+fn to_array2_i64(
+    py: Python<'_>,
+    v: Vec<i64>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'_, PyArray2<i64>>> {
     Ok(Array2::from_shape_vec((rows, cols), v)
         .map_err(|e| shape_err("output", e.to_string()))?
         .into_pyarray(py))
@@ -391,7 +543,10 @@ fn to_array2_i64(py: Python<'_>, v: Vec<i64>, rows: usize, cols: usize) -> PyRes
 
 fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {
     if got != m {
-        return Err(shape_err(arg, format!("expected {m} columns (one per state), got {got}")));
+        return Err(shape_err(
+            arg,
+            format!("expected {m} columns (one per state), got {got}"),
+        ));
     }
     Ok(())
 }
@@ -399,7 +554,13 @@ fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {
 /// Posterior marginals (filtered if `smooth` is false) and the sequence log-likelihood.
 #[pyfunction]
 #[pyo3(signature = (log_emission, transition, log_prior, smooth=true))]
-fn forward_backward<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>, smooth: bool) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+fn forward_backward<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray2<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+    smooth: bool,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let (t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
     let le = slice2(&log_emission);
@@ -412,7 +573,13 @@ fn forward_backward<'py>(py: Python<'py>, log_emission: PyReadonlyArray2<'py, f6
 /// Posterior-mean positions for B sequences: log_emission (B, T, M) and state positions
 /// (M, 2) -> (B, T, 2) and the log-likelihoods (B,); sequences in parallel.
 #[pyfunction]
-fn posterior_mean_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py, f64>, transition: PyRef<'py, PyTransition>, log_prior: PyReadonlyArray1<'py, f64>, positions: PyReadonlyArray2<'py, f64>) -> PyResult<(Bound<'py, PyArray3<f64>>, Bound<'py, PyArray1<f64>>)> {
+fn posterior_mean_batch<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray3<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+    positions: PyReadonlyArray2<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray3<f64>>, Bound<'py, PyArray1<f64>>)> {
     use rayon::prelude::*;
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
@@ -442,19 +609,30 @@ fn posterior_mean_batch<'py>(py: Python<'py>, log_emission: PyReadonlyArray3<'py
                 Ok(())
             })
     })?;
-    Ok((Array3::from_shape_vec((b, t, 2), out).map_err(|e| shape_err("output", e.to_string()))?.into_pyarray(py), PyArray1::from_vec(py, lls)))
+    Ok((
+        Array3::from_shape_vec((b, t, 2), out)
+            .map_err(|e| shape_err("output", e.to_string()))?
+            .into_pyarray(py),
+        PyArray1::from_vec(py, lls),
+    ))
 }
 
 /// One forward step in place on `log_p` (the filtered log-distribution); returns
 /// log p(y_t | past).
 #[pyfunction]
-fn forward_step(transition: PyRef<'_, PyTransition>, mut log_p: numpy::PyReadwriteArray1<'_, f64>, log_em: PyReadonlyArray1<'_, f64>) -> PyResult<f64> {
+fn forward_step(
+    transition: PyRef<'_, PyTransition>,
+    mut log_p: numpy::PyReadwriteArray1<'_, f64>,
+    log_em: PyReadonlyArray1<'_, f64>,
+) -> PyResult<f64> {
     let m = transition.inner.n_states();
     let le = slice1(&log_em);
     if !log_p.is_c_contiguous() {
         return Err(shape_err("log_p", "expected a C-contiguous array".into()));
     }
-    let ps = log_p.as_slice_mut().map_err(|_| shape_err("log_p", "expected a contiguous array".into()))?;
+    let ps = log_p
+        .as_slice_mut()
+        .map_err(|_| shape_err("log_p", "expected a contiguous array".into()))?;
     if ps.len() != m || le.len() != m {
         return Err(shape_err("log_em", format!("expected {m} states")));
     }
@@ -464,7 +642,13 @@ fn forward_step(transition: PyRef<'_, PyTransition>, mut log_p: numpy::PyReadwri
 
 /// The paper's log-emissions (T x M) from reconstructions (T x M).
 #[pyfunction]
-fn paper_log_emission<'py>(py: Python<'py>, recon: PyReadonlyArray2<'py, f64>, log_pi: PyReadonlyArray1<'py, f64>, floor: f64, sign: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn paper_log_emission<'py>(
+    py: Python<'py>,
+    recon: PyReadonlyArray2<'py, f64>,
+    log_pi: PyReadonlyArray1<'py, f64>,
+    floor: f64,
+    sign: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, m) = recon.as_array().dim();
     let mut x = slice2(&recon).into_owned();
     let lp = slice1(&log_pi);
@@ -475,18 +659,37 @@ fn paper_log_emission<'py>(py: Python<'py>, recon: PyReadonlyArray2<'py, f64>, l
 /// Profiled Gaussian log-likelihoods (T x M) of frames `y` (T x n) against unit-norm
 /// dictionary rows `d` (M x n) with noise variance `variance`.
 #[pyfunction]
-fn profiled_log_likelihood<'py>(py: Python<'py>, y: PyReadonlyArray2<'py, f64>, d: PyReadonlyArray2<'py, f64>, variance: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn profiled_log_likelihood<'py>(
+    py: Python<'py>,
+    y: PyReadonlyArray2<'py, f64>,
+    d: PyReadonlyArray2<'py, f64>,
+    variance: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, n) = y.as_array().dim();
     let (m, nd) = d.as_array().dim();
     let (yv, dv) = (slice2(&y), slice2(&d));
-    let out = py.detach(|| emission::profiled_log_likelihood(mat_ref(&yv, t, n), mat_ref(&dv, m, nd), variance, Par::rayon(0)))?;
+    let out = py.detach(|| {
+        emission::profiled_log_likelihood(
+            mat_ref(&yv, t, n),
+            mat_ref(&dv, m, nd),
+            variance,
+            Par::rayon(0),
+        )
+    })?;
     to_array2(py, out, t, m)
 }
 
 /// Simulated frames (R, T, n) for trajectories `paths` (R, T) at `snr_db`; see
 /// `simulate::noisy_frames`.
 #[pyfunction]
-fn noisy_frames<'py>(py: Python<'py>, dictionary: PyReadonlyArray2<'py, f64>, v0: PyReadonlyArray1<'py, f64>, paths: PyReadonlyArray2<'py, i64>, snr_db: f64, seeds: PyReadonlyArray1<'py, u64>) -> PyResult<Bound<'py, PyArray3<f64>>> {
+fn noisy_frames<'py>(
+    py: Python<'py>,
+    dictionary: PyReadonlyArray2<'py, f64>,
+    v0: PyReadonlyArray1<'py, f64>,
+    paths: PyReadonlyArray2<'py, i64>,
+    snr_db: f64,
+    seeds: PyReadonlyArray1<'py, u64>,
+) -> PyResult<Bound<'py, PyArray3<f64>>> {
     let n = dictionary.as_array().ncols();
     let (r, t) = paths.as_array().dim();
     let p = paths
@@ -497,12 +700,18 @@ fn noisy_frames<'py>(py: Python<'py>, dictionary: PyReadonlyArray2<'py, f64>, v0
     let sd: Vec<u64> = seeds.as_array().to_vec();
     let (d, v) = (slice2(&dictionary), slice1(&v0));
     let out = py.detach(|| crate::simulate::noisy_frames(&d, n, &v, &p, t, snr_db, &sd))?;
-    Ok(Array3::from_shape_vec((r, t, n), out).map_err(|e| shape_err("output", e.to_string()))?.into_pyarray(py))
+    Ok(Array3::from_shape_vec((r, t, n), out)
+        .map_err(|e| shape_err("output", e.to_string()))?
+        .into_pyarray(py))
 }
 
 /// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.
 #[pyfunction]
-fn reconstruct_frames<'py>(py: Python<'py>, h: PyReadonlyArray2<'py, f64>, y: PyReadonlyArray2<'py, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn reconstruct_frames<'py>(
+    py: Python<'py>,
+    h: PyReadonlyArray2<'py, f64>,
+    y: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (m, n) = h.as_array().dim();
     let (k, ny) = y.as_array().dim();
     if ny != n {
@@ -511,7 +720,14 @@ fn reconstruct_frames<'py>(py: Python<'py>, h: PyReadonlyArray2<'py, f64>, y: Py
     let (hv, yv) = (slice2(&h), slice2(&y));
     let x = py.detach(|| {
         let mut x = faer::Mat::<f64>::zeros(k, m);
-        faer::linalg::matmul::matmul(x.as_mut(), faer::Accum::Replace, mat_ref(&yv, k, n), mat_ref(&hv, m, n).transpose(), 1.0, Par::rayon(0));
+        faer::linalg::matmul::matmul(
+            x.as_mut(),
+            faer::Accum::Replace,
+            mat_ref(&yv, k, n),
+            mat_ref(&hv, m, n).transpose(),
+            1.0,
+            Par::rayon(0),
+        );
         x
     });
     Ok(mat_to_array2(py, x.as_ref()))
@@ -527,11 +743,20 @@ pub struct PyKalmanFilter {
 impl PyKalmanFilter {
     #[new]
     #[pyo3(signature = (a, jac, q=1.0, r=1.0, max_steps=10_000))]
-    fn new(py: Python<'_>, a: PyReadonlyArray2<'_, f64>, jac: PyReadonlyArray2<'_, f64>, q: f64, r: f64, max_steps: usize) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        a: PyReadonlyArray2<'_, f64>,
+        jac: PyReadonlyArray2<'_, f64>,
+        q: f64,
+        r: f64,
+        max_steps: usize,
+    ) -> PyResult<Self> {
         let (ar, ac) = a.as_array().dim();
         let (jr, jc) = jac.as_array().dim();
         let (av, jv) = (slice2(&a), slice2(&jac));
-        let inner = py.detach(|| kalman::KalmanFilter::new(mat_ref(&av, ar, ac), mat_ref(&jv, jr, jc), q, r, max_steps))?;
+        let inner = py.detach(|| {
+            kalman::KalmanFilter::new(mat_ref(&av, ar, ac), mat_ref(&jv, jr, jc), q, r, max_steps)
+        })?;
         Ok(PyKalmanFilter { inner, n: jc })
     }
 
@@ -548,7 +773,11 @@ impl PyKalmanFilter {
     }
 
     /// Filtered states x(t|t) for y of shape (B, T, n_meas): (B, T, n_states).
-    fn filter<'py>(&self, py: Python<'py>, y: PyReadonlyArray3<'py, f64>) -> PyResult<Bound<'py, PyArray3<f64>>> {
+    fn filter<'py>(
+        &self,
+        py: Python<'py>,
+        y: PyReadonlyArray3<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let (b, t, _) = y.as_array().dim();
         let n = self.n;
         let yv = c_slice(&y);
@@ -562,12 +791,19 @@ impl PyKalmanFilter {
                 }
             })
         })?;
-        Ok(Array3::from_shape_vec((b, t, n), out).map_err(|e| shape_err("output", e.to_string()))?.into_pyarray(py))
+        Ok(Array3::from_shape_vec((b, t, n), out)
+            .map_err(|e| shape_err("output", e.to_string()))?
+            .into_pyarray(py))
     }
 
     /// Per sequence and frame, the state index of the largest (sign = +1) or smallest
     /// (sign = -1) filtered value: (B, T) int64, without storing the states.
-    fn filter_argmax<'py>(&self, py: Python<'py>, y: PyReadonlyArray3<'py, f64>, sign: f64) -> PyResult<Bound<'py, PyArray2<i64>>> {
+    fn filter_argmax<'py>(
+        &self,
+        py: Python<'py>,
+        y: PyReadonlyArray3<'py, f64>,
+        sign: f64,
+    ) -> PyResult<Bound<'py, PyArray2<i64>>> {
         let (b, t, _) = y.as_array().dim();
         let n = self.n;
         let yv = c_slice(&y);
@@ -588,7 +824,9 @@ impl PyKalmanFilter {
                 }
             })
         })?;
-        Ok(Array2::from_shape_vec((b, t), out).map_err(|e| shape_err("output", e.to_string()))?.into_pyarray(py))
+        Ok(Array2::from_shape_vec((b, t), out)
+            .map_err(|e| shape_err("output", e.to_string()))?
+            .into_pyarray(py))
     }
 }
 
@@ -608,23 +846,66 @@ impl PyOnlineHmm {
     #[new]
     #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0))]
     #[allow(clippy::too_many_arguments)]
-    fn new(transition: PyRef<'_, PyTransition>, weights: PyReadonlyArray2<'_, f64>, kind: &str, positions: PyReadonlyArray2<'_, f64>, lag: usize, log_prior: PyReadonlyArray1<'_, f64>, log_pi: Option<PyReadonlyArray1<'_, f64>>, floor: f64, sign: f64, variance: f64) -> PyResult<Self> {
+    fn new(
+        transition: PyRef<'_, PyTransition>,
+        weights: PyReadonlyArray2<'_, f64>,
+        kind: &str,
+        positions: PyReadonlyArray2<'_, f64>,
+        lag: usize,
+        log_prior: PyReadonlyArray1<'_, f64>,
+        log_pi: Option<PyReadonlyArray1<'_, f64>>,
+        floor: f64,
+        sign: f64,
+        variance: f64,
+    ) -> PyResult<Self> {
         let model = match kind {
             "paper" => {
-                let lp = log_pi.as_ref().map(|a| slice1(a).into_owned()).ok_or_else(|| shape_err("log_pi", "required for the paper's emission".into()))?;
-                crate::online::EmissionModel::Paper { log_pi: lp, floor, sign }
+                let lp = log_pi
+                    .as_ref()
+                    .map(|a| slice1(a).into_owned())
+                    .ok_or_else(|| {
+                        shape_err("log_pi", "required for the paper's emission".into())
+                    })?;
+                crate::online::EmissionModel::Paper {
+                    log_pi: lp,
+                    floor,
+                    sign,
+                }
             }
             "likelihood" => crate::online::EmissionModel::Likelihood { variance },
-            other => return Err(shape_err("emission", format!("expected 'paper' or 'likelihood', got {other:?}"))),
+            other => {
+                return Err(shape_err(
+                    "emission",
+                    format!("expected 'paper' or 'likelihood', got {other:?}"),
+                ))
+            }
         };
-        let pos: Vec<[f64; 2]> = positions.as_array().rows().into_iter().map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)]).collect();
-        let inner = crate::online::OnlineHmm::new(transition.inner.clone(), slice2(&weights).into_owned(), model, pos, lag, slice1(&log_prior).into_owned())?;
+        let pos: Vec<[f64; 2]> = positions
+            .as_array()
+            .rows()
+            .into_iter()
+            .map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)])
+            .collect();
+        let inner = crate::online::OnlineHmm::new(
+            transition.inner.clone(),
+            slice2(&weights).into_owned(),
+            model,
+            pos,
+            lag,
+            slice1(&log_prior).into_owned(),
+        )?;
         Ok(PyOnlineHmm { inner })
     }
 
     /// Returns ((frame, state, mean), smoothed or None).
     #[allow(clippy::type_complexity)]
-    fn update(&mut self, y: PyReadonlyArray1<'_, f64>) -> PyResult<((usize, usize, (f64, f64)), Option<(usize, usize, (f64, f64))>)> {
+    fn update(
+        &mut self,
+        y: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(
+        (usize, usize, (f64, f64)),
+        Option<(usize, usize, (f64, f64))>,
+    )> {
         let (f, s) = self.inner.update(&slice1(&y))?;
         Ok((estimate_tuple(f), s.map(estimate_tuple)))
     }
@@ -635,7 +916,9 @@ impl PyOnlineHmm {
 
     #[pyo3(signature = (log_prior=None))]
     fn reset(&mut self, log_prior: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
-        Ok(self.inner.reset(log_prior.as_ref().map(|a| slice1(a).into_owned()))?)
+        Ok(self
+            .inner
+            .reset(log_prior.as_ref().map(|a| slice1(a).into_owned()))?)
     }
 
     #[getter]
@@ -650,15 +933,24 @@ impl PyOnlineHmm {
 
 /// A = (D + I)^-1 (S + I) (dense) from the neighbour transition.
 #[pyfunction]
-fn neighbour_state_matrix<'py>(py: Python<'py>, transition: PyRef<'py, PyTransition>) -> Bound<'py, PyArray2<f64>> {
-    mat_to_array2(py, kalman::neighbour_state_matrix(&transition.inner).as_ref())
+fn neighbour_state_matrix<'py>(
+    py: Python<'py>,
+    transition: PyRef<'py, PyTransition>,
+) -> Bound<'py, PyArray2<f64>> {
+    mat_to_array2(
+        py,
+        kalman::neighbour_state_matrix(&transition.inner).as_ref(),
+    )
 }
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("EitError", m.py().get_type::<EitError>())?;
-    m.add("SingularSystemError", m.py().get_type::<SingularSystemError>())?;
+    m.add(
+        "SingularSystemError",
+        m.py().get_type::<SingularSystemError>(),
+    )?;
     m.add("DEFAULT_CONTACT_IMPEDANCE", fem::DEFAULT_CONTACT_IMPEDANCE)?;
     m.add_class::<PyMesh>()?;
     m.add_class::<PyProtocol>()?;

@@ -9,10 +9,16 @@ use faer::{Mat, MatRef, Par, Side};
 /// which is the smaller system whenever E > n_meas; otherwise the E x E system is solved.
 pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<f64>> {
     if !(lam.is_finite() && lam > 0.0) {
-        return Err(Error::arg("lam", format!("expected a positive finite value, got {lam}")));
+        return Err(Error::arg(
+            "lam",
+            format!("expected a positive finite value, got {lam}"),
+        ));
     }
     if !p.is_finite() {
-        return Err(Error::arg("p", format!("expected a finite exponent, got {p}")));
+        return Err(Error::arg(
+            "p",
+            format!("expected a finite exponent, got {p}"),
+        ));
     }
     let (n_meas, n_elem) = (j.nrows(), j.ncols());
     if n_meas == 0 || n_elem == 0 {
@@ -38,7 +44,14 @@ pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<
         // (J R^-1 J^T + I) X = J R^-1, then H = X^T.
         let jr = Mat::from_fn(n_meas, n_elem, |r, c| j[(r, c)] / reg[c]);
         let mut g = Mat::<f64>::identity(n_meas, n_meas);
-        faer::linalg::matmul::matmul(g.as_mut(), faer::Accum::Add, jr.as_ref(), j.transpose(), 1.0, par);
+        faer::linalg::matmul::matmul(
+            g.as_mut(),
+            faer::Accum::Add,
+            jr.as_ref(),
+            j.transpose(),
+            1.0,
+            par,
+        );
         let llt = g.llt(Side::Lower).map_err(singular)?;
         let x = llt.solve(jr.as_ref());
         Ok(x.transpose().to_owned())
@@ -69,7 +82,9 @@ mod tests {
     #[test]
     fn both_branches_agree_with_the_normal_equations() {
         for (m, e) in [(12, 30), (30, 12)] {
-            let j = Mat::from_fn(m, e, |r, c| ((r * 31 + c * 17) % 13) as f64 - 6.0 + 0.1 * c as f64);
+            let j = Mat::from_fn(m, e, |r, c| {
+                ((r * 31 + c * 17) % 13) as f64 - 6.0 + 0.1 * c as f64
+            });
             let h = jac_matrix(j.as_ref(), 0.3, 0.5, Par::Seq).unwrap();
             let r = dense_reference(&j, 0.3, 0.5);
             let err = (&h - &r).norm_max() / r.norm_max();

@@ -21,14 +21,23 @@ pub fn noisy_frames(
     seeds: &[u64],
 ) -> Result<Vec<f64>> {
     if n == 0 || dictionary.len() % n != 0 || v0.len() != n {
-        return Err(Error::arg("dictionary", "rows and v0 must have the same length"));
+        return Err(Error::arg(
+            "dictionary",
+            "rows and v0 must have the same length",
+        ));
     }
     let e = dictionary.len() / n;
     if t_len == 0 || paths.len() != seeds.len() * t_len {
-        return Err(Error::arg("paths", "expected one row of T indices per seed"));
+        return Err(Error::arg(
+            "paths",
+            "expected one row of T indices per seed",
+        ));
     }
     if let Some(&k) = paths.iter().find(|&&k| k >= e) {
-        return Err(Error::arg("paths", format!("element {k} out of range for {e} rows")));
+        return Err(Error::arg(
+            "paths",
+            format!("element {k} out of range for {e} rows"),
+        ));
     }
     ensure_finite("snr", &[snr_db])?;
     let scale = 10f64.powf(-snr_db / 20.0);
@@ -60,7 +69,7 @@ mod tests {
         let n = 64;
         let dict: Vec<f64> = (0..2 * n).map(|i| 1.0 + (i % 7) as f64).collect();
         let v0 = vec![0.5; n];
-        let paths = vec![0, 1, 1, 0, 1, 0, 0, 1].repeat(500);
+        let paths = [0, 1, 1, 0, 1, 0, 0, 1].repeat(500);
         let a = noisy_frames(&dict, n, &v0, &paths, 4000, 20.0, &[7]).unwrap();
         let b = noisy_frames(&dict, n, &v0, &paths, 4000, 20.0, &[7]).unwrap();
         assert_eq!(a, b);

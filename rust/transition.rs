@@ -28,17 +28,26 @@ impl Transition {
     /// From compressed sparse columns. Explicit zeros are dropped.
     pub fn from_csc(n: usize, indptr: &[usize], indices: &[usize], data: &[f64]) -> Result<Self> {
         if indptr.len() != n + 1 || indptr[0] != 0 || indptr[n] != indices.len() {
-            return Err(Error::arg("transition", "malformed sparse column structure"));
+            return Err(Error::arg(
+                "transition",
+                "malformed sparse column structure",
+            ));
         }
         if indices.len() != data.len() {
-            return Err(Error::arg("transition", "indices and data differ in length"));
+            return Err(Error::arg(
+                "transition",
+                "indices and data differ in length",
+            ));
         }
         let mut col_ptr = vec![0];
         let (mut col_idx, mut col_val) = (Vec::new(), Vec::new());
         for j in 0..n {
             let (lo, hi) = (indptr[j], indptr[j + 1]);
             if lo > hi {
-                return Err(Error::arg("transition", "malformed sparse column structure"));
+                return Err(Error::arg(
+                    "transition",
+                    "malformed sparse column structure",
+                ));
             }
             let mut sum = 0.0;
             for k in lo..hi {
@@ -124,7 +133,10 @@ impl Transition {
     /// exp(-|c_i - c_j|^2 / (2 step^2)) for centroid distances up to `cutoff * step`.
     pub fn gaussian(mesh: &Mesh, step: f64, cutoff: f64) -> Result<Self> {
         if !(step.is_finite() && step > 0.0) {
-            return Err(Error::arg("step", format!("expected a positive length, got {step}")));
+            return Err(Error::arg(
+                "step",
+                format!("expected a positive length, got {step}"),
+            ));
         }
         let c = mesh.centroids();
         let radius = cutoff * step;
@@ -253,7 +265,12 @@ pub fn neighbour_stationary(mesh: &Mesh) -> Vec<f64> {
 /// uniform grid of cell size `radius`.
 fn within_radius(c: &[[f64; 2]], radius: f64) -> Vec<Vec<usize>> {
     use std::collections::HashMap;
-    let cell = |p: [f64; 2]| ((p[0] / radius).floor() as i64, (p[1] / radius).floor() as i64);
+    let cell = |p: [f64; 2]| {
+        (
+            (p[0] / radius).floor() as i64,
+            (p[1] / radius).floor() as i64,
+        )
+    };
     let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, &p) in c.iter().enumerate() {
         grid.entry(cell(p)).or_default().push(i);

@@ -19,7 +19,10 @@ pub fn check_log_table(arg: &str, values: &[f64], m: usize) -> Result<usize> {
     if t == 0 {
         return Err(Error::arg(arg, "expected at least one frame, got 0"));
     }
-    if let Some(k) = values.iter().position(|v| v.is_nan() || *v == f64::INFINITY) {
+    if let Some(k) = values
+        .iter()
+        .position(|v| v.is_nan() || *v == f64::INFINITY)
+    {
         return Err(Error::arg(
             arg,
             format!(
@@ -45,7 +48,10 @@ pub fn viterbi(
     if log_prior.len() != m {
         return Err(Error::arg(
             "log_prior",
-            format!("expected {m} entries (one per state), got {}", log_prior.len()),
+            format!(
+                "expected {m} entries (one per state), got {}",
+                log_prior.len()
+            ),
         ));
     }
     check_log_table("log_prior", log_prior, m)?;

@@ -13,21 +13,30 @@ selects and reorders.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
 from eittrack_rs.realdata import calibrate, eidors_adjacent_slots, from_eidors_layout
 
 L = 16
 N_MEAS = 208
-IIRC = (
-    Path(__file__).resolve().parents[2]
-    / "shared"
-    / "data"
-    / "eidors"
-    / "iirc_data_2006.mat"
-)
+IIRC_REL = Path("data") / "eidors" / "iirc_data_2006.mat"
+
+
+def _iirc_path():
+    """``../shared/data/eidors/iirc_data_2006.mat`` next to the repository, else under
+    ``$EITTRACK_SHARED`` (a copy of ``shared``); None if absent. Same logic as
+    tests/test_real_tracking.py."""
+    candidates = [Path(__file__).resolve().parents[2] / "shared" / IIRC_REL]
+    if os.environ.get("EITTRACK_SHARED"):
+        candidates.append(Path(os.environ["EITTRACK_SHARED"]) / IIRC_REL)
+    return next((p for p in candidates if p.is_file()), None)
+
+
+IIRC = _iirc_path()
 
 
 # --------------------------------------------------------------------------- pyEIT model
@@ -80,9 +89,7 @@ def test_pyeit_adjacent_protocol_is_our_order(pyeit_model):
     for i, pairs in enumerate(prot.meas_mat):
         driven = {i, (i + 1) % L}
         expected = [
-            [(j + 1) % L, j]
-            for j in range(L)
-            if j not in driven and (j + 1) % L not in driven
+            [(j + 1) % L, j] for j in range(L) if j not in driven and (j + 1) % L not in driven
         ]
         assert pairs.tolist() == expected
         assert all(not ({int(n), int(m)} & driven) for n, m in pairs)
@@ -144,9 +151,7 @@ def test_layout_shapes(simulated):
     assert out_eidors.shape == (T, N_MEAS)
     np.testing.assert_array_equal(out_eidors, out_t_first)
 
-    one = from_eidors_layout(
-        x[:, None]
-    )  # (256, 1): one frame, as v_reference is stored
+    one = from_eidors_layout(x[:, None])  # (256, 1): one frame, as v_reference is stored
     assert one.shape == (1, N_MEAS)
     np.testing.assert_allclose(one[0], v_ref, **tol)
 
@@ -297,12 +302,8 @@ def test_calibrate_complex_real_vs_abs():
     )
     y_real = calibrate(frames, ref, FakeModel(v0), part="real")
     y_abs = calibrate(frames, ref, FakeModel(v0), part="abs")
-    np.testing.assert_allclose(
-        y_real, v0 * (frames.real - ref.real) / ref.real, rtol=1e-12
-    )
-    np.testing.assert_allclose(
-        y_abs, v0 * (np.abs(frames) - np.abs(ref)) / np.abs(ref), rtol=1e-12
-    )
+    np.testing.assert_allclose(y_real, v0 * (frames.real - ref.real) / ref.real, rtol=1e-12)
+    np.testing.assert_allclose(y_abs, v0 * (np.abs(frames) - np.abs(ref)) / np.abs(ref), rtol=1e-12)
     assert y_real.dtype == y_abs.dtype == np.float64
     assert not np.allclose(y_real, y_abs)
     # the default is "real"
@@ -379,9 +380,7 @@ def pyeit_jac():
     protocol = pytest.importorskip("pyeit.eit.protocol")
     fem = pytest.importorskip("pyeit.eit.fem")
     mesh = pm.create(L, h0=0.1)
-    fwd = fem.EITForward(
-        mesh, protocol.create(L, dist_exc=1, step_meas=1, parser_meas="std")
-    )
+    fwd = fem.EITForward(mesh, protocol.create(L, dist_exc=1, step_meas=1, parser_meas="std"))
     ones = np.ones(mesh.n_elems)
     jac, _ = fwd.compute_jac(ones)
     v0 = np.real(fwd.solve_eit(ones))  # absolute voltages at sigma = 1
@@ -390,7 +389,9 @@ def pyeit_jac():
 
 
 @pytest.mark.skipif(
-    not IIRC.exists(), reason="../shared/data/eidors/iirc_data_2006.mat absent"
+    IIRC is None,
+    reason="IIRC rod data absent: neither ../shared/data/eidors/iirc_data_2006.mat (next to "
+    "the repository) nor $EITTRACK_SHARED/data/eidors/iirc_data_2006.mat exists",
 )
 @pytest.mark.parametrize("part", ["real", "abs"])
 def test_iirc_rod_rotates(pyeit_jac, part):

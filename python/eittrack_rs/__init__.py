@@ -1,9 +1,9 @@
 """eittrack-rs: track a moving target on a conductive surface from EIT voltage frames.
 
-    import eittrack_rs as et
-    mesh = et.disk_mesh(16, h0=0.212)
-    result = et.track_hmm(y, mesh)   # y: (T, n_meas) difference voltages
-    result.path, result.centers
+import eittrack_rs as et
+mesh = et.disk_mesh(16, h0=0.212)
+result = et.track_hmm(y, mesh)   # y: (T, n_meas) difference voltages
+result.path, result.centers
 """
 
 from ._core import DEFAULT_CONTACT_IMPEDANCE, EitError, SingularSystemError, __version__

@@ -106,12 +106,13 @@ def disk_mesh(
         offsets = np.linspace(-w / 2, w / 2, k)
         arcs = angles[:, None] + offsets[None, :]
         p_fix = np.stack([np.cos(arcs.ravel()), np.sin(arcs.ravel())], axis=1)
-    state = np.random.get_state()
+    # pyEIT's distmesh draws from numpy's global generator: seed it, then put it back.
+    state = np.random.get_state()  # noqa: NPY002
     try:
-        np.random.seed(seed)
+        np.random.seed(seed)  # noqa: NPY002
         m = pm.create(int(n_electrodes), h0=h0, p_fix=p_fix)
     finally:
-        np.random.set_state(state)
+        np.random.set_state(state)  # noqa: NPY002
     if electrode_width is None:
         return Mesh.from_pyeit(m)
     node = np.asarray(m.node)[:, :2]

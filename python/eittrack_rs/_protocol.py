@@ -34,7 +34,9 @@ class Protocol(_core.Protocol):
         """The paper's protocol, pyEIT's ``create(L, dist_exc=L//2, step_meas=1, "std")``:
         opposite drive, adjacent measurement, pairs touching a driven electrode dropped."""
         if int(n_electrodes) % 2:
-            raise ValueError(f"n_electrodes: opposite drive needs an even count, got {n_electrodes}")
+            raise ValueError(
+                f"n_electrodes: opposite drive needs an even count, got {n_electrodes}"
+            )
         return cls._std(n_electrodes, int(n_electrodes) // 2, 1)
 
     @classmethod

@@ -26,9 +26,8 @@ def real_array(name: str, x, *, ndim: int | None = None, finite: bool = True) ->
     out = np.ascontiguousarray(arr, dtype=np.float64)
     if finite and out.size and not np.isfinite(out).all():
         bad = np.argwhere(~np.isfinite(out))[0]
-        raise ValueError(
-            f"{name}: expected finite values, got {out[tuple(bad)]} at index {tuple(int(b) for b in bad)}"
-        )
+        where = tuple(int(b) for b in bad)
+        raise ValueError(f"{name}: expected finite values, got {out[tuple(bad)]} at index {where}")
     return out
 
 

@@ -20,7 +20,9 @@ def float_list(text: str) -> tuple:
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
     if not values:
         raise argparse.ArgumentTypeError("expected at least one number")
     return values
@@ -91,9 +93,21 @@ def build_parser() -> argparse.ArgumentParser:
         "results.csv, summary.md, boxplots.png (the paper's Fig. 3), mae_vs_snr.png (Fig. 4), "
         "trajectory.png and config.json to --out. Defaults are the paper's setup.",
     )
-    e.add_argument("--reps", type=positive_int, default=d.reps, help="repetitions (default %(default)s)")
-    e.add_argument("--frames", type=positive_int, default=d.frames, help="frames per repetition (default %(default)s)")
-    e.add_argument("--snr", type=float_list, default=d.snrs, help="comma-separated SNRs in dB (default 100,80,60,40,20)")
+    e.add_argument(
+        "--reps", type=positive_int, default=d.reps, help="repetitions (default %(default)s)"
+    )
+    e.add_argument(
+        "--frames",
+        type=positive_int,
+        default=d.frames,
+        help="frames per repetition (default %(default)s)",
+    )
+    e.add_argument(
+        "--snr",
+        type=float_list,
+        default=d.snrs,
+        help="comma-separated SNRs in dB (default 100,80,60,40,20)",
+    )
     e.add_argument(
         "--methods",
         type=method_list,
@@ -101,20 +115,73 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"comma-separated, from {', '.join(ALL_METHODS)} (default jac,kf,hmm: the paper's; "
         "hmm is always the paper-literal method)",
     )
-    e.add_argument("--lam", type=positive_float, default=d.lam, help="lambda of the one-step reconstruction H (default %(default)g; the paper does not state it)")
-    e.add_argument("--q", type=positive_float, default=d.q, help="Kalman state noise variance (default %(default)g, the paper's)")
-    e.add_argument("--r", type=positive_float, default=d.r, help="Kalman measurement noise variance (default %(default)g, the paper's)")
-    e.add_argument("--tune", action="store_true", help="also pick lambda (JAC, HMM) and q/r (Kalman) per SNR on a separate tuning seed, and report both")
-    e.add_argument("--tune-seed", type=int, default=None, help="seed of the tuning data (default: --seed + 1)")
-    e.add_argument("--tune-reps", type=positive_int, default=d.tune_reps, help="repetitions used for tuning (default %(default)s)")
-    e.add_argument("--seed", type=int, default=d.seed, help="seed of the evaluation data; the same seed repeats a run bit for bit (default %(default)s)")
-    e.add_argument("--quick", action="store_true", help="a run of seconds for a first look: 5 repetitions x 100 frames")
-    e.add_argument("--out", type=writable_dir, default="eittrack-out", help="output directory (default %(default)s)")
+    e.add_argument(
+        "--lam",
+        type=positive_float,
+        default=d.lam,
+        help="lambda of the one-step reconstruction H (default %(default)g; "
+        "the paper does not state it)",
+    )
+    e.add_argument(
+        "--q",
+        type=positive_float,
+        default=d.q,
+        help="Kalman state noise variance (default %(default)g, the paper's)",
+    )
+    e.add_argument(
+        "--r",
+        type=positive_float,
+        default=d.r,
+        help="Kalman measurement noise variance (default %(default)g, the paper's)",
+    )
+    e.add_argument(
+        "--tune",
+        action="store_true",
+        help="also pick lambda (JAC, HMM) and q/r (Kalman) per SNR on a separate tuning seed, "
+        "and report both",
+    )
+    e.add_argument(
+        "--tune-seed", type=int, default=None, help="seed of the tuning data (default: --seed + 1)"
+    )
+    e.add_argument(
+        "--tune-reps",
+        type=positive_int,
+        default=d.tune_reps,
+        help="repetitions used for tuning (default %(default)s)",
+    )
+    e.add_argument(
+        "--seed",
+        type=int,
+        default=d.seed,
+        help="seed of the evaluation data; the same seed repeats a run bit for bit "
+        "(default %(default)s)",
+    )
+    e.add_argument(
+        "--quick",
+        action="store_true",
+        help="a run of seconds for a first look: 5 repetitions x 100 frames",
+    )
+    e.add_argument(
+        "--out",
+        type=writable_dir,
+        default="eittrack-out",
+        help="output directory (default %(default)s)",
+    )
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     f = sub.add_parser("forward", help="print forward voltages for the paper's setup (a demo)")
-    f.add_argument("--h0", type=positive_float, default=0.15, help="distmesh element size (default %(default)g: ~290 elements)")
-    f.add_argument("--electrodes", type=positive_int, default=16, help="number of electrodes (default %(default)s)")
+    f.add_argument(
+        "--h0",
+        type=positive_float,
+        default=0.15,
+        help="distmesh element size (default %(default)g: ~290 elements)",
+    )
+    f.add_argument(
+        "--electrodes",
+        type=positive_int,
+        default=16,
+        help="number of electrodes (default %(default)s)",
+    )
 
     from .track_cli import add_track_parser
 

@@ -252,7 +252,9 @@ def tune(setup: Setup, cfg: Config, progress=None) -> dict:
     changes its estimates)."""
     paths = simulate_paths(setup, cfg, cfg.tune_seed, cfg.tune_reps)
     frames = {
-        s: Frames(simulate_frames(setup, paths, s, noise_seeds(cfg.tune_seed, cfg.tune_reps, k)), setup)
+        s: Frames(
+            simulate_frames(setup, paths, s, noise_seeds(cfg.tune_seed, cfg.tune_reps, k)), setup
+        )
         for k, s in enumerate(cfg.snrs)
     }
     chosen = {}
@@ -342,7 +344,9 @@ def run(cfg: Config, progress: bool = False) -> Results:
         config=cfg,
         rows=rows,
         params={
-            v: {f"{m}@{s:g}": {k: x for k, x in p.items() if k != "cfg"} for (m, s), p in ps.items()}
+            v: {
+                f"{m}@{s:g}": {k: x for k, x in p.items() if k != "cfg"} for (m, s), p in ps.items()
+            }
             for v, ps in variants.items()
         },
         floor=nearest_centroid_floor(paths, setup),

@@ -165,5 +165,7 @@ def estimate_step(
     for s in candidates:
         t = _core.Transition.gaussian(sm, float(s), 3.0)
         lp = np.log(t.stationary())
-        scores[float(s)] = float(sum(_core.forward_backward(le, t, lp, smooth=False)[1] for le in les))
+        scores[float(s)] = float(
+            sum(_core.forward_backward(le, t, lp, smooth=False)[1] for le in les)
+        )
     return max(scores, key=scores.get), scores

@@ -79,7 +79,9 @@ class OnlineTracker:
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
         else:
-            self._lik = LikelihoodEmission(self.state_mesh, protocol=self.protocol, contrast=contrast)
+            self._lik = LikelihoodEmission(
+                self.state_mesh, protocol=self.protocol, contrast=contrast
+            )
             self._weights = self._lik.directions_
         self._log_prior = self._prior(prior)
         self._core = None
@@ -118,16 +120,23 @@ class OnlineTracker:
 
     def _wrap(self, e) -> OnlineEstimate:
         frame, state, mean = e
-        center = np.array(mean) if self.estimate == "posterior_mean" else self.state_mesh.centroids[state]
+        center = (
+            np.array(mean)
+            if self.estimate == "posterior_mean"
+            else self.state_mesh.centroids[state]
+        )
         return OnlineEstimate(frame, state, center)
 
     def update(self, y_t):
         """Adds one frame (n_meas,); returns (filtered, smoothed or None)."""
         if self._core is None:
             raise ValueError(
-                "noise_var: the likelihood emission needs noise_var and mismatch_var, or calibrate()"
+                "noise_var: the likelihood emission needs noise_var and mismatch_var, "
+                "or calibrate()"
             )
         y = real_array("y_t", y_t, ndim=1)
+        if y.shape != (self.protocol.n_meas,):
+            raise ValueError(f"y_t: expected shape ({self.protocol.n_meas},), got {y.shape}")
         f, s = self._core.update(y)
         return self._wrap(f), (None if s is None else self._wrap(s))
 

@@ -29,9 +29,7 @@ _PARTS = ("real", "abs")
 
 def _check_n_electrodes(n_electrodes: Any) -> int:
     if isinstance(n_electrodes, bool) or not isinstance(n_electrodes, numbers.Integral):
-        raise TypeError(
-            f"n_electrodes: expected an integer, got {type(n_electrodes).__name__}"
-        )
+        raise TypeError(f"n_electrodes: expected an integer, got {type(n_electrodes).__name__}")
     n = int(n_electrodes)
     if n < 4:
         raise ValueError(
@@ -67,9 +65,7 @@ def eidors_adjacent_slots(n_electrodes: int = 16) -> np.ndarray:
 def _as_numeric(name: str, a: Any) -> np.ndarray:
     arr = np.asarray(a)
     if arr.dtype.kind not in "iufc":
-        raise TypeError(
-            f"{name}: expected a real or complex numeric array, got dtype {arr.dtype}"
-        )
+        raise TypeError(f"{name}: expected a real or complex numeric array, got dtype {arr.dtype}")
     if arr.dtype.kind in "iu":
         arr = arr.astype(np.float64)
     return arr
@@ -261,9 +257,7 @@ def calibrate(
     f2 = f[None, :] if single else f
     n_meas = f2.shape[1]
     if f2.shape[0] == 0 or n_meas == 0:
-        raise ValueError(
-            f"frames: expected at least one frame and one channel, got {f.shape}"
-        )
+        raise ValueError(f"frames: expected at least one frame and one channel, got {f.shape}")
 
     r = _as_numeric("reference", reference)
     if r.ndim == 2 and r.shape[0] == 1:
@@ -289,21 +283,15 @@ def calibrate(
     if isinstance(sigma0, numbers.Number) and not isinstance(sigma0, bool):
         s = complex(sigma0)
         if s.imag != 0 or not np.isfinite(s.real) or s.real <= 0:
-            raise ValueError(
-                f"sigma0: expected a finite positive conductivity, got {sigma0!r}"
-            )
+            raise ValueError(f"sigma0: expected a finite positive conductivity, got {sigma0!r}")
 
     v0 = np.asarray(solve(sigma0))
     if v0.dtype.kind == "c":
         if np.any(v0.imag != 0):
-            raise ValueError(
-                "forward_model.solve: expected real voltages, got complex values"
-            )
+            raise ValueError("forward_model.solve: expected real voltages, got complex values")
         v0 = v0.real
     if v0.dtype.kind not in "iuf":
-        raise TypeError(
-            f"forward_model.solve: expected real voltages, got dtype {v0.dtype}"
-        )
+        raise TypeError(f"forward_model.solve: expected real voltages, got dtype {v0.dtype}")
     if v0.shape != (n_meas,):
         raise ValueError(
             f"forward_model.solve(sigma0): expected shape ({n_meas},) to match frames, got "

@@ -62,7 +62,7 @@ def wins(res: Results, variant: str, method: str) -> list[str]:
     cfg = res.config
     others = [m for m in cfg.methods if m != method]
     lines = [
-        f"| SNR (dB) | " + " | ".join(f"{method} < {o}" for o in others) + " |",
+        "| SNR (dB) | " + " | ".join(f"{method} < {o}" for o in others) + " |",
         "|---:|" + "---:|" * len(others),
     ]
     for s in cfg.snrs:
@@ -89,7 +89,8 @@ def write_summary(res: Results, path: str) -> str:
     ]
     for v in variants(res):
         label = {
-            "paper": f"paper-literal parameters (lambda = {cfg.lam:g}, q = {cfg.q:g}, r = {cfg.r:g})",
+            "paper": f"paper-literal parameters (lambda = {cfg.lam:g}, q = {cfg.q:g}, "
+            f"r = {cfg.r:g})",
             "tuned": f"parameters tuned per SNR and method on seed {cfg.tune_seed} "
             f"({cfg.tune_reps} repetitions)",
         }[v]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 LAYOUTS = ("eidors-adjacent-16",)
 METHODS = ("hmm", "jac", "kf", "hmm-likelihood")
+N_ELECTRODES = 16
 
 
 def add_track_parser(sub) -> None:
@@ -19,39 +20,138 @@ def add_track_parser(sub) -> None:
     t.add_argument("file", help="a MATLAB .mat file (scipy.io.loadmat)")
     t.add_argument("--frames", required=True, help="variable holding the frames")
     t.add_argument("--reference", required=True, help="variable holding the reference frame")
-    t.add_argument("--layout", choices=LAYOUTS, default=LAYOUTS[0], help="how the file orders its channels (default %(default)s)")
-    t.add_argument("--contrast", choices=("conductive", "insulating"), default="conductive", help="the target's contrast (default %(default)s)")
+    t.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default=LAYOUTS[0],
+        help="how the file orders its channels (default %(default)s)",
+    )
+    t.add_argument(
+        "--contrast",
+        choices=("conductive", "insulating"),
+        default="conductive",
+        help="the target's contrast (default %(default)s)",
+    )
     t.add_argument("--method", choices=METHODS, default="hmm", help="tracker (default %(default)s)")
-    t.add_argument("--part", choices=("real", "abs"), default="real", help="part of complex data used (default %(default)s)")
-    t.add_argument("--lam", type=positive_float, default=None, help="lambda of the reconstruction (default: the package default)")
-    t.add_argument("--h0", type=positive_float, default=0.1, help="element size of the unit-disk model mesh (default %(default)g)")
-    t.add_argument("--out", type=writable_dir, default="eittrack-track", help="output directory (default %(default)s)")
+    t.add_argument(
+        "--part",
+        choices=("real", "abs"),
+        default="real",
+        help="part of complex data used (default %(default)s)",
+    )
+    t.add_argument(
+        "--lam",
+        type=positive_float,
+        default=None,
+        help="lambda of the reconstruction (default: the package default)",
+    )
+    t.add_argument(
+        "--h0",
+        type=positive_float,
+        default=0.1,
+        help="element size of the unit-disk model mesh (default %(default)g)",
+    )
+    t.add_argument(
+        "--out",
+        type=writable_dir,
+        default="eittrack-track",
+        help="output directory (default %(default)s)",
+    )
+
+
+def _load_mat(path: str) -> dict:
+    """``scipy.io.loadmat``, with a one-line error for a file that is not a readable .mat."""
+    import os
+
+    import scipy.io
+
+    if not os.path.exists(path):
+        raise ValueError(f"file: {path!r} does not exist")
+    try:
+        return scipy.io.loadmat(path)
+    except NotImplementedError as e:  # MATLAB v7.3 (HDF5) files
+        raise ValueError(f"file: cannot read {path!r}: {e}") from None
+    except (scipy.io.matlab.MatReadError, ValueError, OSError, EOFError) as e:
+        raise ValueError(f"file: cannot read {path!r} as a MATLAB .mat file: {e}") from None
+
+
+def _read_layout(data: dict, name: str, option: str, path: str):
+    """Variable ``name`` of ``data`` mapped from the EIDORS layout: ``(T, 208)``.
+
+    Every failure is a one-line ``ValueError`` naming the option and the variable.
+    """
+    import numpy as np
+
+    from . import from_eidors_layout
+
+    if name not in data:
+        names = sorted(k for k in data if not k.startswith("__"))
+        raise ValueError(
+            f"{option}: no variable {name!r} in {path}; it has {', '.join(names) or 'none'}"
+        )
+    x = np.asarray(data[name])
+    n_slots = N_ELECTRODES * N_ELECTRODES
+    if x.dtype.kind not in "iufc":
+        raise ValueError(
+            f"{option}: variable {name!r} is not a numeric array (read as dtype {x.dtype}, "
+            f"shape {x.shape})"
+        )
+    if x.ndim > 2 or n_slots not in x.shape:
+        raise ValueError(
+            f"{option}: variable {name!r} has shape {x.shape}; layout "
+            f"eidors-adjacent-{N_ELECTRODES} needs {n_slots} slots per frame: "
+            f"({n_slots}, T) as EIDORS stores it, (T, {n_slots}) or ({n_slots},)"
+        )
+    try:
+        out = from_eidors_layout(x, n_electrodes=N_ELECTRODES)
+    except (ValueError, TypeError) as e:
+        msg = str(e)
+        msg = msg[3:] if msg.startswith("x: ") else msg
+        raise ValueError(f"{option}: variable {name!r}: {msg}") from None
+    return out if out.ndim == 2 else out[None]
+
+
+def _check_reference(ref, name: str, part: str) -> None:
+    """A reference channel that is zero (or too small to divide by) names its EIDORS slot."""
+    import numpy as np
+
+    from .realdata import eidors_adjacent_slots
+
+    rr = np.real(ref) if part == "real" else np.abs(ref)
+    tol = 1e-12 * float(np.median(np.abs(rr)))  # the same test as calibrate()
+    bad = np.flatnonzero(np.abs(rr) <= tol)
+    if bad.size:
+        k = int(bad[0])
+        slot = int(eidors_adjacent_slots(N_ELECTRODES)[k])
+        stim, meas = divmod(slot, N_ELECTRODES)
+        raise ValueError(
+            f"--reference: variable {name!r} is zero at channel {k} (file slot {slot}: "
+            f"stimulation {stim}, measurement {meas}; value {float(rr[k])!r} with "
+            f"--part {part}); {bad.size} such channel(s); cannot normalise by it"
+        )
 
 
 def cmd_track(args) -> int:
     import os
 
     import numpy as np
-    import scipy.io
 
-    from . import ForwardModel, Protocol, calibrate, disk_mesh, from_eidors_layout
-    from . import track_hmm, track_jac, track_kalman
+    from . import ForwardModel, Protocol, calibrate, disk_mesh, track_hmm, track_jac, track_kalman
     from .plots import track_figure
     from .trackers import DEFAULT_LAM
 
-    if not os.path.exists(args.file):
-        raise ValueError(f"file: {args.file!r} does not exist")
-    data = scipy.io.loadmat(args.file)
-    for name in (args.frames, args.reference):
-        if name not in data:
-            names = sorted(k for k in data if not k.startswith("__"))
-            raise ValueError(f"no variable {name!r} in {args.file}; it has {', '.join(names)}")
-    frames = from_eidors_layout(data[args.frames], n_electrodes=16)
-    ref = from_eidors_layout(data[args.reference], n_electrodes=16)
-    ref = ref[0] if ref.ndim == 2 else ref
-    frames = frames if frames.ndim == 2 else frames[None]
-    mesh = disk_mesh(16, h0=args.h0)
-    protocol = Protocol.adjacent(16)
+    data = _load_mat(args.file)
+    frames = _read_layout(data, args.frames, "--frames", args.file)
+    ref = _read_layout(data, args.reference, "--reference", args.file)
+    if ref.shape[0] != 1:
+        raise ValueError(
+            f"--reference: variable {args.reference!r} holds {ref.shape[0]} frames; expected "
+            "one reference frame, (256,) or (256, 1)"
+        )
+    ref = ref[0]
+    _check_reference(ref, args.reference, args.part)
+    mesh = disk_mesh(N_ELECTRODES, h0=args.h0)
+    protocol = Protocol.adjacent(N_ELECTRODES)
     y = calibrate(frames, ref, ForwardModel(mesh, protocol), part=args.part)
     lam = DEFAULT_LAM if args.lam is None else args.lam
     if args.method == "jac":
@@ -77,9 +177,11 @@ def cmd_track(args) -> int:
     )
     png = track_figure(mesh, c, os.path.join(args.out, "trajectory.png"), title=args.method)
     turns = (angle[-1] - angle[0]) / (2 * np.pi)
+    steps = np.sign(angle[-1] - angle[0]) * np.diff(angle)
+    monotone = f", {np.mean(steps >= -0.01):.0%} of steps monotone" if steps.size else ""
     print(
         f"{len(c)} frames tracked with {args.method} ({args.contrast} target): "
         f"radius {radius.mean():.3f} +- {radius.std():.3f} (unit disk), "
-        f"{turns:+.2f} turns; wrote {csv} and {png}"
+        f"{turns:+.2f} turns{monotone}; wrote {csv} and {png}"
     )
     return 0

@@ -28,8 +28,9 @@ mod tests {
     #[test]
     fn gradients_reproduce_linear_functions() {
         let p = [[0.1, 0.2], [1.3, 0.4], [0.5, 1.7]];
-        let area = 0.5 * ((p[1][0] - p[0][0]) * (p[2][1] - p[0][1])
-            - (p[2][0] - p[0][0]) * (p[1][1] - p[0][1]));
+        let area = 0.5
+            * ((p[1][0] - p[0][0]) * (p[2][1] - p[0][1])
+                - (p[2][0] - p[0][0]) * (p[1][1] - p[0][1]));
         let g = hat_gradients(p, area);
         let f = |x: [f64; 2]| 3.0 * x[0] - 2.0 * x[1] + 0.7;
         let d = gradient(&g, [f(p[0]), f(p[1]), f(p[2])]);

@@ -109,7 +109,16 @@ impl ForwardModel {
             for a in 0..3 {
                 for b in 0..=a {
                     let local = area * g.column(a).dot(&g.column(b));
-                    push(tri[a], tri[b], Entry { elem: e, local, constant: 0.0 }, &mut pairs);
+                    push(
+                        tri[a],
+                        tri[b],
+                        Entry {
+                            elem: e,
+                            local,
+                            constant: 0.0,
+                        },
+                        &mut pairs,
+                    );
                 }
             }
         }
@@ -118,7 +127,11 @@ impl ForwardModel {
                 let u = n + k;
                 for &[i, j] in mesh.electrode_edges(k) {
                     let h = edge_length(nodes[i], nodes[j]);
-                    let c = |v: f64| Entry { elem: usize::MAX, local: 0.0, constant: v };
+                    let c = |v: f64| Entry {
+                        elem: usize::MAX,
+                        local: 0.0,
+                        constant: v,
+                    };
                     push(i, i, c(h / (3.0 * zk)), &mut pairs);
                     push(j, j, c(h / (3.0 * zk)), &mut pairs);
                     push(i, j, c(h / (6.0 * zk)), &mut pairs);
@@ -128,8 +141,15 @@ impl ForwardModel {
                 }
             }
         }
-        pairs.push(Pair { row: ground, col: ground });
-        entries.push(Entry { elem: usize::MAX, local: 0.0, constant: 1.0 });
+        pairs.push(Pair {
+            row: ground,
+            col: ground,
+        });
+        entries.push(Entry {
+            elem: usize::MAX,
+            local: 0.0,
+            constant: 1.0,
+        });
 
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n_dof, n_dof, &pairs)
             .map_err(|e| Error::Singular(format!("building the system pattern: {e:?}")))?;
@@ -164,14 +184,20 @@ impl ForwardModel {
         if sigma.len() != e {
             return Err(Error::arg(
                 arg,
-                format!("expected {e} conductivities (one per element), got {}", sigma.len()),
+                format!(
+                    "expected {e} conductivities (one per element), got {}",
+                    sigma.len()
+                ),
             ));
         }
         ensure_finite(arg, sigma)?;
         if let Some(i) = sigma.iter().position(|&s| s <= 0.0) {
             return Err(Error::arg(
                 arg,
-                format!("conductivity must be positive, got {} at element {i}", sigma[i]),
+                format!(
+                    "conductivity must be positive, got {} at element {i}",
+                    sigma[i]
+                ),
             ));
         }
         Ok(())
@@ -182,18 +208,24 @@ impl ForwardModel {
             .entries
             .iter()
             .map(|e| {
-                let s = if e.elem == usize::MAX { 0.0 } else { sigma[e.elem] };
+                let s = if e.elem == usize::MAX {
+                    0.0
+                } else {
+                    sigma[e.elem]
+                };
                 s * e.local + e.constant
             })
             .collect();
         let k = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, &vals)
             .map_err(|e| Error::Singular(format!("assembling: {e:?}")))?;
-        Llt::try_new_with_symbolic(self.llt_symbolic.clone(), k.as_ref(), Side::Lower).map_err(|e| {
-            Error::Singular(format!(
-                "the system matrix is not positive definite ({e:?}); is every part of the \
+        Llt::try_new_with_symbolic(self.llt_symbolic.clone(), k.as_ref(), Side::Lower).map_err(
+            |e| {
+                Error::Singular(format!(
+                    "the system matrix is not positive definite ({e:?}); is every part of the \
                  mesh connected to an electrode?"
-            ))
-        })
+                ))
+            },
+        )
     }
 
     /// Factorises K(sigma) and solves for a unit current into each electrode.
@@ -209,7 +241,11 @@ impl ForwardModel {
         }
         llt.solve_in_place(x.as_mut());
         let transfer = Mat::from_fn(l, l, |n, k| x[(self.electrode_dof[n], k)]);
-        if transfer.col_iter().flat_map(|c| c.iter().copied()).any(|v| !v.is_finite()) {
+        if transfer
+            .col_iter()
+            .flat_map(|c| c.iter().copied())
+            .any(|v| !v.is_finite())
+        {
             return Err(Error::Singular("the solution is not finite".into()));
         }
         Ok(Fields { x, transfer })
@@ -237,7 +273,10 @@ impl ForwardModel {
         if e == 0 || sigmas.len() % e != 0 {
             return Err(Error::arg(
                 "sigmas",
-                format!("expected rows of {e} conductivities, got {} values", sigmas.len()),
+                format!(
+                    "expected rows of {e} conductivities, got {} values",
+                    sigmas.len()
+                ),
             ));
         }
         let m = self.n_meas();
@@ -258,10 +297,10 @@ impl ForwardModel {
                     })
                 })
                 .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_else(|_| Err(Error::Singular("worker failed".into()))))
-                .collect::<Result<()>>()
+            handles.into_iter().try_for_each(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(Error::Singular("worker failed".into())))
+            })
         })?;
         Ok(out)
     }
@@ -282,14 +321,20 @@ fn contact_impedances(cem: bool, l: usize, given: Option<&[f64]>) -> Result<Vec<
         (true, Some(v)) => {
             return Err(Error::arg(
                 "contact_impedance",
-                format!("expected a scalar or {l} values (one per electrode), got {}", v.len()),
+                format!(
+                    "expected a scalar or {l} values (one per electrode), got {}",
+                    v.len()
+                ),
             ))
         }
     };
     if let Some(i) = z.iter().position(|&v| !(v.is_finite() && v > 0.0)) {
         return Err(Error::arg(
             "contact_impedance",
-            format!("expected positive finite values, got {} at electrode {i}", z[i]),
+            format!(
+                "expected positive finite values, got {} at electrode {i}",
+                z[i]
+            ),
         ));
     }
     Ok(z)

@@ -75,7 +75,11 @@ fn jacobian_matches_central_differences() {
         let scale = col.iter().fold(0.0f64, |a, x| a.max(x.abs()));
         for r in 0..m {
             let fd = (vp[r] - vm[r]) / (2.0 * h);
-            assert!((fd - col[r]).abs() <= 1e-6 * scale, "J[{r},{k}] {} vs {fd}", col[r]);
+            assert!(
+                (fd - col[r]).abs() <= 1e-6 * scale,
+                "J[{r},{k}] {} vs {fd}",
+                col[r]
+            );
         }
     }
 }

@@ -33,13 +33,25 @@ impl Mesh {
     ) -> Result<Self> {
         let n = nodes.len();
         if n < 3 {
-            return Err(Error::arg("nodes", format!("expected at least 3 nodes, got {n}")));
+            return Err(Error::arg(
+                "nodes",
+                format!("expected at least 3 nodes, got {n}"),
+            ));
         }
-        if let Some(i) = nodes.iter().position(|p| !p[0].is_finite() || !p[1].is_finite()) {
-            return Err(Error::arg("nodes", format!("node {i} has a non-finite coordinate")));
+        if let Some(i) = nodes
+            .iter()
+            .position(|p| !p[0].is_finite() || !p[1].is_finite())
+        {
+            return Err(Error::arg(
+                "nodes",
+                format!("node {i} has a non-finite coordinate"),
+            ));
         }
         if elements.is_empty() {
-            return Err(Error::arg("elements", "expected at least one triangle, got 0"));
+            return Err(Error::arg(
+                "elements",
+                "expected at least one triangle, got 0",
+            ));
         }
         let mut elements = elements;
         let mut areas = Vec::with_capacity(elements.len());
@@ -269,7 +281,10 @@ fn validate_electrodes(
     let mut all_edges = Vec::with_capacity(electrodes.len());
     for (l, el) in electrodes.iter().enumerate() {
         if el.is_empty() {
-            return Err(Error::arg("electrodes", format!("electrode {l} has no nodes")));
+            return Err(Error::arg(
+                "electrodes",
+                format!("electrode {l} has no nodes"),
+            ));
         }
         for &v in el {
             if v >= n_nodes {
@@ -346,7 +361,8 @@ mod tests {
     #[test]
     fn rejects_bad_input() {
         let (n, t) = square();
-        let cases: Vec<(Vec<[usize; 3]>, Vec<Vec<usize>>, &str)> = vec![
+        type Case = (Vec<[usize; 3]>, Vec<Vec<usize>>, &'static str);
+        let cases: Vec<Case> = vec![
             (vec![[0, 1, 7]], vec![vec![0], vec![1]], "elements"),
             (vec![[0, 1, 1]], vec![vec![0], vec![1]], "elements"),
             (t.clone(), vec![vec![0]], "electrodes"),
