@@ -30,7 +30,7 @@ PAPER_METHODS = ("jac", "kf", "hmm")
 LIKELIHOOD_METHODS = ("hmm-likelihood", "hmm-likelihood-viterbi")
 ALL_METHODS = PAPER_METHODS + LIKELIHOOD_METHODS
 LAM_GRID = tuple(float(x) for x in np.logspace(-5, 0, 11))
-NOISE_RATIO_GRID = tuple(float(x) for x in np.logspace(-6, 2, 9))
+NOISE_RATIO_GRID = tuple(float(x) for x in np.logspace(-6, 4, 11))
 
 
 @dataclass
@@ -330,8 +330,14 @@ def run(cfg: Config, progress: bool = False) -> Results:
         timings["simulation"] += time.perf_counter() - t0
         for method in cfg.methods:
             t0 = time.perf_counter()
+            done = {}
             for variant, params in variants.items():
-                centers = locate(method, frames, setup, params[(method, s)])
+                # Variants with the same parameters (e.g. untuned methods) share one run.
+                p = params[(method, s)]
+                key = repr(sorted((k, v) for k, v in p.items() if k != "cfg"))
+                if key not in done:
+                    done[key] = locate(method, frames, setup, p)
+                centers = done[key]
                 for rep, e in enumerate(mean_errors(paths, centers, setup)):
                     rows.append((rep, s, method, variant, float(e)))
                 sample[(method, s, variant)] = centers[0]
