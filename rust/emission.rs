@@ -69,6 +69,7 @@ pub fn profiled_log_likelihood(
     let (t, m) = (y.nrows(), d.nrows());
     let mut s = faer::Mat::<f64>::zeros(t, m);
     faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Replace, y, d.transpose(), 1.0, par);
+    crate::simd::clear_upper_everywhere();
     let inv = 0.5 / var;
     let mut out = Vec::with_capacity(t * m);
     for r in 0..t {

@@ -99,6 +99,7 @@ impl KalmanFilter {
             }
             p_pred = next;
         }
+        crate::simd::clear_upper_everywhere();
         Ok(KalmanFilter {
             gains,
             transitions,
@@ -189,8 +190,10 @@ impl KalmanFilter {
                 );
             }
             std::mem::swap(&mut x, &mut x_next);
+            crate::simd::clear_upper();
             visit(t, x.as_ref());
         }
+        crate::simd::clear_upper_everywhere();
         Ok(())
     }
 }

@@ -20,6 +20,7 @@ pub mod online;
 #[cfg(feature = "python")]
 mod python;
 pub mod reconstruct;
+pub mod simd;
 pub mod simulate;
 pub mod transition;
 pub mod viterbi;

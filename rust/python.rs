@@ -728,6 +728,7 @@ fn reconstruct_frames<'py>(
             1.0,
             Par::rayon(0),
         );
+        crate::simd::clear_upper_everywhere();
         x
     });
     Ok(mat_to_array2(py, x.as_ref()))

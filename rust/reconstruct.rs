@@ -54,6 +54,7 @@ pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<
         );
         let llt = g.llt(Side::Lower).map_err(singular)?;
         let x = llt.solve(jr.as_ref());
+        crate::simd::clear_upper_everywhere();
         Ok(x.transpose().to_owned())
     } else {
         let mut g = Mat::<f64>::zeros(n_elem, n_elem);
@@ -62,7 +63,9 @@ pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<
             g[(k, k)] += r;
         }
         let llt = g.llt(Side::Lower).map_err(singular)?;
-        Ok(llt.solve(j.transpose()))
+        let h = llt.solve(j.transpose());
+        crate::simd::clear_upper_everywhere();
+        Ok(h)
     }
 }
 

@@ -281,10 +281,10 @@ def tune(setup: Setup, cfg: Config, progress=None) -> dict:
 
 def nearest_centroid_floor(paths: np.ndarray, setup: Setup) -> float:
     """The error of always picking the inverse-mesh centroid nearest the truth."""
+    from scipy.spatial import cKDTree
+
     truth = setup.forward_mesh.centroids[paths].reshape(-1, 2)
-    cent = setup.inverse_mesh.centroids
-    d = np.linalg.norm(truth[:, None, :] - cent[None, :, :], axis=-1)
-    return float(d.min(axis=1).mean())
+    return float(cKDTree(setup.inverse_mesh.centroids).query(truth)[0].mean())
 
 
 @dataclass
