@@ -6,6 +6,9 @@
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 
+/// Below this many frames the emission is computed on the calling thread.
+const PARALLEL_FRAMES: usize = 256;
+
 /// Log-emissions (T x M, row-major) from reconstructions `x` (T x M, row-major, e.g. H y
 /// per frame). `sign` = +1 for conductive targets ((x)_+), -1 for insulating ((-x)_+).
 /// Normalised entries below `floor` are raised to it so that every state stays possible;
@@ -30,7 +33,7 @@ pub fn paper_log_emission(
         ));
     }
     let log_floor = floor.ln();
-    x.par_chunks_mut(m).for_each(|row| {
+    let frame = |row: &mut [f64]| {
         let total: f64 = row.iter().map(|&v| (sign * v).max(0.0)).sum();
         if total > 0.0 && total.is_finite() {
             for (v, lp) in row.iter_mut().zip(log_pi) {
@@ -40,7 +43,13 @@ pub fn paper_log_emission(
         } else {
             row.fill(0.0);
         }
-    });
+    };
+    // Threads only pay off for many frames; online tracking calls this one frame at a time.
+    if x.len() / m >= PARALLEL_FRAMES {
+        x.par_chunks_mut(m).for_each(frame);
+    } else {
+        x.chunks_mut(m).for_each(frame);
+    }
     Ok(())
 }
 
