@@ -1,0 +1,130 @@
+"""The paper's experiment: simulation, outputs, repeatability and the command line."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from eittrack_rs import experiment as ex
+from eittrack_rs import report
+from eittrack_rs.simulate import noise_std
+
+TINY = dict(reps=2, frames=40, snrs=(80.0, 20.0))
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return ex.build_setup(ex.Config(**TINY))
+
+
+def test_random_walk_steps_to_an_adjacent_element_every_frame(setup):
+    """Reference: the adjacency (shares an edge or a node) recomputed in numpy from the
+    forward mesh's element-node incidence."""
+    cfg = ex.Config(reps=5, frames=400)
+    paths = ex.simulate_paths(setup, cfg, 3, cfg.reps)
+    elems = setup.forward_mesh.elements
+    shared = {
+        (a, b)
+        for a in range(len(elems))
+        for b in range(len(elems))
+        if a != b and set(elems[a]) & set(elems[b])
+    }
+    steps = {(int(a), int(b)) for p in paths for a, b in zip(p[:-1], p[1:])}
+    assert all(a != b for a, b in steps)
+    assert steps <= shared
+
+
+def test_simulated_noise_has_the_requested_snr(setup):
+    """Measured on the simulated noise itself: 20 log10(rms(v) / rms(noise)) over all frames
+    equals the requested SNR within 0.1 dB (96,000 samples)."""
+    cfg = ex.Config(reps=4, frames=125)
+    paths = ex.simulate_paths(setup, cfg, 0, cfg.reps)
+    v = setup.dictionary[paths]
+    for k, snr in enumerate((100.0, 40.0, 20.0)):
+        y = ex.simulate_frames(setup, paths, snr, ex.noise_seeds(0, cfg.reps, k))
+        noise = y - (v - setup.v0)
+        measured = 20 * np.log10(np.sqrt(np.mean(v**2)) / np.sqrt(np.mean(noise**2)))
+        assert abs(measured - snr) < 0.1, (snr, measured)
+        np.testing.assert_allclose(noise_std(v, snr), np.sqrt(np.mean(v**2, -1)) / 10 ** (snr / 20))
+
+
+def test_tiny_run_gives_finite_errors_within_the_diameter_and_repeats_exactly():
+    cfg = ex.Config(**TINY, methods=("jac", "kf", "hmm"))
+    a = ex.run(cfg)
+    b = ex.run(ex.Config(**TINY, methods=("jac", "kf", "hmm")))
+    maes = np.array([r[4] for r in a.rows])
+    assert np.isfinite(maes).all() and (maes >= 0).all() and (maes <= 2.0).all()
+    assert a.rows == b.rows
+    c = ex.run(ex.Config(**TINY, methods=("jac",), seed=5))
+    assert [r[4] for r in c.rows] != [r[4] for r in a.rows if r[2] == "jac"]
+
+
+def test_outputs_are_written_and_well_formed(tmp_path):
+    cfg = ex.Config(**TINY, methods=("jac", "kf", "hmm"), tune=True, tune_reps=2)
+    res = ex.run(cfg)
+    paths = report.write_all(res, str(tmp_path))
+    names = sorted(os.path.basename(p) for p in paths)
+    assert names == sorted(
+        [
+            "results.csv",
+            "summary.md",
+            "config.json",
+            "boxplots.png",
+            "mae_vs_snr.png",
+            "trajectory.png",
+        ]
+    )
+    with open(tmp_path / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 2 * 3 * 2  # reps x snrs x methods x (paper, tuned)
+    assert {r["params"] for r in rows} == {"paper", "tuned"}
+    assert all(0 <= float(r["mae"]) <= 2 for r in rows)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| 80 |" in summary and "hmm < jac" in summary and "floor" in summary
+    conf = json.loads((tmp_path / "config.json").read_text())
+    assert conf["config"]["reps"] == 2 and "eittrack_rs" in conf
+    for png in ("boxplots.png", "mae_vs_snr.png", "trajectory.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "eittrack_rs", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--snr", "abc"], ["--reps", "0"], ["--methods", "nope"], ["--out", "/proc/no-such/dir"]],
+)
+def test_bad_arguments_give_one_line_and_nonzero_exit(args):
+    r = _cli("experiment", *args)
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_cli_quick_run_is_repeatable(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        r = _cli(
+            "experiment",
+            "--reps",
+            "1",
+            "--frames",
+            "30",
+            "--snr",
+            "60",
+            "--seed",
+            "7",
+            "--no-progress",
+            "--out",
+            str(out),
+        )
+        assert r.returncode == 0, r.stderr
+    assert (a / "results.csv").read_text() == (b / "results.csv").read_text()
+    assert _cli("--version").stdout.startswith("eittrack-rs ")
