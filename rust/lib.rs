@@ -2,7 +2,7 @@
 //!
 //! The numeric core, free of Python: meshes, measurement protocols, the FEM forward model
 //! and its Jacobian, the one-step reconstruction, and the Kalman and HMM trackers. The
-//! `python` feature adds the extension module (`python.rs`), the only place that knows pyo3.
+//! `python` feature adds the extension module (`python/`), the only place that knows pyo3.
 
 pub mod error;
 pub mod fem;

@@ -169,9 +169,9 @@ def test_disk_point_electrodes_converge_to_analytic():
         scale.append(np.abs(exact[free]).max())
     h = 1.0 / np.array(ns)
     p = order(h, err)
-    assert 1.5 <= p <= 2.7, (p, err)
+    assert p >= 1.5 and p <= 2.7, (p, err)
     p_last = np.log(err[-2] / err[-1]) / np.log(h[-2] / h[-1])
-    assert 1.5 <= p_last <= 2.7, (p_last, err)
+    assert p_last >= 1.5 and p_last <= 2.7, (p_last, err)
     assert err[-1] <= 1e-3 * scale[-1], (err, scale)
 
 
@@ -218,7 +218,7 @@ def test_disk_cem_self_convergence():
     d1, d2 = np.abs(vs[0] - vs[1]), np.abs(vs[1] - vs[2])
     p_free = np.log2(d1[~driven].max() / d2[~driven].max())
     p_driven = np.log2(d1[driven].max() / d2[driven].max())
-    assert 1.5 <= p_free <= 2.7, p_free
+    assert p_free >= 1.5 and p_free <= 2.7, p_free
     assert 1.2 <= p_driven <= 2.7, p_driven
 
     point = et.ring_disk_mesh(ns[-1], L)

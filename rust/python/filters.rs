@@ -1,0 +1,214 @@
+//! Bindings for the Kalman filter and the online HMM tracker.
+
+use super::sequences::PyTransition;
+use super::*;
+
+#[pyclass(name = "KalmanFilter", module = "eittrack_rs._core", frozen)]
+pub struct PyKalmanFilter {
+    inner: kalman::KalmanFilter,
+    n: usize,
+}
+
+#[pymethods]
+impl PyKalmanFilter {
+    #[new]
+    #[pyo3(signature = (a, jac, q=1.0, r=1.0, max_steps=10_000))]
+    fn new(
+        py: Python<'_>,
+        a: PyReadonlyArray2<'_, f64>,
+        jac: PyReadonlyArray2<'_, f64>,
+        q: f64,
+        r: f64,
+        max_steps: usize,
+    ) -> PyResult<Self> {
+        let (ar, ac) = a.as_array().dim();
+        let (jr, jc) = jac.as_array().dim();
+        let (av, jv) = (slice2(&a), slice2(&jac));
+        let inner = py.detach(|| {
+            kalman::KalmanFilter::new(mat_ref(&av, ar, ac), mat_ref(&jv, jr, jc), q, r, max_steps)
+        })?;
+        Ok(PyKalmanFilter { inner, n: jc })
+    }
+
+    #[getter]
+    fn n_gains(&self) -> usize {
+        self.inner.n_gains()
+    }
+    #[getter]
+    fn converged(&self) -> bool {
+        self.inner.converged()
+    }
+    fn gain<'py>(&self, py: Python<'py>, t: usize) -> Bound<'py, PyArray2<f64>> {
+        mat_to_array2(py, self.inner.gain(t))
+    }
+
+    /// Filtered states x(t|t) for y of shape (B, T, n_meas): (B, T, n_states).
+    fn filter<'py>(
+        &self,
+        py: Python<'py>,
+        y: PyReadonlyArray3<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        let (b, t, _) = y.as_array().dim();
+        let n = self.n;
+        let yv = c_slice(&y);
+        let mut out = vec![0.0; b * t * n];
+        py.detach(|| {
+            self.inner.filter_batch(&yv, b, t, Par::rayon(0), |ti, x| {
+                for s in 0..b {
+                    for i in 0..n {
+                        out[(s * t + ti) * n + i] = x[(i, s)];
+                    }
+                }
+            })
+        })?;
+        Ok(Array3::from_shape_vec((b, t, n), out)
+            .map_err(|e| shape_err("output", e.to_string()))?
+            .into_pyarray(py))
+    }
+
+    /// Per sequence and frame, the state index of the largest (sign = +1) or smallest
+    /// (sign = -1) filtered value: (B, T) int64, without storing the states.
+    fn filter_argmax<'py>(
+        &self,
+        py: Python<'py>,
+        y: PyReadonlyArray3<'py, f64>,
+        sign: f64,
+    ) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        let (b, t, _) = y.as_array().dim();
+        let n = self.n;
+        let yv = c_slice(&y);
+        let mut out = vec![0i64; b * t];
+        py.detach(|| {
+            self.inner.filter_batch(&yv, b, t, Par::rayon(0), |ti, x| {
+                for s in 0..b {
+                    let col = x.col(s);
+                    let (mut best, mut arg) = (f64::NEG_INFINITY, 0);
+                    for i in 0..n {
+                        let v = sign * col[i];
+                        if v > best {
+                            best = v;
+                            arg = i;
+                        }
+                    }
+                    out[s * t + ti] = arg as i64;
+                }
+            })
+        })?;
+        Ok(Array2::from_shape_vec((b, t), out)
+            .map_err(|e| shape_err("output", e.to_string()))?
+            .into_pyarray(py))
+    }
+}
+
+#[pyclass(name = "OnlineHmm", module = "eittrack_rs._core")]
+pub struct PyOnlineHmm {
+    inner: crate::online::OnlineHmm,
+}
+
+pub fn estimate_tuple(e: crate::online::Estimate) -> (usize, usize, (f64, f64)) {
+    (e.frame, e.state, (e.mean[0], e.mean[1]))
+}
+
+#[pymethods]
+impl PyOnlineHmm {
+    /// `kind` "paper" (weights = H, with log_pi, floor, sign) or "likelihood" (weights =
+    /// unit dictionary rows, with variance).
+    #[new]
+    #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        transition: PyRef<'_, PyTransition>,
+        weights: PyReadonlyArray2<'_, f64>,
+        kind: &str,
+        positions: PyReadonlyArray2<'_, f64>,
+        lag: usize,
+        log_prior: PyReadonlyArray1<'_, f64>,
+        log_pi: Option<PyReadonlyArray1<'_, f64>>,
+        floor: f64,
+        sign: f64,
+        variance: f64,
+    ) -> PyResult<Self> {
+        let model = match kind {
+            "paper" => {
+                let lp = log_pi
+                    .as_ref()
+                    .map(|a| slice1(a).into_owned())
+                    .ok_or_else(|| {
+                        shape_err("log_pi", "required for the paper's emission".into())
+                    })?;
+                crate::online::EmissionModel::Paper {
+                    log_pi: lp,
+                    floor,
+                    sign,
+                }
+            }
+            "likelihood" => crate::online::EmissionModel::Likelihood { variance },
+            other => {
+                return Err(shape_err(
+                    "emission",
+                    format!("expected 'paper' or 'likelihood', got {other:?}"),
+                ))
+            }
+        };
+        let pos: Vec<[f64; 2]> = positions
+            .as_array()
+            .rows()
+            .into_iter()
+            .map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)])
+            .collect();
+        let inner = crate::online::OnlineHmm::new(
+            transition.inner.clone(),
+            slice2(&weights).into_owned(),
+            model,
+            pos,
+            lag,
+            slice1(&log_prior).into_owned(),
+        )?;
+        Ok(PyOnlineHmm { inner })
+    }
+
+    /// Returns ((frame, state, mean), smoothed or None).
+    #[allow(clippy::type_complexity)]
+    fn update(
+        &mut self,
+        y: PyReadonlyArray1<'_, f64>,
+    ) -> PyResult<(
+        (usize, usize, (f64, f64)),
+        Option<(usize, usize, (f64, f64))>,
+    )> {
+        let (f, s) = self.inner.update(&slice1(&y))?;
+        Ok((estimate_tuple(f), s.map(estimate_tuple)))
+    }
+
+    fn flush(&self) -> Vec<(usize, usize, (f64, f64))> {
+        self.inner.flush().into_iter().map(estimate_tuple).collect()
+    }
+
+    #[pyo3(signature = (log_prior=None))]
+    fn reset(&mut self, log_prior: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
+        Ok(self
+            .inner
+            .reset(log_prior.as_ref().map(|a| slice1(a).into_owned()))?)
+    }
+
+    #[getter]
+    fn frames_seen(&self) -> usize {
+        self.inner.frames_seen()
+    }
+    #[getter]
+    fn log_likelihood(&self) -> f64 {
+        self.inner.log_likelihood()
+    }
+}
+
+/// A = (D + I)^-1 (S + I) (dense) from the neighbour transition.
+#[pyfunction]
+pub fn neighbour_state_matrix<'py>(
+    py: Python<'py>,
+    transition: PyRef<'py, PyTransition>,
+) -> Bound<'py, PyArray2<f64>> {
+    mat_to_array2(
+        py,
+        kalman::neighbour_state_matrix(&transition.inner).as_ref(),
+    )
+}

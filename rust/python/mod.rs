@@ -1,0 +1,138 @@
+//! The Python extension `eittrack_rs._core`: the only module that knows pyo3 and numpy.
+//! Arrays come in as read-only views (copied only when not C-contiguous), long kernels run
+//! with the GIL released, and every core error becomes a `ValueError` subclass.
+// The bindings return numpy tuples, whose types are long by nature.
+#![allow(clippy::type_complexity)]
+
+mod filters;
+mod model;
+mod sequences;
+
+use crate::error::Error;
+use crate::{emission, fem, hmm, kalman, mesh, protocol, reconstruct, transition};
+use faer::{MatRef, Par};
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArrayMethods,
+};
+use pyo3::create_exception;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use std::borrow::Cow;
+
+create_exception!(
+    _core,
+    EitError,
+    PyValueError,
+    "Invalid input to an eittrack-rs kernel."
+);
+create_exception!(
+    _core,
+    SingularSystemError,
+    EitError,
+    "A linear system could not be factorised."
+);
+
+impl From<Error> for PyErr {
+    fn from(e: Error) -> PyErr {
+        match e {
+            Error::Singular(_) => SingularSystemError::new_err(e.to_string()),
+            _ => EitError::new_err(e.to_string()),
+        }
+    }
+}
+
+/// The array's elements in C order: borrowed when it is C-contiguous, else copied
+/// (`as_slice` alone would also accept Fortran-ordered memory and misread it).
+fn c_slice<'a, T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
+    a: &'a numpy::PyReadonlyArray<'_, T, D>,
+) -> Cow<'a, [T]> {
+    match a.as_slice() {
+        Ok(s) if a.is_c_contiguous() => Cow::Borrowed(s),
+        _ => Cow::Owned(a.as_array().iter().copied().collect()),
+    }
+}
+
+fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>) -> Cow<'a, [f64]> {
+    c_slice(a)
+}
+
+fn slice2<'a>(a: &'a PyReadonlyArray2<'_, f64>) -> Cow<'a, [f64]> {
+    c_slice(a)
+}
+
+fn shape_err(arg: &str, msg: String) -> PyErr {
+    Error::arg(arg, msg).into()
+}
+
+fn to_array2(
+    py: Python<'_>,
+    v: Vec<f64>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'_, PyArray2<f64>>> {
+    Ok(Array2::from_shape_vec((rows, cols), v)
+        .map_err(|e| shape_err("output", e.to_string()))?
+        .into_pyarray(py))
+}
+
+fn mat_to_array2<'py>(py: Python<'py>, m: MatRef<'_, f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((m.nrows(), m.ncols()), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+fn mat_ref<'a>(data: &'a [f64], rows: usize, cols: usize) -> MatRef<'a, f64> {
+    MatRef::from_row_major_slice(data, rows, cols)
+}
+
+fn to_array2_i64(
+    py: Python<'_>,
+    v: Vec<i64>,
+    rows: usize,
+    cols: usize,
+) -> PyResult<Bound<'_, PyArray2<i64>>> {
+    Ok(Array2::from_shape_vec((rows, cols), v)
+        .map_err(|e| shape_err("output", e.to_string()))?
+        .into_pyarray(py))
+}
+
+fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {
+    if got != m {
+        return Err(shape_err(
+            arg,
+            format!("expected {m} columns (one per state), got {got}"),
+        ));
+    }
+    Ok(())
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("EitError", m.py().get_type::<EitError>())?;
+    m.add(
+        "SingularSystemError",
+        m.py().get_type::<SingularSystemError>(),
+    )?;
+    m.add("DEFAULT_CONTACT_IMPEDANCE", fem::DEFAULT_CONTACT_IMPEDANCE)?;
+    m.add_class::<model::PyMesh>()?;
+    m.add_class::<model::PyProtocol>()?;
+    m.add_class::<model::PyForwardModel>()?;
+    m.add_class::<sequences::PyTransition>()?;
+    m.add_class::<filters::PyKalmanFilter>()?;
+    m.add_class::<filters::PyOnlineHmm>()?;
+    m.add_function(wrap_pyfunction!(model::ring_disk, m)?)?;
+    m.add_function(wrap_pyfunction!(model::jac_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::neighbour_stationary, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::viterbi, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::viterbi_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::forward_backward, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::forward_step, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::posterior_mean_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::paper_log_emission, m)?)?;
+    m.add_function(wrap_pyfunction!(filters::neighbour_state_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::profiled_log_likelihood, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::noisy_frames, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::reconstruct_frames, m)?)?;
+    Ok(())
+}
