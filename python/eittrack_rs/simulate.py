@@ -1,5 +1,5 @@
-"""Simulated data for the paper's experiment: a target random-walking over mesh elements and
-noisy difference voltages from the forward mesh's dictionary."""
+"""Simulated data for the paper's experiment: a target random-walking over mesh elements, and
+the noise level at an SNR (the noisy frames themselves are drawn in Rust, `_core.noisy_frames`)."""
 
 from __future__ import annotations
 
@@ -33,10 +33,3 @@ def random_walk(table: np.ndarray, deg: np.ndarray, start: np.ndarray, u: np.nda
 def noise_std(v: np.ndarray, snr_db: float) -> np.ndarray:
     """Per-frame noise std at ``snr_db``: rms(v_t) / 10^(snr/20) over the last axis."""
     return np.sqrt(np.mean(v**2, axis=-1)) / 10.0 ** (snr_db / 20.0)
-
-
-def noisy_difference(v: np.ndarray, v0: np.ndarray, snr_db: float, z: np.ndarray) -> np.ndarray:
-    """y = v + std_t z - v0: Gaussian noise on the absolute voltages ``v`` (..., n_meas) at
-    ``snr_db``, from standard normals ``z`` of the same shape; then the empty-surface
-    voltages are subtracted."""
-    return v - v0 + noise_std(v, snr_db)[..., None] * z
