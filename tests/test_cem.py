@@ -16,21 +16,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
+from checks import raises_named, rel
 
 import eittrack_rs as et
-
-
-def rel(a, b) -> float:
-    a, b = np.asarray(a), np.asarray(b)
-    return float(np.abs(a - b).max() / np.abs(b).max())
-
-
-def raises_named(exc, name: str, fn, *args, **kwargs):
-    with pytest.raises(exc) as info:
-        fn(*args, **kwargs)
-    msg = str(info.value)
-    assert msg.startswith(f"{name}:"), f"message does not lead with {name!r}: {msg!r}"
-    return msg
 
 
 def order(h, err) -> float:
@@ -219,7 +207,7 @@ def test_disk_cem_self_convergence():
     p_free = np.log2(d1[~driven].max() / d2[~driven].max())
     p_driven = np.log2(d1[driven].max() / d2[driven].max())
     assert p_free >= 1.5 and p_free <= 2.7, p_free
-    assert 1.2 <= p_driven <= 2.7, p_driven
+    assert p_driven >= 1.2 and p_driven <= 2.7, p_driven
 
     point = et.ring_disk_mesh(ns[-1], L)
     th = node_angles(point, np.concatenate(point.electrodes))

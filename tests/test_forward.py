@@ -10,21 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from checks import raises_named, rel
 
 import eittrack_rs as et
-
-
-def rel(a, b) -> float:
-    a, b = np.asarray(a), np.asarray(b)
-    return float(np.abs(a - b).max() / np.abs(b).max())
-
-
-def raises_named(exc, name: str, fn, *args, **kwargs):
-    with pytest.raises(exc) as info:
-        fn(*args, **kwargs)
-    msg = str(info.value)
-    assert msg.startswith(f"{name}:"), f"message does not lead with {name!r}: {msg!r}"
-    return msg
 
 
 def pyeit_forward(pm, pp):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from checks import raises_named, rel
 
 import eittrack_rs as et
 
@@ -18,19 +19,6 @@ import eittrack_rs as et
 SQ_NODES = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], dtype=float)
 SQ_ELEMS = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
 SQ_ELEC = [[0], [2]]
-
-
-def raises_named(exc, name: str, fn, *args, **kwargs):
-    """Asserts ``fn(*args)`` raises ``exc`` whose message starts with ``"name:"``."""
-    with pytest.raises(exc) as info:
-        fn(*args, **kwargs)
-    msg = str(info.value)
-    assert msg.startswith(f"{name}:"), f"message does not lead with {name!r}: {msg!r}"
-    return msg
-
-
-def rel(a, b) -> float:
-    return float(np.abs(np.asarray(a) - np.asarray(b)).max() / np.abs(np.asarray(b)).max())
 
 
 # --------------------------------------------------------------------------- mesh validation
