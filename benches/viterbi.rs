@@ -7,6 +7,9 @@
 //!   half a minute per call) is skipped. The throughput criterion prints is
 //!   (transition nonzeros x frames) per second; ns per (nonzero x frame) = 1e9 / throughput
 //!   (also printed on stderr with each problem's nnz).
+//! * `viterbi_batch/<sequences>x500/<states>`: `viterbi_lanes::viterbi_batch` (8 sequences
+//!   in lockstep) over 100 sequences of 500 frames, the paper experiment's shape per SNR,
+//!   at 150 and 1,014 states; throughput as above, summed over the sequences.
 //! * `kalman/new` and `kalman/filter_batch`: `KalmanFilter::new` (gain sequence up to its
 //!   steady state) and `filter_batch` over 500 sequences x 500 frames with the argmax of
 //!   every filtered state, on ring_disk(5, 16) (150 states, 192 measurements), J from
@@ -21,8 +24,9 @@ use eittrack_rs::kalman::{neighbour_state_matrix, KalmanFilter};
 use eittrack_rs::mesh::ring_disk;
 use eittrack_rs::transition::{neighbour_stationary, Transition};
 use eittrack_rs::viterbi::viterbi;
+use eittrack_rs::viterbi_lanes::viterbi_batch;
 use eittrack_rs::{ForwardModel, Protocol};
-use faer::{MatRef, Par};
+use faer::MatRef;
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -95,6 +99,43 @@ fn bench_viterbi(c: &mut Criterion) {
         }
     }
     group.finish();
+
+    const SEQUENCES: usize = 100;
+    let mut group = c.benchmark_group("viterbi_batch");
+    group
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(4));
+    for n_rings in &RINGS[..2] {
+        let mesh = ring_disk(*n_rings, 16).expect("ring_disk");
+        let m = mesh.n_elements();
+        let t_len = FRAMES[0];
+        let trans = Transition::neighbour(&mesh);
+        let log_prior: Vec<f64> = neighbour_stationary(&mesh).iter().map(|p| p.ln()).collect();
+        let le = log_emissions(&mut rng, SEQUENCES * t_len, m);
+        let (mut paths, mut scores) = (vec![0; SEQUENCES * t_len], vec![0.0; SEQUENCES]);
+        group.throughput(Throughput::Elements(
+            (trans.nnz() * t_len * SEQUENCES) as u64,
+        ));
+        group.bench_with_input(
+            BenchmarkId::new(format!("{SEQUENCES}x{t_len}"), m),
+            &le,
+            |b, le| {
+                b.iter(|| {
+                    viterbi_batch(
+                        black_box(le),
+                        SEQUENCES,
+                        &trans,
+                        &log_prior,
+                        &mut paths,
+                        &mut scores,
+                    )
+                    .expect("viterbi_batch")
+                });
+            },
+        );
+    }
+    group.finish();
 }
 
 fn bench_kalman(c: &mut Criterion) {
@@ -138,18 +179,15 @@ fn bench_kalman(c: &mut Criterion) {
         BenchmarkId::new("filter_batch", format!("{SEQUENCES}x{T_LEN}")),
         |b| {
             b.iter(|| {
-                kf.filter_batch(black_box(&y), SEQUENCES, T_LEN, Par::rayon(0), |t, x| {
-                    for s in 0..SEQUENCES {
-                        let col = x.col(s);
-                        let (mut best, mut k) = (f64::NEG_INFINITY, 0);
-                        for i in 0..n {
-                            if col[i] > best {
-                                best = col[i];
-                                k = i;
-                            }
+                kf.filter_batch(black_box(&y), SEQUENCES, T_LEN, &mut arg, |t, x, share| {
+                    let (mut best, mut k) = (f64::NEG_INFINITY, 0);
+                    for (i, &v) in x.iter().enumerate() {
+                        if v > best {
+                            best = v;
+                            k = i;
                         }
-                        arg[s * T_LEN + t] = k;
                     }
+                    share[t] = k;
                 })
                 .expect("filter_batch");
             });

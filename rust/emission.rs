@@ -4,53 +4,72 @@
 //! here (it changes the sequence likelihood, never the path) and added by the caller.
 
 use crate::error::{Error, Result};
+use crate::ln::ln_normal;
 use rayon::prelude::*;
 
 /// Below this many frames the emission is computed on the calling thread.
 const PARALLEL_FRAMES: usize = 256;
 
-/// Log-emissions (T x M, row-major) from reconstructions `x` (T x M, row-major, e.g. H y
-/// per frame). `sign` = +1 for conductive targets ((x)_+), -1 for insulating ((-x)_+).
-/// Normalised entries below `floor` are raised to it so that every state stays possible;
-/// a frame with no positive entry gets a uniform emission (log 1 = 0 for every state).
+/// Log-emissions (T x M, row-major) into `out` from reconstructions `x` (T x M,
+/// row-major, e.g. H y per frame). `sign` = +1 for conductive targets ((x)_+), -1 for
+/// insulating ((-x)_+). Normalised entries below `floor` are raised to it so that every
+/// state stays possible; a frame with no positive entry gets a uniform emission (log 1 = 0
+/// for every state).
 pub fn paper_log_emission(
-    x: &mut [f64],
+    x: &[f64],
+    out: &mut [f64],
     m: usize,
     log_pi: &[f64],
     floor: f64,
     sign: f64,
 ) -> Result<()> {
-    if !(floor.is_finite() && floor > 0.0 && floor < 1.0) {
-        return Err(Error::arg(
-            "floor",
-            format!("expected 0 < floor < 1, got {floor}"),
-        ));
-    }
-    if log_pi.len() != m || m == 0 || x.len() % m != 0 {
+    check_floor(floor)?;
+    if log_pi.len() != m || m == 0 || x.len() % m != 0 || out.len() != x.len() {
         return Err(Error::arg(
             "H",
             "reconstruction and stationary distribution sizes differ",
         ));
     }
-    let log_floor = floor.ln();
-    let frame = |row: &mut [f64]| {
-        let total: f64 = row.iter().map(|&v| (sign * v).max(0.0)).sum();
-        if total > 0.0 && total.is_finite() {
-            for (v, lp) in row.iter_mut().zip(log_pi) {
-                let p = (sign * *v).max(0.0) / total;
-                *v = p.ln().max(log_floor) - lp;
-            }
-        } else {
-            row.fill(0.0);
-        }
-    };
+    let frame = |(row, o): (&[f64], &mut [f64])| log_frame(row, o, log_pi, floor, sign);
     // Threads only pay off for many frames; online tracking calls this one frame at a time.
     if x.len() / m >= PARALLEL_FRAMES {
-        x.par_chunks_mut(m).for_each(frame);
+        x.par_chunks(m).zip(out.par_chunks_mut(m)).for_each(frame);
     } else {
-        x.chunks_mut(m).for_each(frame);
+        x.chunks(m).zip(out.chunks_mut(m)).for_each(frame);
     }
     Ok(())
+}
+
+/// The emission floor must be a normal number (ln_normal does not take subnormals) below 1.
+pub fn check_floor(floor: f64) -> Result<()> {
+    if (f64::MIN_POSITIVE..1.0).contains(&floor) {
+        Ok(())
+    } else {
+        Err(Error::arg(
+            "floor",
+            format!("expected 2.2e-308 <= floor < 1, got {floor}"),
+        ))
+    }
+}
+
+crate::simd::multiversion! {
+    /// One frame of [`paper_log_emission`].
+    pub(crate) fn log_frame(row: &[f64], out: &mut [f64], log_pi: &[f64], floor: f64, sign: f64) => log_frame_kernel
+}
+
+/// ln(max(p, floor)) rather than max(ln p, ln floor): the same value (ln is monotone),
+/// without the slow ln(0) of the many states a frame leaves at zero.
+#[inline(always)]
+fn log_frame_kernel(row: &[f64], out: &mut [f64], log_pi: &[f64], floor: f64, sign: f64) {
+    let total: f64 = row.iter().map(|&v| (sign * v).max(0.0)).sum();
+    if total > 0.0 && total.is_finite() {
+        for ((o, &v), lp) in out.iter_mut().zip(row).zip(log_pi) {
+            let p = (sign * v).max(0.0) / total;
+            *o = ln_normal(p.max(floor)) - lp;
+        }
+    } else {
+        out.fill(0.0);
+    }
 }
 
 /// The profiled Gaussian log-likelihood (up to a per-frame constant) of a target in each

@@ -3,13 +3,14 @@
 //!
 //! The covariance recursion does not depend on the data, so the gain sequence is computed
 //! once, up to the frame where it has converged, and every sequence is then filtered as
-//! x(t|t) = F_t x(t-1|t-1) + K_t y(t), with F_t = (I - K_t J) A, batched over sequences.
+//! x(t|t) = K_t y(t) + F_t x(t-1|t-1), with F_t = (I - K_t J) A, batched over sequences.
 
 use crate::error::{ensure_finite, Error, Result};
 use crate::transition::Transition;
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::Solve;
-use faer::{Accum, Mat, MatRef, Par, Side};
+use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+use rayon::prelude::*;
 
 /// Relative change of the gain below which it counts as converged.
 pub const GAIN_TOL: f64 = 1e-13;
@@ -19,9 +20,10 @@ pub const STAGNATION_TOL: f64 = 1e-9;
 pub const MAX_GAIN_BYTES: usize = 1 << 30;
 
 pub struct KalmanFilter {
-    /// K_t and F_t for t = 0..; the last pair is the steady state.
-    gains: Vec<Mat<f64>>,
-    transitions: Vec<Mat<f64>>,
+    /// [K_t | F_t] (n x (m + n)) for t = 0..; the last one is the steady state. One matrix
+    /// per frame so that a frame's update is a single product with [y(t); x(t-1|t-1)].
+    steps: Vec<Mat<f64>>,
+    n_meas: usize,
     converged: bool,
 }
 
@@ -52,150 +54,204 @@ impl KalmanFilter {
         if max_steps == 0 {
             return Err(Error::arg("max_steps", "expected at least 1"));
         }
-        // The matrices are a few hundred wide: threads cost more than they save here.
+        ensure_finite("J", &dense_values(j))?;
+        ensure_finite("A", &dense_values(a))?;
         let par = Par::Seq;
         let per_step = (n * m + n * n) * std::mem::size_of::<f64>();
         let max_steps = max_steps.min((MAX_GAIN_BYTES / per_step.max(1)).max(2));
-        let mut last_change = f64::INFINITY;
+        let ja = j * a;
         let mut p_pred = Mat::<f64>::identity(n, n) * q;
-        let (mut gains, mut transitions) = (Vec::new(), Vec::new());
-        let mut converged = false;
-        let eye_n = Mat::<f64>::identity(n, n);
+        let mut steps: Vec<Mat<f64>> = Vec::new();
+        let (mut last_change, mut converged) = (f64::INFINITY, false);
+        let mut pjt = Mat::<f64>::zeros(n, m);
+        let mut s = Mat::<f64>::zeros(m, m);
         for _ in 0..max_steps {
             // S = J P J^T + r I; K = P J^T S^-1 (solved with S's Cholesky factor).
-            let pjt = &p_pred * j.transpose();
-            let mut s = Mat::<f64>::identity(m, m) * r;
-            matmul(s.as_mut(), Accum::Add, j, pjt.as_ref(), 1.0, par);
+            matmul(
+                pjt.as_mut(),
+                Accum::Replace,
+                &p_pred,
+                j.transpose(),
+                1.0,
+                par,
+            );
+            matmul(s.as_mut(), Accum::Replace, j, &pjt, 1.0, par);
+            for d in 0..m {
+                s[(d, d)] += r;
+            }
             let llt = s
                 .llt(Side::Lower)
                 .map_err(|e| Error::Singular(format!("innovation covariance: {e:?}")))?;
             let k = llt.solve(pjt.transpose()).transpose().to_owned();
-            ensure_finite(
-                "J",
-                &k.col_iter()
-                    .flat_map(|c| c.iter().copied())
-                    .collect::<Vec<_>>(),
-            )?;
-            let ikj = &eye_n - &k * j;
-            let p_filt = &ikj * &p_pred;
-            let p_filt = (&p_filt + p_filt.transpose()) * 0.5;
-            let f = &ikj * a;
-            let change = gains.last().map_or(f64::INFINITY, |prev: &Mat<f64>| {
-                (&k - prev).norm_max() / k.norm_max()
+            if !k.is_all_finite() {
+                return Err(Error::Singular(
+                    "the Kalman gain is not finite (J or A too large?)".into(),
+                ));
+            }
+            // [K | F] with F = (I - K J) A = A - K (J A).
+            let mut step = Mat::<f64>::zeros(n, m + n);
+            step.as_mut().subcols_mut(0, m).copy_from(&k);
+            let mut f = step.as_mut().subcols_mut(m, n);
+            f.copy_from(a);
+            matmul(f, Accum::Add, &k, &ja, -1.0, par);
+            let change = steps.last().map_or(f64::INFINITY, |prev| {
+                (&k - prev.as_ref().subcols(0, m)).norm_max() / k.norm_max()
             });
             // Converged when the gain has stopped changing, or when its change has reached
             // the rounding floor (it no longer shrinks) below STAGNATION_TOL.
             let done = change <= GAIN_TOL || (change <= STAGNATION_TOL && change >= last_change);
             last_change = change;
-            gains.push(k);
-            transitions.push(f);
+            steps.push(step);
             if done {
                 converged = true;
                 break;
             }
-            let mut next = &(a * &p_filt) * a.transpose();
+            // P(t|t) = (I - K J) P = P - K (P J^T)^T, symmetrised; P(t+1|t) = A P A^T + q I.
+            let mut p_filt = p_pred.clone();
+            matmul(p_filt.as_mut(), Accum::Add, &k, pjt.transpose(), -1.0, par);
+            let p_filt = (&p_filt + p_filt.transpose()) * 0.5;
+            let ap = a * &p_filt;
+            matmul(
+                p_pred.as_mut(),
+                Accum::Replace,
+                &ap,
+                a.transpose(),
+                1.0,
+                par,
+            );
             for d in 0..n {
-                next[(d, d)] += q;
+                p_pred[(d, d)] += q;
             }
-            p_pred = next;
         }
         crate::simd::clear_upper_everywhere();
         Ok(KalmanFilter {
-            gains,
-            transitions,
+            steps,
+            n_meas: m,
             converged,
         })
     }
 
     /// Number of distinct gains kept (the last one is reused from then on).
     pub fn n_gains(&self) -> usize {
-        self.gains.len()
+        self.steps.len()
     }
     pub fn converged(&self) -> bool {
         self.converged
     }
+    pub fn n_states(&self) -> usize {
+        self.steps[0].nrows()
+    }
+    pub fn n_meas(&self) -> usize {
+        self.n_meas
+    }
     pub fn gain(&self, t: usize) -> MatRef<'_, f64> {
-        self.gains[t.min(self.gains.len() - 1)].as_ref()
+        self.step(t).subcols(0, self.n_meas)
+    }
+    fn step(&self, t: usize) -> MatRef<'_, f64> {
+        self.steps[t.min(self.steps.len() - 1)].as_ref()
     }
 
-    /// Filters `b` sequences of `t_len` frames at once. `y` is (b, t_len, m) row-major;
-    /// `visit(t, x)` receives x(t|t) as an n x b matrix (column s = sequence s).
-    pub fn filter_batch(
+    /// Filters `b` sequences of `t_len` frames; `y` is (b, t_len, m) row-major. `out` holds
+    /// an equal share per sequence; `emit(t, x, share)` receives x(t|t) of one sequence (n
+    /// values) and that sequence's share. Sequences are split over rayon's threads, each
+    /// running its own batch frame by frame: one product per frame, kept in cache.
+    pub fn filter_batch<O: Send>(
         &self,
         y: &[f64],
         b: usize,
         t_len: usize,
-        par: Par,
-        mut visit: impl FnMut(usize, MatRef<'_, f64>),
+        out: &mut [O],
+        emit: impl Fn(usize, &[f64], &mut [O]) + Sync,
     ) -> Result<()> {
-        let (n, m) = (self.gains[0].nrows(), self.gains[0].ncols());
+        let m = self.n_meas;
         if y.len() != b * t_len * m || b == 0 || t_len == 0 {
             return Err(Error::arg(
                 "y",
                 format!("expected {b} x {t_len} x {m} values, got {}", y.len()),
             ));
         }
+        if out.len() % b != 0 {
+            return Err(Error::arg(
+                "out",
+                format!("{} values do not split over {b} sequences", out.len()),
+            ));
+        }
         ensure_finite("y", y)?;
-        // From the steady state on, K y(t) for every frame is one large product; only the
-        // recursion x <- F x + K y(t) remains sequential.
-        let t_ss = self.gains.len() - 1;
-        let steady = MatRef::from_row_major_slice(y, b * t_len, m);
-        let mut ky = Mat::<f64>::zeros(b * t_len, n);
-        if t_len > t_ss {
-            matmul(
-                ky.as_mut(),
-                Accum::Replace,
-                steady,
-                self.gains[t_ss].transpose(),
-                1.0,
-                par,
-            );
-        }
-        let mut x = Mat::<f64>::zeros(n, b);
-        let mut x_next = Mat::<f64>::zeros(n, b);
-        let mut yt = Mat::<f64>::zeros(m, b);
-        for t in 0..t_len {
-            let k = t.min(t_ss);
-            if t < t_ss {
-                for s in 0..b {
-                    let row = &y[(s * t_len + t) * m..(s * t_len + t + 1) * m];
-                    for (i, &v) in row.iter().enumerate() {
-                        yt[(i, s)] = v;
-                    }
-                }
-                matmul(
-                    x_next.as_mut(),
-                    Accum::Replace,
-                    self.gains[k].as_ref(),
-                    yt.as_ref(),
-                    1.0,
-                    par,
-                );
-            } else {
-                for s in 0..b {
-                    let row = ky.row(s * t_len + t);
-                    for i in 0..n {
-                        x_next[(i, s)] = row[i];
-                    }
-                }
-            }
-            if t > 0 {
-                matmul(
-                    x_next.as_mut(),
-                    Accum::Add,
-                    self.transitions[k].as_ref(),
-                    x.as_ref(),
-                    1.0,
-                    par,
-                );
-            }
-            std::mem::swap(&mut x, &mut x_next);
-            crate::simd::clear_upper();
-            visit(t, x.as_ref());
-        }
+        let share = out.len() / b;
+        let per_thread = b.div_ceil(rayon::current_num_threads().max(1));
+        y.par_chunks(per_thread * t_len * m)
+            .zip(out.par_chunks_mut((per_thread * share).max(1)))
+            .for_each(|(yc, oc)| self.filter_chunk(yc, t_len, oc, share, &emit));
         crate::simd::clear_upper_everywhere();
         Ok(())
     }
+
+    fn filter_chunk<O>(
+        &self,
+        y: &[f64],
+        t_len: usize,
+        out: &mut [O],
+        share: usize,
+        emit: &impl Fn(usize, &[f64], &mut [O]),
+    ) {
+        let (n, m) = (self.n_states(), self.n_meas);
+        let bc = y.len() / (t_len * m);
+        let mut batch = Batch::new(self, bc);
+        for t in 0..t_len {
+            for (s, col) in batch.z.chunks_mut(m + n).enumerate() {
+                col[..m].copy_from_slice(&y[(s * t_len + t) * m..][..m]);
+            }
+            batch.update(self, t);
+            for (s, xs) in batch.x.chunks(n).enumerate() {
+                if share > 0 {
+                    emit(t, xs, &mut out[s * share..(s + 1) * share]);
+                }
+            }
+        }
+    }
+}
+
+/// The state of `bc` sequences filtered together, frame by frame.
+pub struct Batch {
+    /// Column s is [y_s(t); x_s(t-1|t-1)] ((m + n) x bc, column-major): the caller writes
+    /// y_s(t) into the first m rows; the prior mean x(0|-1) is 0.
+    pub z: Vec<f64>,
+    /// x_s(t|t), column s (n x bc, column-major), after `update`.
+    pub x: Vec<f64>,
+    bc: usize,
+}
+
+impl Batch {
+    pub fn new(kf: &KalmanFilter, bc: usize) -> Self {
+        let (n, m) = (kf.n_states(), kf.n_meas);
+        Batch {
+            z: vec![0.0; (m + n) * bc],
+            x: vec![0.0; n * bc],
+            bc,
+        }
+    }
+
+    /// Frame t: x = [K_t | F_t] z, on the calling thread, then x into z for the next frame.
+    pub fn update(&mut self, kf: &KalmanFilter, t: usize) {
+        let (n, m) = (kf.n_states(), kf.n_meas);
+        matmul(
+            MatMut::from_column_major_slice_mut(&mut self.x, n, self.bc),
+            Accum::Replace,
+            kf.step(t),
+            MatRef::from_column_major_slice(&self.z, m + n, self.bc),
+            1.0,
+            Par::Seq,
+        );
+        crate::simd::clear_upper();
+        for (xs, col) in self.x.chunks(n).zip(self.z.chunks_mut(m + n)) {
+            col[m..].copy_from_slice(xs);
+        }
+    }
+}
+
+/// A dense matrix's entries, column by column, for the finiteness check.
+fn dense_values(a: MatRef<'_, f64>) -> Vec<f64> {
+    a.col_iter().flat_map(|c| c.iter().copied()).collect()
 }
 
 /// A = (D + I)^-1 (S + I) as a dense matrix: row i spreads state i evenly over itself and

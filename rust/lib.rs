@@ -16,7 +16,9 @@ pub use protocol::Protocol;
 pub mod emission;
 pub mod hmm;
 pub mod kalman;
+pub mod ln;
 pub mod online;
+pub mod paper_batch;
 #[cfg(feature = "python")]
 mod python;
 pub mod reconstruct;
@@ -24,3 +26,4 @@ pub mod simd;
 pub mod simulate;
 pub mod transition;
 pub mod viterbi;
+pub mod viterbi_lanes;

@@ -127,7 +127,7 @@ impl OnlineHmm {
     }
 
     fn log_emission(&self, y: &[f64]) -> Result<Vec<f64>> {
-        let mut x: Vec<f64> = self
+        let x: Vec<f64> = self
             .weights
             .chunks(self.n_meas)
             .map(|w| w.iter().zip(y).map(|(a, b)| a * b).sum())
@@ -138,17 +138,18 @@ impl OnlineHmm {
                 floor,
                 sign,
             } => {
-                let m = x.len();
-                emission::paper_log_emission(&mut x, m, log_pi, *floor, *sign)?;
+                let mut out = vec![0.0; x.len()];
+                emission::paper_log_emission(&x, &mut out, x.len(), log_pi, *floor, *sign)?;
+                Ok(out)
             }
-            EmissionModel::Likelihood { variance } => {
-                for v in x.iter_mut() {
+            EmissionModel::Likelihood { variance } => Ok(x
+                .iter()
+                .map(|v| {
                     let p = v.max(0.0);
-                    *v = p * p * 0.5 / variance;
-                }
-            }
+                    p * p * 0.5 / variance
+                })
+                .collect()),
         }
-        Ok(x)
     }
 
     fn estimate(&self, frame: usize, log_p: &[f64]) -> Estimate {

@@ -26,3 +26,37 @@ pub fn clear_upper_everywhere() {
 unsafe fn zero_upper() {
     std::arch::x86_64::_mm256_zeroupper();
 }
+
+/// Defines `fn $name(args)` that runs `$kernel(args)` compiled for the widest vector
+/// instructions the CPU has (AVX-512F, else AVX2, else the baseline the wheel was built
+/// for), chosen at run time. `$kernel` must be `#[inline(always)]` so that each copy is
+/// compiled, and vectorised, with its own target features. Rust does not contract a * b + c
+/// into FMA on its own, so every copy gives the same bits.
+macro_rules! multiversion {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident $(<$g:ident: $bound:path>)? ($($arg:ident: $ty:ty),* $(,)?) => $kernel:ident) => {
+        $(#[$doc])*
+        $vis fn $name $(<$g: $bound>)? ($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn wide $(<$g: $bound>)? ($($arg: $ty),*) {
+                    $kernel $(::<$g>)? ($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                unsafe fn mid $(<$g: $bound>)? ($($arg: $ty),*) {
+                    $kernel $(::<$g>)? ($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: AVX-512F support was just checked at run time.
+                    return unsafe { wide $(::<$g>)? ($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 support was just checked at run time.
+                    return unsafe { mid $(::<$g>)? ($($arg),*) };
+                }
+            }
+            $kernel $(::<$g>)? ($($arg),*)
+        }
+    };
+}
+pub(crate) use multiversion;

@@ -6,11 +6,75 @@ use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 
-/// Frames (R x T x n, row-major) y = v + s_t z - v0 for R trajectories `paths` (R x T
-/// element indices into the rows of `dictionary`, E x n). The noise is Gaussian on the
-/// absolute voltages v = dictionary[path], with std s_t = rms(v_t) / 10^(snr/20), drawn
-/// for trajectory r from a Xoshiro256++ stream seeded with `seeds[r]`: the result depends
-/// only on the seeds, not on the number of threads.
+/// Noisy difference frames y = v + s z - v0 of single-element targets: v = the
+/// dictionary row of the target's element, z standard Gaussian, s = rms(v) / 10^(snr/20)
+/// (noise on the absolute voltages, at the requested SNR frame by frame).
+pub struct FrameSource<'a> {
+    dictionary: &'a [f64],
+    v0: &'a [f64],
+    scale: f64,
+}
+
+impl<'a> FrameSource<'a> {
+    /// `dictionary` (E x n, row-major) and `v0` (n).
+    pub fn new(dictionary: &'a [f64], n: usize, v0: &'a [f64], snr_db: f64) -> Result<Self> {
+        if n == 0 || dictionary.len() % n != 0 || v0.len() != n {
+            return Err(Error::arg(
+                "dictionary",
+                "rows and v0 must have the same length",
+            ));
+        }
+        ensure_finite("snr", &[snr_db])?;
+        Ok(FrameSource {
+            dictionary,
+            v0,
+            scale: 10f64.powf(-snr_db / 20.0),
+        })
+    }
+
+    pub fn n_meas(&self) -> usize {
+        self.v0.len()
+    }
+
+    /// Checks that R x T `paths` index the dictionary's rows, one row of T per seed.
+    pub fn check_paths(&self, paths: &[usize], t_len: usize, seeds: &[u64]) -> Result<()> {
+        let e = self.dictionary.len() / self.n_meas();
+        if t_len == 0 || paths.len() != seeds.len() * t_len {
+            return Err(Error::arg(
+                "paths",
+                "expected one row of T indices per seed",
+            ));
+        }
+        match paths.iter().find(|&&k| k >= e) {
+            Some(&k) => Err(Error::arg(
+                "paths",
+                format!("element {k} out of range for {e} rows"),
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// The random stream of the trajectory with this seed: its frames depend on the seed
+    /// alone, not on threads or on how the frames are consumed.
+    pub fn stream(seed: u64) -> Xoshiro256PlusPlus {
+        Xoshiro256PlusPlus::seed_from_u64(seed)
+    }
+
+    /// The next frame of a target in element `k` into `out` (n values).
+    pub fn frame(&self, k: usize, rng: &mut Xoshiro256PlusPlus, out: &mut [f64]) {
+        let n = self.n_meas();
+        let v = &self.dictionary[k * n..(k + 1) * n];
+        let rms = (v.iter().map(|x| x * x).sum::<f64>() / n as f64).sqrt();
+        let s = rms * self.scale;
+        for ((y, &vi), &v0i) in out.iter_mut().zip(v).zip(self.v0) {
+            let z: f64 = StandardNormal.sample(rng);
+            *y = vi - v0i + s * z;
+        }
+    }
+}
+
+/// Frames (R x T x n, row-major) for R trajectories `paths` (R x T element indices into the
+/// rows of `dictionary`, E x n), trajectory r drawn from the stream of `seeds[r]`.
 pub fn noisy_frames(
     dictionary: &[f64],
     n: usize,
@@ -20,41 +84,16 @@ pub fn noisy_frames(
     snr_db: f64,
     seeds: &[u64],
 ) -> Result<Vec<f64>> {
-    if n == 0 || dictionary.len() % n != 0 || v0.len() != n {
-        return Err(Error::arg(
-            "dictionary",
-            "rows and v0 must have the same length",
-        ));
-    }
-    let e = dictionary.len() / n;
-    if t_len == 0 || paths.len() != seeds.len() * t_len {
-        return Err(Error::arg(
-            "paths",
-            "expected one row of T indices per seed",
-        ));
-    }
-    if let Some(&k) = paths.iter().find(|&&k| k >= e) {
-        return Err(Error::arg(
-            "paths",
-            format!("element {k} out of range for {e} rows"),
-        ));
-    }
-    ensure_finite("snr", &[snr_db])?;
-    let scale = 10f64.powf(-snr_db / 20.0);
+    let source = FrameSource::new(dictionary, n, v0, snr_db)?;
+    source.check_paths(paths, t_len, seeds)?;
     let mut out = vec![0.0; paths.len() * n];
     out.par_chunks_mut(t_len * n)
         .zip(paths.par_chunks(t_len))
         .zip(seeds.par_iter())
         .for_each(|((o, path), &seed)| {
-            let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+            let mut rng = FrameSource::stream(seed);
             for (row, &k) in o.chunks_mut(n).zip(path) {
-                let v = &dictionary[k * n..(k + 1) * n];
-                let rms = (v.iter().map(|x| x * x).sum::<f64>() / n as f64).sqrt();
-                let s = rms * scale;
-                for ((y, &vi), &v0i) in row.iter_mut().zip(v).zip(v0) {
-                    let z: f64 = StandardNormal.sample(&mut rng);
-                    *y = vi - v0i + s * z;
-                }
+                source.frame(k, &mut rng, row);
             }
         });
     Ok(out)

@@ -43,8 +43,19 @@ pub fn viterbi(
     trans: &Transition,
     log_prior: &[f64],
 ) -> Result<(Vec<usize>, f64)> {
+    check_inputs(log_emission, trans, log_prior)?;
+    match trans.max_in_degree() {
+        0..=256 => run::<u8>(log_emission, trans, log_prior),
+        257..=65536 => run::<u16>(log_emission, trans, log_prior),
+        _ => run::<u32>(log_emission, trans, log_prior),
+    }
+}
+
+/// Checks the log-emission table against the transition and the log prior; returns the
+/// number of frames (rows of the table).
+pub fn check_inputs(log_emission: &[f64], trans: &Transition, log_prior: &[f64]) -> Result<usize> {
     let m = trans.n_states();
-    check_log_table("log_emission", log_emission, m)?;
+    let t = check_log_table("log_emission", log_emission, m)?;
     if log_prior.len() != m {
         return Err(Error::arg(
             "log_prior",
@@ -55,15 +66,19 @@ pub fn viterbi(
         ));
     }
     check_log_table("log_prior", log_prior, m)?;
-    match trans.max_in_degree() {
-        0..=256 => run::<u8>(log_emission, trans, log_prior),
-        257..=65536 => run::<u16>(log_emission, trans, log_prior),
-        _ => run::<u32>(log_emission, trans, log_prior),
-    }
+    Ok(t)
+}
+
+/// The error for a sequence that no state path can explain.
+pub fn infeasible() -> Error {
+    Error::infeasible(
+        "log_emission",
+        "no state sequence has non-zero probability under the prior, transition and emissions",
+    )
 }
 
 /// A back-pointer: the position of the best predecessor within the state's incoming list.
-trait BackPointer: Copy + Default {
+pub trait BackPointer: Copy + Default + Send + Sync {
     fn from_pos(k: usize) -> Self;
     fn pos(self) -> usize;
 }
@@ -124,10 +139,7 @@ fn run<B: BackPointer>(
         }
     }
     if best == f64::NEG_INFINITY {
-        return Err(Error::infeasible(
-            "log_emission",
-            "no state sequence has non-zero probability under the prior, transition and emissions",
-        ));
+        return Err(infeasible());
     }
     let mut path = vec![0; t_len];
     path[t_len - 1] = state;

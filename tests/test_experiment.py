@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
+from eittrack_rs import _core, report
 from eittrack_rs import experiment as ex
-from eittrack_rs import report
 from eittrack_rs.simulate import noise_std
 
 TINY = dict(reps=2, frames=40, snrs=(80.0, 20.0))
@@ -128,3 +128,60 @@ def test_cli_quick_run_is_repeatable(tmp_path):
         assert r.returncode == 0, r.stderr
     assert (a / "results.csv").read_text() == (b / "results.csv").read_text()
     assert _cli("--version").stdout.startswith("eittrack-rs ")
+
+
+def test_fused_pass_equals_the_separate_functions(setup):
+    """``locate_paper`` (one pass that simulates and tracks frame by frame, never storing a
+    frame) against ``locate`` on stored frames (``noisy_frames``; H y and its argmax; the
+    Kalman filter's ``filter_argmax``; ``paper_log_emission`` then ``viterbi_batch``): the
+    same estimates exactly (the same noise streams and arithmetic), with JAC and HMM
+    sharing one H, with different lambdas, and for each method alone. 11 repetitions: one
+    full group of 8 Viterbi lanes and one partial."""
+    cfg = ex.Config(reps=11, frames=60)
+    paths = ex.simulate_paths(setup, cfg, 5, cfg.reps)
+    base = ex.default_params(cfg)
+    cases = (
+        {"jac": base, "kf": base, "hmm": base},
+        {"jac": dict(base, lam=1e-4), "hmm": base, "kf": dict(base, q=1e-3)},
+        {"hmm": dict(base, floor=1e-6)},
+        {"kf": base},
+        {"jac": base},
+    )
+    for k, snr in enumerate((100.0, 20.0)):
+        seeds = ex.noise_seeds(5, cfg.reps, k)
+        frames = ex.Frames(ex.simulate_frames(setup, paths, snr, seeds), setup)
+        for todo in cases:
+            centers, secs = ex.locate_paper(todo, setup, paths, snr, seeds)
+            assert set(centers) == set(todo)
+            assert set(secs) == {"noise", "jac", "kf", "hmm"}
+            assert all(v >= 0 for v in secs.values())
+            for m, p in todo.items():
+                np.testing.assert_array_equal(centers[m], ex.locate(m, frames, setup, p))
+
+
+def test_fused_pass_refuses_bad_input_by_name(setup):
+    paths = np.zeros((2, 5), dtype=np.int64)
+    seeds = np.arange(2, dtype=np.uint64)
+    h = setup.h(1e-2)
+    bad_h = h.copy()
+    bad_h[3, 4] = np.nan
+    hmm = dict(transition=setup.transition, log_pi=setup.log_pi)
+    bad_kf = _core.KalmanFilter(setup.a_matrix, setup.jacobian[:-1], 1.0, 1.0, 10)
+    cases = [
+        (dict(h_jac=h, sign=0.5), "sign"),
+        (dict(h_jac=h[:, :-1]), "h_jac"),
+        (dict(h_jac=bad_h), "h_jac"),
+        (dict(h_hmm=h), "h_hmm"),
+        (dict(h_hmm=h[:-1], **hmm), "h_hmm"),
+        (dict(h_hmm=h, **hmm, floor=0.0), "floor"),
+        (dict(h_hmm=h, transition=setup.transition, log_pi=setup.log_pi * np.nan), "log_pi"),
+        (dict(h_jac=h, paths=paths - 1), "paths"),
+        (dict(h_jac=h, paths=paths + 10**6), "paths"),
+        (dict(h_jac=h, seeds=seeds[:1]), "paths"),
+        (dict(h_jac=h, snr=np.nan), "snr"),
+        (dict(kalman=bad_kf), "kalman"),
+    ]
+    for kw, name in cases:
+        args = (kw.pop("paths", paths), kw.pop("snr", 20.0), kw.pop("seeds", seeds))
+        with pytest.raises(ValueError, match=name):
+            _core.track_simulated(setup.dictionary, setup.v0, *args, **kw)

@@ -542,3 +542,47 @@ def test_single_frame():
     joint = np.array([1 / 3 * 0.9, 2 / 3 * 0.3])
     np.testing.assert_allclose(post[0], joint / joint.sum(), atol=1e-12)
     assert ll == pytest.approx(math.log(joint.sum()), abs=1e-12)
+
+
+# --------------------------------------------------------------------------- batches
+
+
+@pytest.mark.parametrize("batch", [1, 2, 8, 9, 19])
+def test_viterbi_batch_equals_viterbi_sequence_by_sequence(mesh, dense_p, batch):
+    """``_core.viterbi_batch`` runs 8 sequences in lockstep (vector lanes across sequences,
+    padding lanes when the batch is not a multiple of 8). Against the one-sequence kernel,
+    on emissions with exact ties (small integers) and -inf entries: the same paths and
+    bit-identical scores (the same additions in the same order). One batch is also held
+    against hmmlearn."""
+    rng = np.random.default_rng(batch)
+    e, t_len = mesh.n_elements, 60
+    le = -rng.integers(0, 4, (batch, t_len, e)).astype(float)
+    le[rng.random(le.shape) < 0.05] = -np.inf
+    trans = _core.Transition.neighbour(mesh)
+    log_prior = np.log(_core.neighbour_stationary(mesh))
+    paths, scores = _core.viterbi_batch(le, trans, log_prior)
+    assert paths.shape == (batch, t_len) and scores.shape == (batch,)
+    for s in range(batch):
+        path, lp = _core.viterbi(le[s], trans, log_prior)
+        np.testing.assert_array_equal(paths[s], path)
+        assert scores[s] == lp
+    if batch == 9:
+        cont = random_emissions(rng, t_len, e)[None].repeat(batch, 0) + rng.random((batch, 1, e))
+        paths, scores = _core.viterbi_batch(cont, trans, log_prior)
+        transmat = np.ascontiguousarray(dense_p.T)
+        for s in range(batch):
+            h_lp, h_path = hmmc.viterbi(np.exp(log_prior), transmat, cont[s])
+            np.testing.assert_array_equal(paths[s], h_path)
+            assert close(scores[s], h_lp)
+
+
+def test_viterbi_batch_names_the_infeasible_sequence():
+    """Sequence 10 of 12 (in the second group of lanes) has no feasible path; a prior of
+    the wrong length is refused by name."""
+    le = np.zeros((12, 2, 2))
+    le[10, 1, 0] = -np.inf
+    trans = et.hmm.core_transition(np.eye(2), 2)
+    with pytest.raises(ValueError, match="sequence 10: no state sequence"):
+        _core.viterbi_batch(le, trans, np.array([0.0, -np.inf]))
+    with pytest.raises(ValueError, match="log_prior"):
+        _core.viterbi_batch(le, trans, np.array([0.0]))

@@ -337,7 +337,7 @@ def test_bad_input_names_the_argument(sim, mesh, H, jac):
     ):
         with pytest.raises(ValueError, match="prior"):
             et.track_hmm(y, mesh, H=H, prior=prior)
-    for floor in (0.0, -1e-3, 1.0, np.nan):
+    for floor in (0.0, -1e-3, 1.0, np.nan, 1e-310):
         with pytest.raises(ValueError, match="floor"):
             et.track_hmm(y, mesh, H=H, floor=floor)
     for kw in ({"contrast": "resistive"}, {"emission": "best"}, {"estimate": "mode"}):

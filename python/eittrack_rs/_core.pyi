@@ -1,6 +1,6 @@
 """Type stubs for the Rust extension. The public API wraps these in eittrack_rs."""
 
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +29,7 @@ __all__ = [
     "neighbour_state_matrix",
     "profiled_log_likelihood",
     "noisy_frames",
+    "track_simulated",
     "reconstruct_frames",
 ]
 
@@ -117,7 +118,7 @@ class Transition:
 def neighbour_stationary(mesh: Mesh) -> _F64: ...
 def viterbi(log_emission: _F64, transition: Transition, log_prior: _F64) -> tuple[_I64, float]: ...
 def viterbi_batch(
-    log_emission: _F64, transition: Transition, log_prior: _F64, threads: int = 2
+    log_emission: _F64, transition: Transition, log_prior: _F64
 ) -> tuple[_I64, _F64]: ...
 def forward_backward(
     log_emission: _F64, transition: Transition, log_prior: _F64, smooth: bool = True
@@ -131,6 +132,21 @@ def profiled_log_likelihood(y: _F64, d: _F64, variance: float) -> _F64: ...
 def noisy_frames(
     dictionary: _F64, v0: _F64, paths: _I64, snr_db: float, seeds: NDArray[np.uint64]
 ) -> _F64: ...
+def track_simulated(
+    dictionary: _F64,
+    v0: _F64,
+    paths: _I64,
+    snr_db: float,
+    seeds: NDArray[np.uint64],
+    *,
+    h_jac: Optional[_F64] = None,
+    kalman: Optional[KalmanFilter] = None,
+    h_hmm: Optional[_F64] = None,
+    transition: Optional[Transition] = None,
+    log_pi: Optional[_F64] = None,
+    floor: float = 1e-12,
+    sign: float = 1.0,
+) -> dict[str, Any]: ...
 def reconstruct_frames(h: _F64, y: _F64) -> _F64: ...
 def neighbour_state_matrix(transition: Transition) -> _F64: ...
 

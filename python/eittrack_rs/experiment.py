@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -132,18 +133,37 @@ class Setup:
 
 
 def build_setup(cfg: Config) -> Setup:
+    """Meshes, models and matrices. The Kalman gains of the paper-literal (q, r) need only
+    the inverse mesh: they are computed on a second thread (in Rust, without the GIL) while
+    pyEIT meshes the forward mesh."""
     t0 = time.perf_counter()
-    fwd_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.forward_h0, seed=cfg.mesh_seed)
-    inv_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.inverse_h0, seed=cfg.mesh_seed)
-    t1 = time.perf_counter()
     protocol = Protocol.opposite_adjacent(cfg.n_electrodes)
-    fwd = ForwardModel(fwd_mesh, protocol)
-    dictionary = fwd.dictionary(cfg.background, cfg.target)
-    v0 = fwd.solve(cfg.background)
+    inv_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.inverse_h0, seed=cfg.mesh_seed)
     jac = ForwardModel(inv_mesh, protocol).jacobian(cfg.background)
-    table, degree = neighbour_table(fwd_mesh)
     trans = _core.Transition.neighbour(inv_mesh)
-    t2 = time.perf_counter()
+    a_matrix = _core.neighbour_state_matrix(trans)
+    t1 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        gains = None
+        if "kf" in cfg.methods:
+            gains = pool.submit(_timed, _core.KalmanFilter, a_matrix, jac, cfg.q, cfg.r, cfg.frames)
+        fwd_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.forward_h0, seed=cfg.mesh_seed)
+        fwd = ForwardModel(fwd_mesh, protocol)
+        dictionary = fwd.dictionary(cfg.background, cfg.target)
+        v0 = fwd.solve(cfg.background)
+        t2 = time.perf_counter()
+        kalman, timings = {}, {}
+        if gains is not None:
+            kf, seconds = gains.result()
+            kalman[(cfg.q, cfg.r, cfg.frames)] = kf
+            timings["kalman gains (alongside the forward mesh)"] = seconds
+    table, degree = neighbour_table(fwd_mesh)
+    timings = {
+        "inverse mesh and Jacobian": t1 - t0,
+        "forward mesh and dictionary": t2 - t1,
+        **timings,
+        "waiting for the gains": time.perf_counter() - t2,
+    }
     return Setup(
         forward_mesh=fwd_mesh,
         inverse_mesh=inv_mesh,
@@ -154,9 +174,16 @@ def build_setup(cfg: Config) -> Setup:
         degree=degree,
         transition=trans,
         log_pi=np.log(_core.neighbour_stationary(inv_mesh)),
-        a_matrix=_core.neighbour_state_matrix(trans),
-        timings={"meshes": t1 - t0, "forward models": t2 - t1},
+        a_matrix=a_matrix,
+        timings=timings,
+        _kf=kalman,
     )
+
+
+def _timed(f, *args):
+    t0 = time.perf_counter()
+    out = f(*args)
+    return out, time.perf_counter() - t0
 
 
 def simulate_paths(setup: Setup, cfg: Config, seed: int, reps: int) -> np.ndarray:
@@ -214,9 +241,7 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
         le = _core.paper_log_emission(
             frames.recon(params["lam"]), setup.log_pi, params["floor"], 1.0
         )
-        paths, _ = _core.viterbi_batch(
-            le.reshape(r, t, -1), setup.transition, setup.log_pi, threads=2
-        )
+        paths, _ = _core.viterbi_batch(le.reshape(r, t, -1), setup.transition, setup.log_pi)
         return cent[paths]
     sm = setup.state_mesh(params["cfg"])
     trans = _core.Transition.gaussian(sm, params["step"], 3.0)
@@ -224,8 +249,33 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
     le = setup.likelihood(params["cfg"]).log_emission_batch(frames.y)
     if method == "hmm-likelihood":
         return _core.posterior_mean_batch(le, trans, log_prior, sm.centroids)[0]
-    paths, _ = _core.viterbi_batch(le, trans, log_prior, threads=2)
+    paths, _ = _core.viterbi_batch(le, trans, log_prior)
     return sm.centroids[paths]
+
+
+def locate_paper(
+    todo: dict, setup: Setup, paths: np.ndarray, snr: float, seeds: np.ndarray
+) -> tuple[dict, dict]:
+    """Estimated centres (R, T, 2) of the paper's methods in ``todo`` (method -> params) on
+    the frames ``simulate_frames`` would give, in one fused pass that never stores them
+    (``_core.track_simulated``; the same estimates as :func:`locate`). Also returns the
+    pass's thread-seconds per part (noise, jac, kf, hmm)."""
+    kw = {}
+    if "jac" in todo:
+        kw["h_jac"] = setup.h(todo["jac"]["lam"])
+    if "kf" in todo:
+        kw["kalman"] = setup.kalman(todo["kf"]["q"], todo["kf"]["r"], paths.shape[1])
+    if "hmm" in todo:
+        p = todo["hmm"]
+        kw.update(
+            h_hmm=setup.h(p["lam"]),
+            transition=setup.transition,
+            log_pi=setup.log_pi,
+            floor=p["floor"],
+        )
+    out = _core.track_simulated(setup.dictionary, setup.v0, paths, float(snr), seeds, **kw)
+    cent = setup.inverse_mesh.centroids
+    return {m: cent[out[m]] for m in todo}, out["seconds"]
 
 
 def mean_errors(paths: np.ndarray, centers: np.ndarray, setup: Setup) -> np.ndarray:
@@ -303,9 +353,16 @@ class Results:
         )
 
 
+def _param_key(p: dict) -> str:
+    return repr(sorted((k, v) for k, v in p.items() if k != "cfg"))
+
+
 def run(cfg: Config, progress: bool = False) -> Results:
     """Runs the experiment: the paper-literal parameters, and with ``cfg.tune`` also the
-    per-SNR tuned ones (picked on ``cfg.tune_seed``, evaluated on ``cfg.seed``)."""
+    per-SNR tuned ones (picked on ``cfg.tune_seed``, evaluated on ``cfg.seed``).
+
+    The paper's methods run fused with the simulation (:func:`locate_paper`); the others
+    on stored frames (:func:`locate`)."""
     from tqdm.auto import tqdm
 
     cfg.validate()
@@ -321,31 +378,49 @@ def run(cfg: Config, progress: bool = False) -> Results:
         t0 = time.perf_counter()
         variants["tuned"] = tune(setup, cfg, bar)
         timings["tuning"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     paths = simulate_paths(setup, cfg, cfg.seed, cfg.reps)
+    timings["paths"] = time.perf_counter() - t0
     rows, sample = [], {"truth": setup.forward_mesh.centroids[paths[0]]}
-    timings["simulation"] = 0.0
+    thread_s = {}
     for k, s in enumerate(cfg.snrs):
-        t0 = time.perf_counter()
-        frames = Frames(simulate_frames(setup, paths, s, noise_seeds(cfg.seed, cfg.reps, k)), setup)
-        timings["simulation"] += time.perf_counter() - t0
-        for method in cfg.methods:
-            t0 = time.perf_counter()
-            done = {}
-            for variant, params in variants.items():
-                # Variants with the same parameters (e.g. untuned methods) share one run.
+        seeds = noise_seeds(cfg.seed, cfg.reps, k)
+        frames = None
+        # Variants with the same parameters (e.g. untuned methods) share one run.
+        done = {}
+        for params in variants.values():
+            todo = {
+                m: params[(m, s)]
+                for m in cfg.methods
+                if m in PAPER_METHODS and (m, _param_key(params[(m, s)])) not in done
+            }
+            if todo:
+                t0 = time.perf_counter()
+                centers, secs = locate_paper(todo, setup, paths, s, seeds)
+                key = "paper methods, fused with the simulation"
+                timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
+                for part, t in secs.items():
+                    thread_s[part] = thread_s.get(part, 0.0) + t
+                done.update({(m, _param_key(todo[m])): c for m, c in centers.items()})
+            for method in cfg.methods:
                 p = params[(method, s)]
-                key = repr(sorted((k, v) for k, v in p.items() if k != "cfg"))
-                if key not in done:
-                    done[key] = locate(method, frames, setup, p)
-                centers = done[key]
+                if (method, _param_key(p)) in done:
+                    continue
+                t0 = time.perf_counter()
+                if frames is None:
+                    frames = Frames(simulate_frames(setup, paths, s, seeds), setup)
+                done[(method, _param_key(p))] = locate(method, frames, setup, p)
+                key = f"method {method}"
+                timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
+        for method in cfg.methods:
+            for variant, params in variants.items():
+                centers = done[(method, _param_key(params[(method, s)]))]
                 for rep, e in enumerate(mean_errors(paths, centers, setup)):
                     rows.append((rep, s, method, variant, float(e)))
                 sample[(method, s, variant)] = centers[0]
-            key = f"method {method}"
-            timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
-            if not cfg.tune:
-                bar.update(1)
+        bar.update(len(cfg.methods))
     bar.close()
+    timings.update({f"  thread-seconds: {k}": v for k, v in thread_s.items()})
     return Results(
         config=cfg,
         rows=rows,

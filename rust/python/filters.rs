@@ -5,7 +5,7 @@ use super::*;
 
 #[pyclass(name = "KalmanFilter", module = "eittrack_rs._core", frozen)]
 pub struct PyKalmanFilter {
-    inner: kalman::KalmanFilter,
+    pub(super) inner: kalman::KalmanFilter,
     n: usize,
 }
 
@@ -53,13 +53,10 @@ impl PyKalmanFilter {
         let yv = c_slice(&y);
         let mut out = vec![0.0; b * t * n];
         py.detach(|| {
-            self.inner.filter_batch(&yv, b, t, Par::rayon(0), |ti, x| {
-                for s in 0..b {
-                    for i in 0..n {
-                        out[(s * t + ti) * n + i] = x[(i, s)];
-                    }
-                }
-            })
+            self.inner
+                .filter_batch(&yv, b, t, &mut out, |ti, x, share| {
+                    share[ti * n..(ti + 1) * n].copy_from_slice(x);
+                })
         })?;
         Ok(Array3::from_shape_vec((b, t, n), out)
             .map_err(|e| shape_err("output", e.to_string()))?
@@ -75,24 +72,20 @@ impl PyKalmanFilter {
         sign: f64,
     ) -> PyResult<Bound<'py, PyArray2<i64>>> {
         let (b, t, _) = y.as_array().dim();
-        let n = self.n;
         let yv = c_slice(&y);
         let mut out = vec![0i64; b * t];
         py.detach(|| {
-            self.inner.filter_batch(&yv, b, t, Par::rayon(0), |ti, x| {
-                for s in 0..b {
-                    let col = x.col(s);
+            self.inner
+                .filter_batch(&yv, b, t, &mut out, |ti, x, share| {
                     let (mut best, mut arg) = (f64::NEG_INFINITY, 0);
-                    for i in 0..n {
-                        let v = sign * col[i];
-                        if v > best {
-                            best = v;
+                    for (i, &v) in x.iter().enumerate() {
+                        if sign * v > best {
+                            best = sign * v;
                             arg = i;
                         }
                     }
-                    out[s * t + ti] = arg as i64;
-                }
-            })
+                    share[ti] = arg as i64;
+                })
         })?;
         Ok(Array2::from_shape_vec((b, t), out)
             .map_err(|e| shape_err("output", e.to_string()))?

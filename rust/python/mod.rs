@@ -7,6 +7,7 @@
 mod filters;
 mod model;
 mod sequences;
+mod simulated;
 
 use crate::error::Error;
 use crate::{emission, fem, hmm, kalman, mesh, protocol, reconstruct, transition};
@@ -132,7 +133,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sequences::paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(filters::neighbour_state_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::profiled_log_likelihood, m)?)?;
-    m.add_function(wrap_pyfunction!(sequences::noisy_frames, m)?)?;
+    m.add_function(wrap_pyfunction!(simulated::noisy_frames, m)?)?;
+    m.add_function(wrap_pyfunction!(simulated::track_simulated, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::reconstruct_frames, m)?)?;
     Ok(())
 }

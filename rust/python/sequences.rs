@@ -105,55 +105,24 @@ pub fn viterbi<'py>(
 }
 
 /// Viterbi paths for B independent sequences sharing one transition and prior:
-/// `log_emission` (B, T, M) -> (paths (B, T), log-probabilities (B,)), split over threads.
+/// `log_emission` (B, T, M) -> (paths (B, T), log-probabilities (B,)): groups of sequences
+/// in lockstep on rayon's threads.
 #[pyfunction]
-#[pyo3(signature = (log_emission, transition, log_prior, threads=2))]
 pub fn viterbi_batch<'py>(
     py: Python<'py>,
     log_emission: PyReadonlyArray3<'py, f64>,
     transition: PyRef<'py, PyTransition>,
     log_prior: PyReadonlyArray1<'py, f64>,
-    threads: usize,
 ) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
     let le = c_slice(&log_emission);
     let lp = slice1(&log_prior);
     let tr = &transition.inner;
-    let mut paths = vec![0i64; b * t];
+    let mut states = vec![0usize; b * t];
     let mut scores = vec![0.0; b];
-    py.detach(|| -> Result<(), Error> {
-        if b == 0 || t == 0 {
-            return Ok(());
-        }
-        let per = b.div_ceil(threads.max(1));
-        std::thread::scope(|s| {
-            let handles: Vec<_> = paths
-                .chunks_mut(per * t)
-                .zip(scores.chunks_mut(per))
-                .zip(le.chunks(per * t * m))
-                .map(|((pc, sc), lc)| {
-                    let lp = &lp;
-                    s.spawn(move || -> Result<(), Error> {
-                        for ((p, sv), l) in
-                            pc.chunks_mut(t).zip(sc.iter_mut()).zip(lc.chunks(t * m))
-                        {
-                            let (path, score) = crate::viterbi::viterbi(l, tr, lp)?;
-                            for (o, v) in p.iter_mut().zip(path) {
-                                *o = v as i64;
-                            }
-                            *sv = score;
-                        }
-                        Ok(())
-                    })
-                })
-                .collect();
-            handles.into_iter().try_for_each(|h| {
-                h.join()
-                    .unwrap_or_else(|_| Err(Error::Singular("worker failed".into())))
-            })
-        })
-    })?;
+    py.detach(|| crate::viterbi_lanes::viterbi_batch(&le, b, tr, &lp, &mut states, &mut scores))?;
+    let paths = states.into_iter().map(|k| k as i64).collect();
     Ok((
         to_array2_i64(py, paths, b, t)?,
         PyArray1::from_vec(py, scores),
@@ -259,10 +228,10 @@ pub fn paper_log_emission<'py>(
     sign: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, m) = recon.as_array().dim();
-    let mut x = slice2(&recon).into_owned();
-    let lp = slice1(&log_pi);
-    py.detach(|| emission::paper_log_emission(&mut x, m, &lp, floor, sign))?;
-    to_array2(py, x, t, m)
+    let (x, lp) = (slice2(&recon), slice1(&log_pi));
+    let mut out = vec![0.0; t * m];
+    py.detach(|| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))?;
+    to_array2(py, out, t, m)
 }
 
 /// Profiled Gaussian log-likelihoods (T x M) of frames `y` (T x n) against unit-norm
@@ -288,32 +257,6 @@ pub fn profiled_log_likelihood<'py>(
     to_array2(py, out, t, m)
 }
 
-/// Simulated frames (R, T, n) for trajectories `paths` (R, T) at `snr_db`; see
-/// `simulate::noisy_frames`.
-#[pyfunction]
-pub fn noisy_frames<'py>(
-    py: Python<'py>,
-    dictionary: PyReadonlyArray2<'py, f64>,
-    v0: PyReadonlyArray1<'py, f64>,
-    paths: PyReadonlyArray2<'py, i64>,
-    snr_db: f64,
-    seeds: PyReadonlyArray1<'py, u64>,
-) -> PyResult<Bound<'py, PyArray3<f64>>> {
-    let n = dictionary.as_array().ncols();
-    let (r, t) = paths.as_array().dim();
-    let p = paths
-        .as_array()
-        .iter()
-        .map(|&k| usize::try_from(k).map_err(|_| shape_err("paths", format!("negative index {k}"))))
-        .collect::<PyResult<Vec<_>>>()?;
-    let sd: Vec<u64> = seeds.as_array().to_vec();
-    let (d, v) = (slice2(&dictionary), slice1(&v0));
-    let out = py.detach(|| crate::simulate::noisy_frames(&d, n, &v, &p, t, snr_db, &sd))?;
-    Ok(Array3::from_shape_vec((r, t, n), out)
-        .map_err(|e| shape_err("output", e.to_string()))?
-        .into_pyarray(py))
-}
-
 /// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.
 #[pyfunction]
 pub fn reconstruct_frames<'py>(
@@ -327,18 +270,18 @@ pub fn reconstruct_frames<'py>(
         return Err(shape_err("y", format!("expected {n} columns, got {ny}")));
     }
     let (hv, yv) = (slice2(&h), slice2(&y));
-    let x = py.detach(|| {
-        let mut x = faer::Mat::<f64>::zeros(k, m);
+    // x^T (M x K, column-major) is x (K x M, row-major): the output needs no copy.
+    let mut x = vec![0.0; k * m];
+    py.detach(|| {
         faer::linalg::matmul::matmul(
-            x.as_mut(),
+            faer::MatMut::from_column_major_slice_mut(&mut x, m, k),
             faer::Accum::Replace,
-            mat_ref(&yv, k, n),
-            mat_ref(&hv, m, n).transpose(),
+            mat_ref(&hv, m, n),
+            faer::MatRef::from_column_major_slice(&yv, n, k),
             1.0,
             Par::rayon(0),
         );
         crate::simd::clear_upper_everywhere();
-        x
     });
-    Ok(mat_to_array2(py, x.as_ref()))
+    to_array2(py, x, k, m)
 }
