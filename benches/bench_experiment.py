@@ -72,8 +72,10 @@ def main(argv=None):
     ours = {(m, s): best.mae(m, s, "paper") for m in methods for s in snrs}
     print(f"\nours: runs {', '.join(f'{w:.3f}' for w in walls)} s (first is cold); fastest:")
     for k, v in best.timings.items():
-        print(f"  {k:<16} {v:8.3f} s")
-    print(f"  {'(sum)':<16} {sum(best.timings.values()):8.3f} s   load average {load()}")
+        print(f"  {k:<44} {v:8.3f} s")
+    parts = ", ".join(f"{k} {v:.3f}" for k, v in best.thread_seconds.items())
+    print(f"  inside the fused pass, thread-seconds: {parts}")
+    print(f"  (the Kalman gains overlap the forward mesh)   load average {load()}")
 
     results = {"ours": ours}
     times = {"ours": t_ours}

@@ -24,6 +24,8 @@ mod python;
 pub mod reconstruct;
 pub mod simd;
 pub mod simulate;
+#[cfg(test)]
+mod testing;
 pub mod transition;
 pub mod viterbi;
 pub mod viterbi_lanes;

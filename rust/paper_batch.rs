@@ -11,8 +11,8 @@ use crate::error::{ensure_finite, Error, Result};
 use crate::kalman::{Batch, KalmanFilter};
 use crate::simulate::FrameSource;
 use crate::transition::Transition;
-use crate::viterbi::{infeasible, BackPointer};
-use crate::viterbi_lanes::{Lanes, Lockstep, LANES};
+use crate::viterbi::{infeasible, with_back_pointer, BackPointer};
+use crate::viterbi_lanes::{name_sequence, Lanes, Lockstep, LANES};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -114,11 +114,7 @@ pub fn track_simulated(
         }
         None => 0,
     };
-    match max_in {
-        0..=256 => run::<u8>(source, paths, t_len, seeds, trackers),
-        257..=65536 => run::<u16>(source, paths, t_len, seeds, trackers),
-        _ => run::<u32>(source, paths, t_len, seeds, trackers),
-    }
+    with_back_pointer!(max_in, run(source, paths, t_len, seeds, trackers))
 }
 
 fn check_h(arg: &str, h: &[f64], n: usize) -> Result<()> {
@@ -149,7 +145,7 @@ fn run<B: BackPointer>(
         .enumerate()
         .map(|(g, ((p, s), o))| {
             chunk::<B>(source, p, s, t_len, trackers, o)
-                .map_err(|seq| sequence_infeasible(g * group + seq))
+                .map_err(|seq| name_sequence(infeasible(), g * group + seq))
         })
         .try_reduce(Seconds::default, |a, b| Ok(a + b))?;
     crate::simd::clear_upper_everywhere();
@@ -160,16 +156,6 @@ fn run<B: BackPointer>(
         hmm: trackers.hmm.as_ref().map(|_| column(2)),
         seconds,
     })
-}
-
-fn sequence_infeasible(seq: usize) -> Error {
-    match infeasible() {
-        Error::Infeasible { arg, msg } => Error::Infeasible {
-            arg,
-            msg: format!("sequence {seq}: {msg}"),
-        },
-        other => other,
-    }
 }
 
 /// The index of the largest `sign * x` (the first of equals).
@@ -321,18 +307,14 @@ mod tests {
     use crate::kalman::neighbour_state_matrix;
     use crate::mesh::ring_disk;
     use crate::simulate::noisy_frames;
+    use crate::testing::xorshift;
     use crate::transition::neighbour_stationary;
     use crate::viterbi::viterbi;
 
     fn values(len: usize, seed: u64, scale: f64) -> Vec<f64> {
-        let mut x = seed;
-        (0..len)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                scale * ((x % 2001) as f64 / 1000.0 - 1.0)
-            })
+        xorshift(seed, len)
+            .into_iter()
+            .map(|x| scale * ((x % 2001) as f64 / 1000.0 - 1.0))
             .collect()
     }
 

@@ -44,12 +44,21 @@ pub fn viterbi(
     log_prior: &[f64],
 ) -> Result<(Vec<usize>, f64)> {
     check_inputs(log_emission, trans, log_prior)?;
-    match trans.max_in_degree() {
-        0..=256 => run::<u8>(log_emission, trans, log_prior),
-        257..=65536 => run::<u16>(log_emission, trans, log_prior),
-        _ => run::<u32>(log_emission, trans, log_prior),
-    }
+    with_back_pointer!(trans.max_in_degree(), run(log_emission, trans, log_prior))
 }
+
+/// Calls `f::<B>(args)` with B the narrowest back-pointer type that holds a position in
+/// the longest incoming list (`max_in`): u8 for meshes, a quarter of the memory of u32.
+macro_rules! with_back_pointer {
+    ($max_in:expr, $f:ident($($arg:expr),* $(,)?)) => {
+        match $max_in {
+            0..=256 => $f::<u8>($($arg),*),
+            257..=65536 => $f::<u16>($($arg),*),
+            _ => $f::<u32>($($arg),*),
+        }
+    };
+}
+pub(crate) use with_back_pointer;
 
 /// Checks the log-emission table against the transition and the log prior; returns the
 /// number of frames (rows of the table).

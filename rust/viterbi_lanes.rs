@@ -6,10 +6,11 @@
 
 use crate::error::{Error, Result};
 use crate::transition::Transition;
-use crate::viterbi::{check_inputs, infeasible, viterbi, BackPointer};
+use crate::viterbi::{check_inputs, infeasible, viterbi, with_back_pointer, BackPointer};
 use rayon::prelude::*;
 
-/// Sequences per lockstep group: one AVX-512 register of f64 (two AVX2 registers).
+/// Sequences per lockstep group: one AVX-512 register of f64 (two AVX2 registers). 16
+/// lanes (two independent dependency chains) measured no faster per sequence.
 pub const LANES: usize = 8;
 pub type Lanes = [f64; LANES];
 
@@ -35,11 +36,10 @@ pub fn viterbi_batch(
             format!("{rows} frames do not split into {b} sequences"),
         ));
     }
-    match trans.max_in_degree() {
-        0..=256 => run::<u8>(log_emission, t, trans, log_prior, paths, scores),
-        257..=65536 => run::<u16>(log_emission, t, trans, log_prior, paths, scores),
-        _ => run::<u32>(log_emission, t, trans, log_prior, paths, scores),
-    }
+    with_back_pointer!(
+        trans.max_in_degree(),
+        run(log_emission, t, trans, log_prior, paths, scores)
+    )
 }
 
 fn run<B: BackPointer>(
@@ -72,7 +72,7 @@ fn run<B: BackPointer>(
 }
 
 /// Prefixes an infeasibility message with the sequence it concerns.
-fn name_sequence(e: Error, seq: usize) -> Error {
+pub(crate) fn name_sequence(e: Error, seq: usize) -> Error {
     match e {
         Error::Infeasible { arg, msg } => Error::Infeasible {
             arg,
@@ -232,20 +232,16 @@ fn step_lanes<B: BackPointer>(
 mod tests {
     use super::*;
     use crate::mesh::ring_disk;
+    use crate::testing::xorshift;
 
     /// Deterministic pseudo-random log-emissions with repeated values (so that ties
     /// occur) and some -inf entries.
     fn table(len: usize, seed: u64) -> Vec<f64> {
-        let mut x = seed;
-        (0..len)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                match x % 23 {
-                    0 => f64::NEG_INFINITY,
-                    k => -((k % 5) as f64) * 0.75,
-                }
+        xorshift(seed, len)
+            .into_iter()
+            .map(|x| match x % 23 {
+                0 => f64::NEG_INFINITY,
+                k => -((k % 5) as f64) * 0.75,
             })
             .collect()
     }

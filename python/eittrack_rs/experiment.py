@@ -346,6 +346,7 @@ class Results:
     timings: dict
     sample: dict  # one repetition's true and estimated centres, for the trajectory figure
     meshes: tuple
+    thread_seconds: dict = field(default_factory=dict)  # inside the fused pass, per part
 
     def mae(self, method: str, snr: float, variant: str) -> np.ndarray:
         return np.array(
@@ -420,7 +421,6 @@ def run(cfg: Config, progress: bool = False) -> Results:
                 sample[(method, s, variant)] = centers[0]
         bar.update(len(cfg.methods))
     bar.close()
-    timings.update({f"  thread-seconds: {k}": v for k, v in thread_s.items()})
     return Results(
         config=cfg,
         rows=rows,
@@ -434,6 +434,7 @@ def run(cfg: Config, progress: bool = False) -> Results:
         timings=timings,
         sample=sample,
         meshes=(setup.forward_mesh, setup.inverse_mesh),
+        thread_seconds=thread_s,
     )
 
 

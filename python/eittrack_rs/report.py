@@ -105,6 +105,9 @@ def write_summary(res: Results, path: str) -> str:
                 lines.append(f"- {key}: " + ", ".join(f"{k} = {p[k]:.3g}" for k in sorted(p)))
     lines += ["", "## Timings (s)", ""]
     lines += [f"- {k}: {t:.3f}" for k, t in res.timings.items()]
+    if res.thread_seconds:
+        parts = ", ".join(f"{k} {t:.3f}" for k, t in res.thread_seconds.items())
+        lines += ["", f"Inside the fused pass, thread-seconds summed over threads: {parts}."]
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
     return path
@@ -119,6 +122,7 @@ def write_config(res: Results, path: str) -> str:
         "mesh_elements": {"forward": res.meshes[0].n_elements, "inverse": res.meshes[1].n_elements},
         "params": res.params,
         "timings_s": res.timings,
+        "fused_thread_seconds": res.thread_seconds,
     }
     with open(path, "w") as f:
         json.dump(d, f, indent=2)

@@ -8,13 +8,40 @@ use crate::paper_batch::{track_simulated as track, PaperHmm, Trackers};
 use crate::simulate::FrameSource;
 use pyo3::types::PyDict;
 
-/// Element indices (R, T) as usize, refusing negative ones.
-fn path_indices(paths: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<usize>> {
-    paths
-        .as_array()
-        .iter()
-        .map(|&k| usize::try_from(k).map_err(|_| shape_err("paths", format!("negative index {k}"))))
-        .collect()
+/// The arguments both functions share: the dictionary (E, n), v0 (n), R x T element
+/// indices (negative ones refused) and R seeds.
+struct Simulation<'a> {
+    dictionary: Cow<'a, [f64]>,
+    v0: Cow<'a, [f64]>,
+    n: usize,
+    shape: (usize, usize),
+    paths: Vec<usize>,
+    seeds: Vec<u64>,
+}
+
+impl<'a> Simulation<'a> {
+    fn new(
+        dictionary: &'a PyReadonlyArray2<'_, f64>,
+        v0: &'a PyReadonlyArray1<'_, f64>,
+        paths: &PyReadonlyArray2<'_, i64>,
+        seeds: &PyReadonlyArray1<'_, u64>,
+    ) -> PyResult<Self> {
+        let paths_usize = paths
+            .as_array()
+            .iter()
+            .map(|&k| {
+                usize::try_from(k).map_err(|_| shape_err("paths", format!("negative index {k}")))
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        Ok(Simulation {
+            dictionary: slice2(dictionary),
+            v0: slice1(v0),
+            n: dictionary.as_array().ncols(),
+            shape: paths.as_array().dim(),
+            paths: paths_usize,
+            seeds: seeds.as_array().to_vec(),
+        })
+    }
 }
 
 /// Simulated frames (R, T, n) for trajectories `paths` (R, T) at `snr_db`; see
@@ -28,12 +55,19 @@ pub fn noisy_frames<'py>(
     snr_db: f64,
     seeds: PyReadonlyArray1<'py, u64>,
 ) -> PyResult<Bound<'py, PyArray3<f64>>> {
-    let n = dictionary.as_array().ncols();
-    let (r, t) = paths.as_array().dim();
-    let p = path_indices(&paths)?;
-    let sd: Vec<u64> = seeds.as_array().to_vec();
-    let (d, v) = (slice2(&dictionary), slice1(&v0));
-    let out = py.detach(|| crate::simulate::noisy_frames(&d, n, &v, &p, t, snr_db, &sd))?;
+    let sim = Simulation::new(&dictionary, &v0, &paths, &seeds)?;
+    let ((r, t), n) = (sim.shape, sim.n);
+    let out = py.detach(|| {
+        crate::simulate::noisy_frames(
+            &sim.dictionary,
+            n,
+            &sim.v0,
+            &sim.paths,
+            t,
+            snr_db,
+            &sim.seeds,
+        )
+    })?;
     Ok(Array3::from_shape_vec((r, t, n), out)
         .map_err(|e| shape_err("output", e.to_string()))?
         .into_pyarray(py))
@@ -62,11 +96,8 @@ pub fn track_simulated<'py>(
     floor: f64,
     sign: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let n = dictionary.as_array().ncols();
-    let (r, t) = paths.as_array().dim();
-    let p = path_indices(&paths)?;
-    let sd: Vec<u64> = seeds.as_array().to_vec();
-    let (d, v) = (slice2(&dictionary), slice1(&v0));
+    let sim = Simulation::new(&dictionary, &v0, &paths, &seeds)?;
+    let ((r, t), n) = (sim.shape, sim.n);
     for (arg, h) in [("h_jac", &h_jac), ("h_hmm", &h_hmm)] {
         if let Some(h) = h {
             if h.as_array().ncols() != n {
@@ -102,8 +133,8 @@ pub fn track_simulated<'py>(
         sign,
     };
     let est = py.detach(|| {
-        let source = FrameSource::new(&d, n, &v, snr_db)?;
-        track(&source, &p, t, &sd, &trackers)
+        let source = FrameSource::new(&sim.dictionary, n, &sim.v0, snr_db)?;
+        track(&source, &sim.paths, t, &sim.seeds, &trackers)
     })?;
     let out = PyDict::new(py);
     for (name, states) in [("jac", est.jac), ("kf", est.kf), ("hmm", est.hmm)] {
