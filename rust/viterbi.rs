@@ -19,10 +19,11 @@ pub fn check_log_table(arg: &str, values: &[f64], m: usize) -> Result<usize> {
     if t == 0 {
         return Err(Error::arg(arg, "expected at least one frame, got 0"));
     }
-    if let Some(k) = values
-        .iter()
-        .position(|v| v.is_nan() || *v == f64::INFINITY)
-    {
+    // A branch-free scan first (`|`, not `||`: it vectorises, and this check reads every
+    // entry of large tables); the position only when something is wrong.
+    let bad = |v: f64| v.is_nan() | (v == f64::INFINITY);
+    if values.iter().fold(false, |any, &v| any | bad(v)) {
+        let k = values.iter().position(|&v| bad(v)).unwrap_or(0);
         return Err(Error::arg(
             arg,
             format!(

@@ -96,10 +96,14 @@ fn group<B: BackPointer>(
     // Lanes past the last sequence keep zero emissions: they are computed and ignored.
     let mut em = vec![[0.0; LANES]; m];
     let mut run = Lockstep::<B>::new(trans, log_prior, t);
+    let lanes = le.len() / (t * m);
     for frame in 0..t {
-        for (l, seq) in le.chunks(t * m).enumerate() {
-            for (e, &v) in em.iter_mut().zip(&seq[frame * m..(frame + 1) * m]) {
-                e[l] = v;
+        // State by state, so that each lane vector is written whole.
+        let rows: [&[f64]; LANES] =
+            std::array::from_fn(|l| &le[(l.min(lanes - 1) * t + frame) * m..][..m]);
+        for (i, e) in em.iter_mut().enumerate() {
+            for l in 0..lanes {
+                e[l] = rows[l][i];
             }
         }
         run.push(&em);
