@@ -8,7 +8,7 @@
 
 use crate::error::{Error, Result};
 use crate::transition::Transition;
-use crate::viterbi::check_log_table;
+use crate::viterbi::{check_log_table, check_prior_entries};
 
 /// Below this a shifted sum may have lost terms to underflow: recompute exactly.
 const UNDERFLOW: f64 = 1e-280;
@@ -180,21 +180,7 @@ pub fn marginals(
 
 /// A log prior must be a log-probability vector over the states.
 pub fn check_log_prior(log_prior: &[f64], m: usize) -> Result<()> {
-    if log_prior.len() != m {
-        return Err(Error::arg(
-            "log_prior",
-            format!(
-                "expected {m} entries (one per state), got {}",
-                log_prior.len()
-            ),
-        ));
-    }
-    if log_prior.iter().any(|p| p.is_nan() || *p == f64::INFINITY) {
-        return Err(Error::arg(
-            "log_prior",
-            "log-probabilities must not be NaN or +inf",
-        ));
-    }
+    check_prior_entries(log_prior, m)?;
     let s = log_sum_exp(log_prior.iter().copied());
     if s.abs() > 1e-9 {
         return Err(Error::arg(

@@ -12,7 +12,8 @@ use rayon::prelude::*;
 pub struct FrameSource<'a> {
     dictionary: &'a [f64],
     v0: &'a [f64],
-    scale: f64,
+    /// rms(v) / 10^(snr/20) per dictionary row: the noise std of a target in that element.
+    noise_std: Vec<f64>,
 }
 
 impl<'a> FrameSource<'a> {
@@ -25,10 +26,15 @@ impl<'a> FrameSource<'a> {
             ));
         }
         ensure_finite("snr", &[snr_db])?;
+        let scale = 10f64.powf(-snr_db / 20.0);
+        let noise_std = dictionary
+            .chunks(n)
+            .map(|v| (v.iter().map(|x| x * x).sum::<f64>() / n as f64).sqrt() * scale)
+            .collect();
         Ok(FrameSource {
             dictionary,
             v0,
-            scale: 10f64.powf(-snr_db / 20.0),
+            noise_std,
         })
     }
 
@@ -64,8 +70,7 @@ impl<'a> FrameSource<'a> {
     pub fn frame(&self, k: usize, rng: &mut Xoshiro256PlusPlus, out: &mut [f64]) {
         let n = self.n_meas();
         let v = &self.dictionary[k * n..(k + 1) * n];
-        let rms = (v.iter().map(|x| x * x).sum::<f64>() / n as f64).sqrt();
-        let s = rms * self.scale;
+        let s = self.noise_std[k];
         for ((y, &vi), &v0i) in out.iter_mut().zip(v).zip(self.v0) {
             let z: f64 = StandardNormal.sample(rng);
             *y = vi - v0i + s * z;

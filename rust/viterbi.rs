@@ -66,6 +66,13 @@ pub(crate) use with_back_pointer;
 pub fn check_inputs(log_emission: &[f64], trans: &Transition, log_prior: &[f64]) -> Result<usize> {
     let m = trans.n_states();
     let t = check_log_table("log_emission", log_emission, m)?;
+    check_prior_entries(log_prior, m)?;
+    Ok(t)
+}
+
+/// One log-probability per state, none NaN or +inf (-inf allowed). Viterbi takes any such
+/// vector; `hmm::check_log_prior` also asks that it be normalised.
+pub fn check_prior_entries(log_prior: &[f64], m: usize) -> Result<()> {
     if log_prior.len() != m {
         return Err(Error::arg(
             "log_prior",
@@ -75,8 +82,7 @@ pub fn check_inputs(log_emission: &[f64], trans: &Transition, log_prior: &[f64])
             ),
         ));
     }
-    check_log_table("log_prior", log_prior, m)?;
-    Ok(t)
+    check_log_table("log_prior", log_prior, m).map(|_| ())
 }
 
 /// The error for a sequence that no state path can explain.

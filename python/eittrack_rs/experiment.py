@@ -143,6 +143,7 @@ def build_setup(cfg: Config) -> Setup:
     trans = _core.Transition.neighbour(inv_mesh)
     a_matrix = _core.neighbour_state_matrix(trans)
     t1 = time.perf_counter()
+    kalman, timings = {}, {"inverse mesh and Jacobian": t1 - t0}
     with ThreadPoolExecutor(max_workers=1) as pool:
         gains = None
         if "kf" in cfg.methods:
@@ -152,18 +153,13 @@ def build_setup(cfg: Config) -> Setup:
         dictionary = fwd.dictionary(cfg.background, cfg.target)
         v0 = fwd.solve(cfg.background)
         t2 = time.perf_counter()
-        kalman, timings = {}, {}
+        timings["forward mesh and dictionary"] = t2 - t1
         if gains is not None:
             kf, seconds = gains.result()
             kalman[(cfg.q, cfg.r, cfg.frames)] = kf
             timings["kalman gains (alongside the forward mesh)"] = seconds
+            timings["waiting for the gains"] = time.perf_counter() - t2
     table, degree = neighbour_table(fwd_mesh)
-    timings = {
-        "inverse mesh and Jacobian": t1 - t0,
-        "forward mesh and dictionary": t2 - t1,
-        **timings,
-        "waiting for the gains": time.perf_counter() - t2,
-    }
     return Setup(
         forward_mesh=fwd_mesh,
         inverse_mesh=inv_mesh,

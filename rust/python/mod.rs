@@ -67,12 +67,13 @@ fn shape_err(arg: &str, msg: String) -> PyErr {
     Error::arg(arg, msg).into()
 }
 
-fn to_array2(
+/// A row-major (rows, cols) vector as a numpy array, without a copy.
+fn to_array2<T: numpy::Element>(
     py: Python<'_>,
-    v: Vec<f64>,
+    v: Vec<T>,
     rows: usize,
     cols: usize,
-) -> PyResult<Bound<'_, PyArray2<f64>>> {
+) -> PyResult<Bound<'_, PyArray2<T>>> {
     Ok(Array2::from_shape_vec((rows, cols), v)
         .map_err(|e| shape_err("output", e.to_string()))?
         .into_pyarray(py))
@@ -84,17 +85,6 @@ fn mat_to_array2<'py>(py: Python<'py>, m: MatRef<'_, f64>) -> Bound<'py, PyArray
 
 fn mat_ref<'a>(data: &'a [f64], rows: usize, cols: usize) -> MatRef<'a, f64> {
     MatRef::from_row_major_slice(data, rows, cols)
-}
-
-fn to_array2_i64(
-    py: Python<'_>,
-    v: Vec<i64>,
-    rows: usize,
-    cols: usize,
-) -> PyResult<Bound<'_, PyArray2<i64>>> {
-    Ok(Array2::from_shape_vec((rows, cols), v)
-        .map_err(|e| shape_err("output", e.to_string()))?
-        .into_pyarray(py))
 }
 
 fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {

@@ -123,10 +123,7 @@ pub fn viterbi_batch<'py>(
     let mut scores = vec![0.0; b];
     py.detach(|| crate::viterbi_lanes::viterbi_batch(&le, b, tr, &lp, &mut states, &mut scores))?;
     let paths = states.into_iter().map(|k| k as i64).collect();
-    Ok((
-        to_array2_i64(py, paths, b, t)?,
-        PyArray1::from_vec(py, scores),
-    ))
+    Ok((to_array2(py, paths, b, t)?, PyArray1::from_vec(py, scores)))
 }
 
 /// Posterior marginals (filtered if `smooth` is false) and the sequence log-likelihood.

@@ -140,7 +140,7 @@ pub fn track_simulated<'py>(
     for (name, states) in [("jac", est.jac), ("kf", est.kf), ("hmm", est.hmm)] {
         if let Some(s) = states {
             let s = s.into_iter().map(|k| k as i64).collect();
-            out.set_item(name, to_array2_i64(py, s, r, t)?)?;
+            out.set_item(name, to_array2(py, s, r, t)?)?;
         }
     }
     let secs = PyDict::new(py);
