@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 import eittrack_rs as et
-from eittrack_rs.hmm import core_transition
+from eittrack_rs.track.hmm import core_transition
 
 
 def median_time(repeat, fn, *args):

@@ -20,11 +20,11 @@
 use criterion::{
     criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
 };
+use eittrack_rs::hmm::transition::{neighbour_stationary, Transition};
+use eittrack_rs::hmm::viterbi::viterbi;
+use eittrack_rs::hmm::viterbi_lanes::viterbi_batch;
 use eittrack_rs::kalman::{neighbour_state_matrix, KalmanFilter};
 use eittrack_rs::mesh::ring_disk;
-use eittrack_rs::transition::{neighbour_stationary, Transition};
-use eittrack_rs::viterbi::viterbi;
-use eittrack_rs::viterbi_lanes::viterbi_batch;
 use eittrack_rs::{ForwardModel, Protocol};
 use faer::MatRef;
 use std::hint::black_box;

@@ -6,7 +6,7 @@
 //! x(t|t) = K_t y(t) + F_t x(t-1|t-1), with F_t = (I - K_t J) A, batched over sequences.
 
 use crate::error::{ensure_finite, Error, Result};
-use crate::transition::Transition;
+use crate::hmm::transition::Transition;
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::Solve;
 use faer::{Accum, Mat, MatMut, MatRef, Par, Side};

@@ -7,7 +7,7 @@ import pytest
 import eittrack_rs as et
 from eittrack_rs import _core
 from eittrack_rs import experiment as ex
-from eittrack_rs.likelihood import LikelihoodEmission, noise_variance
+from eittrack_rs.track.likelihood import LikelihoodEmission, noise_variance
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_online_tracker_equals_offline_posterior_and_forward_pass(sim):
     smooth = np.array([e.center for e in tr.flush()])
     off = et.track_hmm(y, mesh, estimate="posterior_mean", gmm=False)
     assert np.abs(smooth - off.centers).max() < 1e-9
-    h = et.jac_matrix(et.ForwardModel(mesh).jacobian(1.0), et.trackers.DEFAULT_LAM)
+    h = et.jac_matrix(et.ForwardModel(mesh).jacobian(1.0), et.model.DEFAULT_LAM)
     le = _core.paper_log_emission(y @ h.T, np.log(_core.neighbour_stationary(mesh)), 1e-12, 1.0)
     post, ll = et.forward_filter(le, et.transition_matrix(mesh))
     assert np.abs(np.array(filt) - post @ mesh.centroids).max() < 1e-9
@@ -126,10 +126,26 @@ def test_likelihood_tracker_on_separate_state_mesh_beats_paper_hmm_at_20db(sim):
     assert np.all(np.hypot(*new.centers.T) < 1.0)
 
 
-def test_estimate_step_picks_the_likelihood_maximiser(sim):
+def test_estimate_step_scores_are_the_dense_forward_likelihood(sim):
+    """Reference: the forward algorithm written out densely in numpy (logsumexp over the
+    dense transition of ``transition_matrix(mesh, step)``, started from its stationary
+    distribution), on the same likelihood emissions. Agreement to 1e-8 relative (sums of
+    500 log-sum-exps of terms of order 1e3); the best step is the reference's argmax."""
+    from scipy.special import logsumexp
+
     cfg, setup, paths, frames = sim
-    best, scores = et.estimate_step(
-        frames[40.0][0], setup.inverse_mesh, candidates=(0.05, 0.12, 0.3)
-    )
-    assert best == max(scores, key=scores.get)
-    assert all(np.isfinite(v) for v in scores.values())
+    mesh, y = setup.inverse_mesh, frames[40.0][0]
+    best, scores = et.estimate_step(y, mesh, candidates=(0.05, 0.12, 0.3))
+    le = LikelihoodEmission(mesh).log_emission(y)
+    ref = {}
+    for s in (0.05, 0.12, 0.3):
+        log_p = np.log(et.transition_matrix(mesh, step=s).toarray())
+        w, v = np.linalg.eig(et.transition_matrix(mesh, step=s).toarray())
+        pi = np.abs(np.real(v[:, np.argmax(np.real(w))]))
+        alpha = np.log(pi / pi.sum()) + le[0]
+        for t in range(1, len(le)):
+            alpha = logsumexp(log_p + alpha[None, :], axis=1) + le[t]
+        ref[s] = float(logsumexp(alpha))
+    for s, v in ref.items():
+        assert scores[s] == pytest.approx(v, rel=1e-8, abs=1e-6), s
+    assert best == max(ref, key=ref.get)

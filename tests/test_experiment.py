@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from eittrack_rs import _core, report
+from eittrack_rs import _core
 from eittrack_rs import experiment as ex
-from eittrack_rs.simulate import noise_std
+from eittrack_rs.experiment import report
 
 TINY = dict(reps=2, frames=40, snrs=(80.0, 20.0))
 
@@ -49,16 +49,26 @@ def test_simulated_noise_has_the_requested_snr(setup):
         noise = y - (v - setup.v0)
         measured = 20 * np.log10(np.sqrt(np.mean(v**2)) / np.sqrt(np.mean(noise**2)))
         assert abs(measured - snr) < 0.1, (snr, measured)
-        np.testing.assert_allclose(noise_std(v, snr), np.sqrt(np.mean(v**2, -1)) / 10 ** (snr / 20))
 
 
-def test_tiny_run_gives_finite_errors_within_the_diameter_and_repeats_exactly():
+def test_tiny_run_matches_a_numpy_jac_and_repeats_exactly():
+    """Reference for the JAC rows: the same simulated frames tracked in plain numpy (H from
+    ``np.linalg.solve`` of the regularised normal equations, argmax, distances), to 1e-12."""
     cfg = ex.Config(**TINY, methods=("jac", "kf", "hmm"))
     a = ex.run(cfg)
     b = ex.run(ex.Config(**TINY, methods=("jac", "kf", "hmm")))
-    maes = np.array([r[4] for r in a.rows])
-    assert np.isfinite(maes).all() and (maes >= 0).all() and (maes <= 2.0).all()
     assert a.rows == b.rows
+    setup = ex.build_setup(cfg)
+    j = setup.jacobian
+    jtj = j.T @ j
+    h = np.linalg.solve(jtj + cfg.lam * np.diag(np.diag(jtj) ** 0.5), j.T)
+    paths = ex.simulate_paths(setup, cfg, cfg.seed, cfg.reps)
+    for k, snr in enumerate(cfg.snrs):
+        y = ex.simulate_frames(setup, paths, snr, ex.noise_seeds(cfg.seed, cfg.reps, k))
+        est = setup.inverse_mesh.centroids[np.argmax(y @ h.T, axis=-1)]
+        ref = np.linalg.norm(est - setup.forward_mesh.centroids[paths], axis=-1).mean(axis=1)
+        got = [r[4] for r in a.rows if r[1:4] == (snr, "jac", "paper")]
+        np.testing.assert_allclose(got, ref, rtol=1e-12)
     c = ex.run(ex.Config(**TINY, methods=("jac",), seed=5))
     assert [r[4] for r in c.rows] != [r[4] for r in a.rows if r[2] == "jac"]
 
@@ -154,7 +164,6 @@ def test_fused_pass_equals_the_separate_functions(setup):
             centers, secs = ex.locate_paper(todo, setup, paths, snr, seeds)
             assert set(centers) == set(todo)
             assert set(secs) == {"noise", "jac", "kf", "hmm"}
-            assert all(v >= 0 for v in secs.values())
             for m, p in todo.items():
                 np.testing.assert_array_equal(centers[m], ex.locate(m, frames, setup, p))
 

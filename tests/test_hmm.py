@@ -581,7 +581,7 @@ def test_viterbi_batch_names_the_infeasible_sequence():
     the wrong length is refused by name."""
     le = np.zeros((12, 2, 2))
     le[10, 1, 0] = -np.inf
-    trans = et.hmm.core_transition(np.eye(2), 2)
+    trans = et.track.hmm.core_transition(np.eye(2), 2)
     with pytest.raises(ValueError, match="sequence 10: no state sequence"):
         _core.viterbi_batch(le, trans, np.array([0.0, -np.inf]))
     with pytest.raises(ValueError, match="log_prior"):

@@ -331,6 +331,34 @@ def pyeit_rows(p) -> np.ndarray:
     return np.array(rows, dtype=np.int64)
 
 
+@pytest.mark.parametrize("width", [None, 0.2])
+def test_refined_mesh_splits_every_triangle_in_four(width):
+    """Reference: the parent triangles themselves. Every child lies inside its parent (its
+    centroid's barycentric coordinates in the parent are all positive) with a quarter of
+    its area (to rounding, 1e-12 relative); the domain's area is unchanged; old nodes keep
+    their indices; a CEM electrode gains exactly the midpoints of its boundary edges."""
+    mesh = et.disk_mesh(16, h0=0.3, electrode_width=width)
+    fine = mesh.refined(2)
+    assert fine.n_elements == 16 * mesh.n_elements
+    np.testing.assert_array_equal(fine.nodes[: mesh.n_nodes], mesh.nodes)
+    np.testing.assert_allclose(fine.areas.sum(), mesh.areas.sum(), rtol=1e-12)
+    parent = np.arange(fine.n_elements) // 16
+    np.testing.assert_allclose(fine.areas, mesh.areas[parent] / 16, rtol=1e-12)
+    tri = mesh.nodes[mesh.elements[parent]]  # (E', 3, 2)
+    t = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]], axis=2)
+    lam = np.linalg.solve(t, (fine.centroids - tri[:, 0])[..., None])[..., 0]
+    bary = np.column_stack([1 - lam.sum(axis=1), lam])
+    assert (bary > 0).all()
+    for coarse, e in zip(mesh.electrodes, fine.electrodes):
+        expected = len(coarse) if len(coarse) == 1 else 4 * (len(coarse) - 1) + 1
+        assert len(e) == expected and list(e[: len(coarse)]) == list(coarse)
+    assert mesh.refined(0).n_elements == mesh.n_elements
+    with pytest.raises(ValueError, match="levels"):
+        mesh.refined(-1)
+    with pytest.raises(ValueError, match="levels"):
+        mesh.refined(20)
+
+
 def test_opposite_adjacent_equals_pyeit(pyeit_protocol_opposite):
     """Reference: pyEIT ``protocol.create(16, 8, 1, "std")``: identical rows, order and sign
     (192 rows: 16 opposite drives x 12 adjacent pairs (j+1, j) not touching a driven

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eittrack_rs.realdata import calibrate, eidors_adjacent_slots, from_eidors_layout
+from eittrack_rs.io import calibrate, eidors_adjacent_slots, from_eidors_layout
 
 L = 16
 N_MEAS = 208

@@ -8,7 +8,7 @@ with Gaussian noise at 40 dB on the absolute voltages; inversion on the ~153-ele
 Independent references: a numpy ``jac_matrix`` (normal equations, ``np.linalg.solve``),
 ``argmax(H y)`` for JAC, the paper's emission written here in numpy and fed to
 ``et.viterbi`` / ``et.forward_backward`` (themselves checked against brute force, dense
-numpy and hmmlearn in test_hmm.py), scikit-learn through ``eittrack_rs.gmm.log_evidence``
+numpy and hmmlearn in test_hmm.py), scikit-learn through ``eittrack_rs.track.gmm.log_evidence``
 for the evidence term, and exact algebraic identities (negated data with the opposite
 contrast; p_Z never moving the path).
 """
@@ -20,8 +20,8 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 import eittrack_rs as et
-from eittrack_rs import gmm as et_gmm
-from eittrack_rs.trackers import paper_log_emission
+from eittrack_rs.track import gmm as et_gmm
+from eittrack_rs.track.paper_emission import paper_log_emission
 
 LAM = 1e-2
 FLOOR = 1e-12

@@ -7,15 +7,23 @@ result.path, result.centers
 """
 
 from ._core import DEFAULT_CONTACT_IMPEDANCE, EitError, SingularSystemError, __version__
-from ._forward import ForwardModel
-from ._mesh import Mesh, disk_mesh, ring_disk_mesh
-from ._protocol import Protocol
-from .hmm import forward_backward, forward_filter, transition_matrix, viterbi
-from .hmm_tracker import track_hmm
-from .likelihood import LikelihoodEmission, estimate_step
-from .online import OnlineEstimate, OnlineTracker
-from .realdata import calibrate, from_eidors_layout
-from .trackers import KalmanFilter, TrackResult, jac_matrix, track_jac, track_kalman
+from .io import calibrate, from_eidors_layout
+from .model import ForwardModel, Mesh, Protocol, disk_mesh, jac_matrix, ring_disk_mesh
+from .track import (
+    KalmanFilter,
+    LikelihoodEmission,
+    OnlineEstimate,
+    OnlineTracker,
+    TrackResult,
+    estimate_step,
+    forward_backward,
+    forward_filter,
+    track_hmm,
+    track_jac,
+    track_kalman,
+    transition_matrix,
+    viterbi,
+)
 
 __all__ = [
     "DEFAULT_CONTACT_IMPEDANCE",

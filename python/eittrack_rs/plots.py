@@ -1,13 +1,19 @@
 """Figures: the paper's Fig. 3 (boxplots per SNR) and Fig. 4 (mean error vs SNR), and a
-trajectory drawn on the mesh."""
+trajectory drawn on the mesh.
+
+Figures are made with ``matplotlib.figure.Figure`` and saved directly: no pyplot state and no
+backend switch, so importing this module leaves a notebook's backend alone.
+"""
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def _subplots(ncols: int = 1, figsize=(5, 3.6)):
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(1, ncols, squeeze=False)
 
 
 def _labels(res):
@@ -16,7 +22,7 @@ def _labels(res):
 
 def boxplots(res, path: str) -> str:
     snrs = res.config.snrs
-    fig, axes = plt.subplots(1, len(snrs), figsize=(3.2 * len(snrs), 3.6), squeeze=False)
+    fig, axes = _subplots(len(snrs), (3.2 * len(snrs), 3.6))
     for ax, s in zip(axes[0], snrs):
         keys = _labels(res)
         ax.boxplot([res.mae(m, s, v) for m, v in keys], showfliers=True)
@@ -28,13 +34,13 @@ def boxplots(res, path: str) -> str:
         ax.set_ylabel("mean error per repetition")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def mae_vs_snr(res, path: str) -> str:
     snrs = np.array(res.config.snrs, dtype=float)
-    fig, ax = plt.subplots(figsize=(5, 3.6))
+    fig, axes = _subplots()
+    ax = axes[0][0]
     for m, v in _labels(res):
         means = [res.mae(m, s, v).mean() for s in res.config.snrs]
         ax.plot(snrs, means, marker="o", ls="-" if v == "paper" else "--", label=f"{m} ({v})")
@@ -45,7 +51,6 @@ def mae_vs_snr(res, path: str) -> str:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -64,7 +69,7 @@ def trajectory(res, path: str, snr=None, n_frames: int = 60) -> str:
     s = res.config.snrs[len(res.config.snrs) // 2] if snr is None else snr
     variant = "tuned" if "tuned" in res.params else "paper"
     methods = res.config.methods
-    fig, axes = plt.subplots(1, len(methods), figsize=(3.3 * len(methods), 3.5), squeeze=False)
+    fig, axes = _subplots(len(methods), (3.3 * len(methods), 3.5))
     truth = res.sample["truth"][:n_frames]
     for ax, m in zip(axes[0], methods):
         draw_mesh(ax, res.meshes[1])
@@ -75,14 +80,13 @@ def trajectory(res, path: str, snr=None, n_frames: int = 60) -> str:
     axes[0][0].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def track_figure(mesh, centers, path: str, title: str = "", others=None) -> str:
     """A tracked trajectory (T, 2) on the mesh, coloured by time; ``others`` adds named ones."""
     series = {"estimate": centers} if others is None else dict(others)
-    fig, axes = plt.subplots(1, len(series), figsize=(4 * len(series), 4), squeeze=False)
+    fig, axes = _subplots(len(series), (4 * len(series), 4))
     for ax, (name, c) in zip(axes[0], series.items()):
         draw_mesh(ax, mesh)
         ax.plot(c[:, 0], c[:, 1], "-", color="0.5", lw=0.6)
@@ -90,5 +94,4 @@ def track_figure(mesh, centers, path: str, title: str = "", others=None) -> str:
         ax.set_title(f"{title} {name}".strip(), fontsize=9)
     fig.colorbar(sc, ax=axes[0].tolist(), label="frame", shrink=0.8)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

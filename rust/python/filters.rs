@@ -95,10 +95,10 @@ impl PyKalmanFilter {
 
 #[pyclass(name = "OnlineHmm", module = "eittrack_rs._core")]
 pub struct PyOnlineHmm {
-    inner: crate::online::OnlineHmm,
+    inner: crate::hmm::online::OnlineHmm,
 }
 
-pub fn estimate_tuple(e: crate::online::Estimate) -> (usize, usize, (f64, f64)) {
+pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> (usize, usize, (f64, f64)) {
     (e.frame, e.state, (e.mean[0], e.mean[1]))
 }
 
@@ -129,13 +129,13 @@ impl PyOnlineHmm {
                     .ok_or_else(|| {
                         shape_err("log_pi", "required for the paper's emission".into())
                     })?;
-                crate::online::EmissionModel::Paper {
+                crate::hmm::online::EmissionModel::Paper {
                     log_pi: lp,
                     floor,
                     sign,
                 }
             }
-            "likelihood" => crate::online::EmissionModel::Likelihood { variance },
+            "likelihood" => crate::hmm::online::EmissionModel::Likelihood { variance },
             other => {
                 return Err(shape_err(
                     "emission",
@@ -149,7 +149,7 @@ impl PyOnlineHmm {
             .into_iter()
             .map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)])
             .collect();
-        let inner = crate::online::OnlineHmm::new(
+        let inner = crate::hmm::online::OnlineHmm::new(
             transition.inner.clone(),
             slice2(&weights).into_owned(),
             model,

@@ -10,7 +10,8 @@ mod sequences;
 mod simulated;
 
 use crate::error::Error;
-use crate::{emission, fem, hmm, kalman, mesh, protocol, reconstruct, transition};
+use crate::hmm::{emission, forward_backward as hmm, transition};
+use crate::{fem, kalman, mesh, protocol, reconstruct};
 use faer::{MatRef, Par};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{

@@ -97,7 +97,7 @@ pub fn viterbi<'py>(
     let le = slice2(&log_emission);
     let lp = slice1(&log_prior);
     let tr = &transition.inner;
-    let (path, score) = py.detach(|| crate::viterbi::viterbi(&le, tr, &lp))?;
+    let (path, score) = py.detach(|| crate::hmm::viterbi::viterbi(&le, tr, &lp))?;
     Ok((
         Array1::from_iter(path.into_iter().map(|v| v as i64)).into_pyarray(py),
         score,
@@ -121,7 +121,9 @@ pub fn viterbi_batch<'py>(
     let tr = &transition.inner;
     let mut states = vec![0usize; b * t];
     let mut scores = vec![0.0; b];
-    py.detach(|| crate::viterbi_lanes::viterbi_batch(&le, b, tr, &lp, &mut states, &mut scores))?;
+    py.detach(|| {
+        crate::hmm::viterbi_lanes::viterbi_batch(&le, b, tr, &lp, &mut states, &mut scores)
+    })?;
     let paths = states.into_iter().map(|k| k as i64).collect();
     Ok((to_array2(py, paths, b, t)?, PyArray1::from_vec(py, scores)))
 }

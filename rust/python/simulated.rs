@@ -4,8 +4,8 @@
 use super::filters::PyKalmanFilter;
 use super::sequences::PyTransition;
 use super::*;
-use crate::paper_batch::{track_simulated as track, PaperHmm, Trackers};
-use crate::simulate::FrameSource;
+use crate::sim::frames::FrameSource;
+use crate::sim::fused::{track_simulated as track, PaperHmm, Trackers};
 use pyo3::types::PyDict;
 
 /// The arguments both functions share: the dictionary (E, n), v0 (n), R x T element
@@ -58,7 +58,7 @@ pub fn noisy_frames<'py>(
     let sim = Simulation::new(&dictionary, &v0, &paths, &seeds)?;
     let ((r, t), n) = (sim.shape, sim.n);
     let out = py.detach(|| {
-        crate::simulate::noisy_frames(
+        crate::sim::frames::noisy_frames(
             &sim.dictionary,
             n,
             &sim.v0,

@@ -1,10 +1,10 @@
 //! Online HMM tracking: the filtered estimate of each new frame and the fixed-lag smoothed
 //! estimate of the frame `lag` steps back, without re-decoding the history.
 
-use crate::emission;
 use crate::error::{ensure_finite, Error, Result};
-use crate::hmm::{backward_message, check_log_prior, forward_step, normalise};
-use crate::transition::Transition;
+use crate::hmm::emission;
+use crate::hmm::forward_backward::{backward_message, check_log_prior, forward_step, normalise};
+use crate::hmm::transition::Transition;
 use std::collections::VecDeque;
 
 /// How a frame becomes log-emissions: the rows of `weights` (M x n) applied to y, then

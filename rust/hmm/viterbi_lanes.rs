@@ -5,8 +5,8 @@
 //! (the same additions in the same order).
 
 use crate::error::{Error, Result};
-use crate::transition::Transition;
-use crate::viterbi::{check_inputs, infeasible, viterbi, with_back_pointer, BackPointer};
+use crate::hmm::transition::Transition;
+use crate::hmm::viterbi::{check_inputs, infeasible, viterbi, with_back_pointer, BackPointer};
 use rayon::prelude::*;
 
 /// Sequences per lockstep group: one AVX-512 register of f64 (two AVX2 registers). 16

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from . import _core
-from ._validate import index_array, positive_scalar, real_array
+from .. import _core
+from .._validate import index_array, positive_scalar, real_array
 
 
 class Mesh(_core.Mesh):
@@ -50,12 +50,65 @@ class Mesh(_core.Mesh):
         e = self.n_elements
         return sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(e, e))
 
+    def refined(self, levels: int = 1) -> Mesh:
+        """The mesh uniformly refined ``levels`` times: each triangle split into four by its
+        edge midpoints (4^levels times the elements, the same domain and electrodes).
+
+        Children of element ``k`` are elements ``4k .. 4k + 3`` of the next level (so the
+        parent of element ``i`` after ``levels`` refinements is ``i // 4**levels``); nodes
+        keep their indices and midpoints follow. A point electrode stays its node; a
+        complete-electrode-model electrode also takes the midpoints of its boundary edges.
+        Midpoints of boundary edges lie on the chord (a curved boundary is not re-fitted).
+        """
+        if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
+            raise ValueError(f"levels: expected a non-negative integer, got {levels!r}")
+        nodes, tri = self.nodes, self.elements
+        electrodes = [list(e) for e in self.electrodes]
+        if self.n_elements * 4 ** int(levels) > MAX_REFINED_ELEMENTS:
+            raise ValueError(
+                f"levels: {levels} refinements of {self.n_elements} elements exceed "
+                f"{MAX_REFINED_ELEMENTS} elements"
+            )
+        for _ in range(int(levels)):
+            nodes, tri, electrodes = _split_triangles(nodes, tri, electrodes)
+        return Mesh(nodes, tri, electrodes)
+
     def __repr__(self) -> str:
         kind = "point" if all(len(e) == 1 for e in self.electrodes) else "CEM"
         return (
             f"Mesh({self.n_nodes} nodes, {self.n_elements} elements, "
             f"{self.n_electrodes} {kind} electrodes)"
         )
+
+
+#: The largest mesh ``Mesh.refined`` makes (about 0.5 GB of Rust mesh and adjacency).
+MAX_REFINED_ELEMENTS = 4_000_000
+
+
+def _split_triangles(nodes: np.ndarray, tri: np.ndarray, electrodes: list):
+    """One red refinement step (see ``Mesh.refined``)."""
+    n = len(nodes)
+    edges = np.sort(np.stack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]], axis=1), axis=2)
+    uniq, inv, count = np.unique(
+        edges.reshape(-1, 2), axis=0, return_inverse=True, return_counts=True
+    )
+    mid = n + inv.reshape(-1, 3)  # midpoint nodes of edges (0,1), (1,2), (2,0)
+    a, b, c = tri.T
+    ab, bc, ca = mid.T
+    children = np.stack(
+        [np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))],
+        axis=1,
+    ).reshape(-1, 3)
+    new_nodes = np.vstack([nodes, nodes[uniq].mean(axis=1)])
+    boundary = {tuple(e): n + k for k, e in enumerate(uniq) if count[k] == 1}
+    out = []
+    for e in electrodes:
+        members = set(e)
+        extra = [
+            m for (u, v), m in boundary.items() if len(e) > 1 and u in members and v in members
+        ]
+        out.append(list(e) + extra)
+    return new_nodes, children, out
 
 
 def as_mesh(mesh) -> Mesh:

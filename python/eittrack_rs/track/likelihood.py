@@ -28,11 +28,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import integrate, optimize
 
-from . import _core
-from ._forward import ForwardModel
-from ._mesh import as_mesh
-from ._protocol import as_protocol
-from ._validate import choice, frames
+from .. import _core
+from .._validate import choice, frames
+from ..model.forward import ForwardModel
+from ..model.mesh import as_mesh
+from ..model.protocol import as_protocol
 
 #: Target conductivity relative to the background used for the dictionary's shapes.
 TARGET_CONTRAST = 1000.0

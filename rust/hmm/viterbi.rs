@@ -5,7 +5,7 @@
 //! predecessor and for the final state.
 
 use crate::error::{Error, Result};
-use crate::transition::Transition;
+use crate::hmm::transition::Transition;
 
 /// Checks a (T x M) row-major log-emission table: -inf allowed, NaN and +inf refused.
 pub fn check_log_table(arg: &str, values: &[f64], m: usize) -> Result<usize> {

@@ -6,12 +6,14 @@ and most textbooks store the transpose (row-stochastic ``transmat_[j, i]``).
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import scipy.sparse as sp
 
-from . import _core
-from ._mesh import as_mesh
-from ._validate import real_array
+from .. import _core
+from .._validate import real_array
+from ..model.mesh import as_mesh
 
 
 def transition_matrix(mesh, step: float | None = None, *, cutoff: float = 3.0) -> sp.csc_matrix:
@@ -131,3 +133,29 @@ def forward_filter(log_emission, transition, log_prior=None) -> tuple[np.ndarray
     le = _log_table(log_emission)
     t = core_transition(transition, le.shape[1])
     return _core.forward_backward(le, t, log_prior_vector(log_prior, t, le.shape[1]), smooth=False)
+
+
+def first_state_prior(prior, n_states: int) -> np.ndarray | None:
+    """A prior over the first state: None, a state index (e.g. the last state of the previous
+    window, as the paper suggests for real-time use), or a probability vector."""
+    if prior is None:
+        return None
+    if np.ndim(prior) == 0:
+        bad = ValueError(f"prior: expected a state index in [0, {n_states}), got {prior!r}")
+        if isinstance(prior, np.ndarray):
+            prior = prior.item()
+        if isinstance(prior, (bool, np.bool_)) or not isinstance(prior, numbers.Real):
+            raise bad
+        v = float(prior)
+        if not (np.isfinite(v) and v == int(v) and 0 <= v < n_states):
+            raise bad
+        k = int(v)
+        p = np.zeros(n_states)
+        p[k] = 1.0
+        return p
+    p = real_array("prior", prior, ndim=1)
+    if p.shape != (n_states,):
+        raise ValueError(f"prior: expected shape ({n_states},), got {p.shape}")
+    if (p < 0).any() or abs(p.sum() - 1.0) > 1e-9:
+        raise ValueError("prior: expected non-negative probabilities summing to 1")
+    return p

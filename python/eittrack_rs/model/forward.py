@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _core
-from ._mesh import as_mesh
-from ._protocol import as_protocol
-from ._validate import positive_scalar, real_array
+from .. import _core
+from .._validate import positive_scalar, real_array
+from .mesh import as_mesh
+from .protocol import as_protocol
 
 
 class ForwardModel(_core.ForwardModel):

@@ -4,22 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _core
+from .. import _core
+from .._validate import choice, frames, positive_scalar
+from ..model.mesh import as_mesh
+from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
 from . import gmm as _gmm
-from ._mesh import as_mesh
-from ._validate import choice, frames, positive_scalar
-from .hmm import core_transition, transition_matrix
+from .hmm import core_transition, first_state_prior, transition_matrix
 from .likelihood import LikelihoodEmission
-from .trackers import (
-    DEFAULT_FLOOR,
-    DEFAULT_LAM,
-    TrackResult,
-    _model,
-    _sign,
-    first_state_prior,
-    paper_log_emission,
-    reconstruction_for,
-)
+from .paper_emission import DEFAULT_FLOOR, paper_log_emission
+from .result import TrackResult, contrast_sign
 
 EMISSIONS = ("paper", "likelihood")
 ESTIMATES = ("viterbi", "posterior_mean")
@@ -81,8 +74,8 @@ def track_hmm(
     """
     choice("emission", emission, EMISSIONS)
     choice("estimate", estimate, ESTIMATES)
-    sign = _sign(contrast)
-    m, prot = _model(mesh, protocol)
+    sign = contrast_sign(contrast)
+    m, prot = model_and_protocol(mesh, protocol)
     yv = frames("y", y, prot.n_meas)
     if emission == "paper":
         if state_mesh is not None:

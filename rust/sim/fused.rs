@@ -6,13 +6,13 @@
 //! Every step is the code the separate functions use (`FrameSource`, `kalman::Batch`,
 //! `log_frame`, `Lockstep`), so the estimates are theirs.
 
-use crate::emission::{check_floor, log_frame};
 use crate::error::{ensure_finite, Error, Result};
+use crate::hmm::emission::{check_floor, log_frame};
+use crate::hmm::transition::Transition;
+use crate::hmm::viterbi::{infeasible, with_back_pointer, BackPointer};
+use crate::hmm::viterbi_lanes::{name_sequence, Lanes, Lockstep, LANES};
 use crate::kalman::{Batch, KalmanFilter};
-use crate::simulate::FrameSource;
-use crate::transition::Transition;
-use crate::viterbi::{infeasible, with_back_pointer, BackPointer};
-use crate::viterbi_lanes::{name_sequence, Lanes, Lockstep, LANES};
+use crate::sim::frames::FrameSource;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
@@ -303,13 +303,13 @@ fn lap(clock: Instant, total: &mut f64) -> Instant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::emission::paper_log_emission;
+    use crate::hmm::emission::paper_log_emission;
+    use crate::hmm::transition::neighbour_stationary;
+    use crate::hmm::viterbi::viterbi;
     use crate::kalman::neighbour_state_matrix;
     use crate::mesh::ring_disk;
-    use crate::simulate::noisy_frames;
+    use crate::sim::frames::noisy_frames;
     use crate::testing::xorshift;
-    use crate::transition::neighbour_stationary;
-    use crate::viterbi::viterbi;
 
     fn values(len: usize, seed: u64, scale: f64) -> Vec<f64> {
         xorshift(seed, len)

@@ -9,13 +9,14 @@ import platform
 
 import numpy as np
 
-from . import __version__
-from .experiment import Results, config_dict
+from .._core import __version__
+from .config import config_dict
+from .run import Results
 
 
 def write_all(res: Results, out: str) -> list[str]:
     """Writes every output under ``out``; returns the paths written."""
-    from . import plots
+    from .. import plots
 
     os.makedirs(out, exist_ok=True)
     paths = [

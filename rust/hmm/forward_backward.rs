@@ -7,8 +7,8 @@
 //! neighbour, where an exact log-sum-exp would cost an exponential per neighbour.
 
 use crate::error::{Error, Result};
-use crate::transition::Transition;
-use crate::viterbi::{check_log_table, check_prior_entries};
+use crate::hmm::transition::Transition;
+use crate::hmm::viterbi::{check_log_table, check_prior_entries};
 
 /// Below this a shifted sum may have lost terms to underflow: recompute exactly.
 const UNDERFLOW: f64 = 1e-280;

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _core
-from ._validate import index_array
+from .. import _core
+from .._validate import index_array
 
 
 class Protocol(_core.Protocol):

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+from .args import positive_float
+from .output import check_replaceable, output_dir, staged_output
+
 LAYOUTS = ("eidors-adjacent-16",)
 METHODS = ("hmm", "jac", "kf", "hmm-likelihood")
 N_ELECTRODES = 16
 
 
 def add_track_parser(sub) -> None:
-    from .cli import positive_float, writable_dir
-
     t = sub.add_parser(
         "track",
         help="track a target in a measurement file (.mat)",
@@ -53,10 +54,12 @@ def add_track_parser(sub) -> None:
     )
     t.add_argument(
         "--out",
-        type=writable_dir,
+        type=output_dir,
         default="eittrack-track",
-        help="output directory (default %(default)s)",
+        help="output directory (default %(default)s); written whole at the end, and an "
+        "existing non-empty one is refused unless --force",
     )
+    t.add_argument("--force", action="store_true", help="replace an existing non-empty --out whole")
 
 
 def _load_mat(path: str) -> dict:
@@ -82,7 +85,7 @@ def _read_layout(data: dict, name: str, option: str, path: str):
     """
     import numpy as np
 
-    from . import from_eidors_layout
+    from ..io import from_eidors_layout
 
     if name not in data:
         names = sorted(k for k in data if not k.startswith("__"))
@@ -115,7 +118,7 @@ def _check_reference(ref, name: str, part: str) -> None:
     """A reference channel that is zero (or too small to divide by) names its EIDORS slot."""
     import numpy as np
 
-    from .realdata import eidors_adjacent_slots
+    from ..io.eidors import eidors_adjacent_slots
 
     rr = np.real(ref) if part == "real" else np.abs(ref)
     tol = 1e-12 * float(np.median(np.abs(rr)))  # the same test as calibrate()
@@ -136,10 +139,13 @@ def cmd_track(args) -> int:
 
     import numpy as np
 
-    from . import ForwardModel, Protocol, calibrate, disk_mesh, track_hmm, track_jac, track_kalman
-    from .plots import track_figure
-    from .trackers import DEFAULT_LAM
+    from ..io import calibrate
+    from ..model import ForwardModel, Protocol, disk_mesh
+    from ..model.reconstruction import DEFAULT_LAM
+    from ..plots import track_figure
+    from ..track import track_hmm, track_jac, track_kalman
 
+    check_replaceable(args.out, args.force)
     data = _load_mat(args.file)
     frames = _read_layout(data, args.frames, "--frames", args.file)
     ref = _read_layout(data, args.reference, "--reference", args.file)
@@ -166,16 +172,18 @@ def cmd_track(args) -> int:
     c = res.centers
     angle = np.unwrap(np.arctan2(c[:, 1], c[:, 0]))
     radius = np.hypot(c[:, 0], c[:, 1])
+    with staged_output(args.out, args.force) as stage:
+        np.savetxt(
+            os.path.join(stage, "positions.csv"),
+            np.column_stack([np.arange(len(c)), c, radius, angle, res.path]),
+            delimiter=",",
+            header="frame,x,y,radius,angle_rad,element",
+            comments="",
+            fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f", "%d"],
+        )
+        track_figure(mesh, c, os.path.join(stage, "trajectory.png"), title=args.method)
     csv = os.path.join(args.out, "positions.csv")
-    np.savetxt(
-        csv,
-        np.column_stack([np.arange(len(c)), c, radius, angle, res.path]),
-        delimiter=",",
-        header="frame,x,y,radius,angle_rad,element",
-        comments="",
-        fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f", "%d"],
-    )
-    png = track_figure(mesh, c, os.path.join(args.out, "trajectory.png"), title=args.method)
+    png = os.path.join(args.out, "trajectory.png")
     turns = (angle[-1] - angle[0]) / (2 * np.pi)
     steps = np.sign(angle[-1] - angle[0]) * np.diff(angle)
     monotone = f", {np.mean(steps >= -0.01):.0%} of steps monotone" if steps.size else ""

@@ -6,18 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _core
-from ._validate import choice, frames, positive_scalar, real_array
+from .. import _core
+from .._validate import choice, frames, positive_scalar, real_array
+from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
+from .hmm import first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
 from .likelihood import LikelihoodEmission
-from .trackers import (
-    DEFAULT_FLOOR,
-    DEFAULT_LAM,
-    _model,
-    _sign,
-    first_state_prior,
-    reconstruction_for,
-)
+from .paper_emission import DEFAULT_FLOOR
+from .result import contrast_sign
 
 
 @dataclass
@@ -70,7 +66,7 @@ class OnlineTracker:
         self.lag = int(lag)
         self.emission = choice("emission", emission, ("paper", "likelihood"))
         self.estimate = choice("estimate", estimate, ESTIMATES)
-        self.mesh, self.protocol = _model(mesh, protocol)
+        self.mesh, self.protocol = model_and_protocol(mesh, protocol)
         self.contrast, self.floor, self.lam = contrast, positive_scalar("floor", floor), lam
         if emission == "paper" and state_mesh is not None:
             raise ValueError("state_mesh: the paper's emission lives on the reconstruction mesh")
@@ -96,7 +92,9 @@ class OnlineTracker:
     def _build(self):
         if self.emission == "paper":
             kw = dict(
-                log_pi=np.log(self._trans.stationary()), floor=self.floor, sign=_sign(self.contrast)
+                log_pi=np.log(self._trans.stationary()),
+                floor=self.floor,
+                sign=contrast_sign(self.contrast),
             )
         else:
             var = positive_scalar("noise_var", self.noise_var + self.mismatch_var)

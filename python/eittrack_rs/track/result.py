@@ -1,0 +1,36 @@
+"""What every tracker returns, and the contrast convention they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import choice
+
+CONTRASTS = {"conductive": 1.0, "insulating": -1.0}
+
+
+@dataclass
+class TrackResult:
+    """A tracked trajectory.
+
+    path : (T,) int64, the state (element) index per frame.
+    centers : (T, 2), the (x, y) estimate per frame.
+    log_likelihood : the forward-algorithm log-likelihood of the whole sequence (HMM only,
+        plus the GMM's log p_Z terms when ``gmm_used``), else None.
+    path_log_prob : the Viterbi path's own log-probability (HMM), else None.
+    gmm_used : whether the GMM evidence entered ``log_likelihood`` (None when not an HMM).
+    posterior : (T, M) posterior marginals when asked for, else None.
+    """
+
+    path: np.ndarray
+    centers: np.ndarray
+    log_likelihood: float | None = None
+    path_log_prob: float | None = None
+    gmm_used: bool | None = None
+    posterior: np.ndarray | None = None
+
+
+def contrast_sign(contrast: str) -> float:
+    return CONTRASTS[choice("contrast", contrast, CONTRASTS)]
