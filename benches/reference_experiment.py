@@ -12,7 +12,7 @@ its numbers. Nothing here imports eittrack_rs.
   Kalman gains computed once (the covariance recursion does not depend on the data) and
   a log-space Viterbi over padded neighbour lists.
 
-Conventions (the project DESIGN.md): forward mesh ``pyeit.mesh.create(16, h0=0.15)``, inverse
+Conventions (the package's, as in the README): forward mesh ``pyeit.mesh.create(16, h0=0.15)``, inverse
 mesh ``h0=0.212``, each built right after ``np.random.seed(seed_mesh)``; protocol
 ``create(16, dist_exc=8, step_meas=1, parser_meas="std")`` (192 rows); background 1,
 target one forward element at 1000; J = dv/dsigma = -(pyEIT's compute_jac).

@@ -1,5 +1,6 @@
 //! The crate's one error type. Every fallible public function returns [`Result`]; the
-//! Python bindings map each variant to `ValueError` (bad input) or `RuntimeError`.
+//! Python bindings map every variant to `EitError`, a `ValueError` subclass (`SingularSystemError`,
+//! a subclass of it, for [`Error::Singular`]).
 
 use std::fmt;
 

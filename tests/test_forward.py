@@ -247,7 +247,7 @@ def test_voltages_sum_around_the_ring(model_293):
     ],
 )
 def test_bad_sigma(model_293, bad):
-    """Reference: the contract (DESIGN.md "Errors and bad input"): non-finite, non-positive
+    """Reference: the package's rule for bad input: non-finite, non-positive
     or wrongly shaped conductivities raise ValueError naming the argument, for solve,
     jacobian and (as ``background``) dictionary."""
     s = bad(model_293.mesh.n_elements)
@@ -282,7 +282,7 @@ def test_bad_target(model_293, target):
 
 
 def test_contact_impedance_refused_for_point_electrodes(pyeit_mesh_153):
-    """Reference: DESIGN.md: giving ``contact_impedance`` for a mesh with only point
+    """Reference: the documented rule (``ForwardModel`` docstring): giving ``contact_impedance`` for a mesh with only point
     electrodes raises ValueError."""
     for z in (0.01, np.full(16, 0.01)):
         raises_named(ValueError, "contact_impedance", et.ForwardModel, pyeit_mesh_153, None, z)
@@ -333,7 +333,7 @@ def test_rust_errors_arrive_as_python_exceptions(pyeit_mesh_293):
     ],
 )
 def test_extreme_conductivity_never_returns_non_finite(pyeit_mesh_293, make):
-    """Reference: the contract (DESIGN.md "Errors and bad input": nothing silently wrong).
+    """Reference: the package's rule for bad input: nothing silently wrong.
     A valid (positive, finite) but extreme conductivity may overflow (dv/dsigma ~ v/sigma
     ~ 1e400 here); each function must then raise ValueError rather than return NaN or inf
     entries (``dictionary`` already does: it checks its output)."""

@@ -1,6 +1,6 @@
 """The Kalman filter over element conductivities (``et.KalmanFilter``, ``et.track_kalman``).
 
-Model (DESIGN.md): x(t+1) = A x(t) + n_x, y(t) = J x(t) + n_y, A = (D + I)^-1 (S + I),
+Model (the paper's, section 3): x(t+1) = A x(t) + n_x, y(t) = J x(t) + n_y, A = (D + I)^-1 (S + I),
 Sigma_x = q I, Sigma_y = r I, prior x(0|-1) = 0, P(0|-1) = q I.
 
 Independent references:

@@ -130,7 +130,7 @@ MESH_CASES = [
     ("case", "exc", "name", "args"), MESH_CASES, ids=[c[0] for c in MESH_CASES]
 )
 def test_mesh_validation(case, exc, name, args):
-    """Reference: the definition of a valid mesh (DESIGN.md, issue 2). Each bad input raises
+    """Reference: the definition of a valid mesh (``Mesh`` docstring). Each bad input raises
     ``ValueError`` (or ``TypeError`` for a wrong dtype) whose message starts with the name of
     the offending argument; nothing is silently accepted, cast or reshaped."""
     raises_named(exc, name, et.Mesh, *args)
@@ -275,7 +275,7 @@ def test_boundary_edges(pyeit_mesh_293, mesh_293):
 
 @pytest.mark.parametrize("n_rings", [1, 3, 8])
 def test_ring_disk_mesh(n_rings):
-    """Reference: the construction (DESIGN of ``ring_disk_mesh``): 6 n^2 triangles tiling the
+    """Reference: the construction (``ring_disk_mesh`` docstring): 6 n^2 triangles tiling the
     inscribed 6n-gon (area (6n/2) sin(2 pi/(6n))), 6n boundary edges, point electrodes on
     the boundary nodes nearest pyEIT's angles pi - 2 pi l / L."""
     L = 6 if n_rings == 1 else 16

@@ -1,6 +1,6 @@
 """Hidden Markov model primitives: the neighbour transition, Viterbi and forward-backward.
 
-Convention (DESIGN.md): ``P[i, j] = P(next = i | now = j)``, so columns sum to 1. hmmlearn
+Convention (the package's, see the README): ``P[i, j] = P(next = i | now = j)``, so columns sum to 1. hmmlearn
 and most textbooks store the transpose (row-stochastic ``transmat_[j, i]``).
 """
 
