@@ -95,3 +95,51 @@ def track_figure(mesh, centers, path: str, title: str = "", others=None) -> str:
     fig.colorbar(sc, ax=axes[0].tolist(), label="frame", shrink=0.8)
     fig.savefig(path, dpi=110)
     return path
+
+
+def animation_frames(n_frames: int, max_frames: int) -> np.ndarray:
+    """The frames an animation shows: all of them up to ``max_frames``, else ``max_frames``
+    evenly spaced ones, the first and last included."""
+    if n_frames <= max_frames:
+        return np.arange(n_frames)
+    return np.unique(np.round(np.linspace(0, n_frames - 1, max_frames)).astype(np.int64))
+
+
+def track_animation(
+    mesh, centers, spread, path: str, max_frames: int = 120, fps: int = 10
+) -> str:
+    """A GIF of the estimate moving over the mesh, with a circle of radius ``spread`` (the
+    posterior std of the position; not drawn where it is NaN) and the path so far.
+
+    Long sequences are subsampled by :func:`animation_frames` so that the file stays small;
+    each image's title gives the frame it shows.
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle
+
+    c = np.asarray(centers, dtype=float)
+    s = np.asarray(spread, dtype=float)
+    shown = animation_frames(len(c), max_frames)
+    fig, axes = _subplots(figsize=(4, 4))
+    ax = axes[0][0]
+    draw_mesh(ax, mesh)
+    (trail,) = ax.plot([], [], "-", color="0.5", lw=0.6)
+    (dot,) = ax.plot([], [], "o", color="tab:red", ms=5, zorder=4)
+    ring = Circle((0.0, 0.0), 0.0, fill=False, color="tab:red", lw=1.0, zorder=4)
+    ax.add_patch(ring)
+    title = ax.set_title("", fontsize=9)
+
+    def draw(k):
+        t = shown[k]
+        trail.set_data(c[: t + 1, 0], c[: t + 1, 1])
+        dot.set_data([c[t, 0]], [c[t, 1]])
+        ring.set_center((c[t, 0], c[t, 1]))
+        ring.set_radius(s[t] if np.isfinite(s[t]) else 0.0)
+        ring.set_visible(bool(np.isfinite(s[t])))
+        spread_text = f", spread {s[t]:.3f}" if np.isfinite(s[t]) else ""
+        title.set_text(f"frame {t} of {len(c)}{spread_text}")
+        return trail, dot, ring, title
+
+    anim = FuncAnimation(fig, draw, frames=len(shown), blit=False)
+    anim.save(path, writer=PillowWriter(fps=fps), dpi=80)
+    return path

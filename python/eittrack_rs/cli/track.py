@@ -1,31 +1,56 @@
-"""``eittrack track``: track a target in a measurement file."""
+"""``eittrack track``: track a target in a measurement file, or online from standard input."""
 
 from __future__ import annotations
 
-from .args import positive_float
+from .args import positive_float, positive_int
 from .output import check_replaceable, output_dir, staged_output
 
 LAYOUTS = ("eidors-adjacent-16",)
-METHODS = ("hmm", "jac", "kf", "hmm-likelihood")
+METHODS = ("track", "hmm", "jac", "kf", "hmm-likelihood")
+ONLINE_METHODS = ("track", "hmm")
 N_ELECTRODES = 16
+ANIMATION_FRAMES = 120
 
 
 def add_track_parser(sub) -> None:
     t = sub.add_parser(
         "track",
-        help="track a target in a measurement file (.mat)",
-        description="Read absolute frames and a reference (empty-tank) frame from a MATLAB "
-        "file, map them to the protocol, calibrate them against the model, track the target "
-        "and write positions.csv and trajectory.png to --out.",
+        help="track a target in a measurement file (.mat, .npz, .npy, .csv) or from stdin",
+        description="Read absolute frames and a reference (empty-tank) frame, map them to "
+        "the protocol Protocol.adjacent(16), calibrate them against the model "
+        "(y = v0 (f - r) / r), track the target and write positions.csv and trajectory.png "
+        "(and animation.gif with --animate) to --out. A frame has 256 values (the EIDORS "
+        "adjacent layout, mapped) or 208 (already in the protocol's order). With FILE '-' "
+        "and --online, frames are read from standard input, one CSV line per frame, and one "
+        "position line per frame is printed as it goes.",
     )
-    t.add_argument("file", help="a MATLAB .mat file (scipy.io.loadmat)")
-    t.add_argument("--frames", required=True, help="variable holding the frames")
-    t.add_argument("--reference", required=True, help="variable holding the reference frame")
+    t.add_argument(
+        "file",
+        metavar="FILE",
+        help=".mat or .npz: variables named by --frames and --reference; .npy or .csv: the "
+        "frames, one per row (CSV: comma-separated numbers, no header, '#' comments); "
+        "'-' with --online: standard input",
+    )
+    t.add_argument(
+        "--frames",
+        metavar="VAR",
+        help="the variable holding the frames (.mat, .npz only): (256, T) as EIDORS stores "
+        "it, (T, 256), (T, 208) or (208, T)",
+    )
+    t.add_argument(
+        "--reference",
+        required=True,
+        metavar="VAR|FILE",
+        help="the reference (empty-tank) frame: a variable of FILE for .mat/.npz; otherwise "
+        "a .npy or .csv file holding it as one row (256 or 208 values)",
+    )
     t.add_argument(
         "--layout",
         choices=LAYOUTS,
         default=LAYOUTS[0],
-        help="how the file orders its channels (default %(default)s)",
+        help="how the file orders its channels (default %(default)s: 256-value frames are "
+        "EIDORS slots 16 i + j, stimulation i, measurement j; 208-value frames are already "
+        "in the protocol's order)",
     )
     t.add_argument(
         "--contrast",
@@ -33,7 +58,15 @@ def add_track_parser(sub) -> None:
         default="conductive",
         help="the target's contrast (default %(default)s)",
     )
-    t.add_argument("--method", choices=METHODS, default="hmm", help="tracker (default %(default)s)")
+    t.add_argument(
+        "--method",
+        choices=METHODS,
+        default="track",
+        help="tracker (default %(default)s: et.track, the likelihood HMM with its automatic "
+        "state mesh and step, whose posterior gives the spread column); hmm: the paper's "
+        "HMM; jac, kf: one-step reconstruction, Kalman filter; hmm-likelihood: track_hmm "
+        "with the likelihood emission. With --online: track or hmm",
+    )
     t.add_argument(
         "--part",
         choices=("real", "abs"),
@@ -44,13 +77,43 @@ def add_track_parser(sub) -> None:
         "--lam",
         type=positive_float,
         default=None,
-        help="lambda of the reconstruction (default: the package default)",
+        help="lambda of the reconstruction used by jac and hmm (default: the package default)",
     )
     t.add_argument(
         "--h0",
         type=positive_float,
         default=0.1,
         help="element size of the unit-disk model mesh (default %(default)g)",
+    )
+    t.add_argument(
+        "--animate",
+        action="store_true",
+        help=f"also write animation.gif: the estimate and a circle of radius spread moving "
+        f"over the mesh (at most {ANIMATION_FRAMES} frames: longer sequences are shown at "
+        "evenly spaced frames, the first and last included)",
+    )
+    t.add_argument(
+        "--online",
+        action="store_true",
+        help="read frames from standard input (FILE '-'), one CSV line per frame, and print "
+        "'frame,x,y,element' per frame as it goes (a header line first; flushed per line). "
+        "A malformed line stops the command: the frames before it are all printed, then "
+        "one error line on stderr and exit status 1",
+    )
+    t.add_argument(
+        "--lag",
+        type=int,
+        default=0,
+        help="with --online: print the fixed-lag smoothed estimate of frame t - LAG when "
+        "frame t arrives, the last LAG at the end of input (default 0: filtered estimates)",
+    )
+    t.add_argument(
+        "--max-targets",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help="track up to K targets with et.track_multi; positions.csv then has one row per "
+        "target per frame, with a track column (the target's identity)",
     )
     t.add_argument(
         "--out",
@@ -62,105 +125,47 @@ def add_track_parser(sub) -> None:
     t.add_argument("--force", action="store_true", help="replace an existing non-empty --out whole")
 
 
-def _load_mat(path: str) -> dict:
-    """``scipy.io.loadmat``, with a one-line error for a file that is not a readable .mat."""
-    import os
-
-    import scipy.io
-
-    if not os.path.exists(path):
-        raise ValueError(f"file: {path!r} does not exist")
-    try:
-        return scipy.io.loadmat(path)
-    except NotImplementedError as e:  # MATLAB v7.3 (HDF5) files
-        raise ValueError(f"file: cannot read {path!r}: {e}") from None
-    except (scipy.io.matlab.MatReadError, ValueError, OSError, EOFError) as e:
-        raise ValueError(f"file: cannot read {path!r} as a MATLAB .mat file: {e}") from None
-
-
-def _read_layout(data: dict, name: str, option: str, path: str):
-    """Variable ``name`` of ``data`` mapped from the EIDORS layout: ``(T, 208)``.
-
-    Every failure is a one-line ``ValueError`` naming the option and the variable.
-    """
-    import numpy as np
-
-    from ..io import from_eidors_layout
-
-    if name not in data:
-        names = sorted(k for k in data if not k.startswith("__"))
+def _check_options(args) -> None:
+    """Option combinations that make no sense, refused before any work."""
+    if (args.file == "-") != args.online:
         raise ValueError(
-            f"{option}: no variable {name!r} in {path}; it has {', '.join(names) or 'none'}"
+            "--online: reads frames from standard input; give FILE as '-' with --online "
+            "(and a file without it)"
         )
-    x = np.asarray(data[name])
-    n_slots = N_ELECTRODES * N_ELECTRODES
-    if x.dtype.kind not in "iufc":
+    if args.lag < 0 or (args.lag and not args.online):
+        raise ValueError(f"--lag: a non-negative integer used with --online, got {args.lag}")
+    if args.online and args.method not in ONLINE_METHODS:
         raise ValueError(
-            f"{option}: variable {name!r} is not a numeric array (read as dtype {x.dtype}, "
-            f"shape {x.shape})"
+            f"--method: {args.method} has no online form; with --online choose "
+            f"{' or '.join(ONLINE_METHODS)}"
         )
-    if x.ndim > 2 or n_slots not in x.shape:
+    if args.max_targets is not None and (args.online or args.method != "track"):
         raise ValueError(
-            f"{option}: variable {name!r} has shape {x.shape}; layout "
-            f"eidors-adjacent-{N_ELECTRODES} needs {n_slots} slots per frame: "
-            f"({n_slots}, T) as EIDORS stores it, (T, {n_slots}) or ({n_slots},)"
-        )
-    try:
-        out = from_eidors_layout(x, n_electrodes=N_ELECTRODES)
-    except (ValueError, TypeError) as e:
-        msg = str(e)
-        msg = msg[3:] if msg.startswith("x: ") else msg
-        raise ValueError(f"{option}: variable {name!r}: {msg}") from None
-    return out if out.ndim == 2 else out[None]
-
-
-def _check_reference(ref, name: str, part: str) -> None:
-    """A reference channel that is zero (or too small to divide by) names its EIDORS slot."""
-    import numpy as np
-
-    from ..io.eidors import eidors_adjacent_slots
-
-    rr = np.real(ref) if part == "real" else np.abs(ref)
-    tol = 1e-12 * float(np.median(np.abs(rr)))  # the same test as calibrate()
-    bad = np.flatnonzero(np.abs(rr) <= tol)
-    if bad.size:
-        k = int(bad[0])
-        slot = int(eidors_adjacent_slots(N_ELECTRODES)[k])
-        stim, meas = divmod(slot, N_ELECTRODES)
-        raise ValueError(
-            f"--reference: variable {name!r} is zero at channel {k} (file slot {slot}: "
-            f"stimulation {stim}, measurement {meas}; value {float(rr[k])!r} with "
-            f"--part {part}); {bad.size} such channel(s); cannot normalise by it"
+            "--max-targets: uses et.track_multi; not with --online or another --method"
         )
 
 
-def cmd_track(args) -> int:
-    import os
-
-    import numpy as np
-
-    from ..io import calibrate
+def _model(args):
     from ..model import ForwardModel, Protocol, disk_mesh
-    from ..model.reconstruction import DEFAULT_LAM
-    from ..plots import track_figure
-    from ..track import track_hmm, track_jac, track_kalman
 
-    check_replaceable(args.out, args.force)
-    data = _load_mat(args.file)
-    frames = _read_layout(data, args.frames, "--frames", args.file)
-    ref = _read_layout(data, args.reference, "--reference", args.file)
-    if ref.shape[0] != 1:
-        raise ValueError(
-            f"--reference: variable {args.reference!r} holds {ref.shape[0]} frames; expected "
-            "one reference frame, (256,) or (256, 1)"
-        )
-    ref = ref[0]
-    _check_reference(ref, args.reference, args.part)
     mesh = disk_mesh(N_ELECTRODES, h0=args.h0)
     protocol = Protocol.adjacent(N_ELECTRODES)
-    y = calibrate(frames, ref, ForwardModel(mesh, protocol), part=args.part)
+    return mesh, protocol, ForwardModel(mesh, protocol)
+
+
+def _track(args, y, mesh, protocol):
+    """The chosen tracker's result and the spread per frame (NaN where it has none)."""
+    import numpy as np
+
+    from ..model.reconstruction import DEFAULT_LAM
+    from ..track import track_hmm, track_jac, track_kalman
+
     lam = DEFAULT_LAM if args.lam is None else args.lam
-    if args.method == "jac":
+    if args.method == "track":
+        from ..track.auto import track
+
+        res = track(y, mesh, protocol=protocol, contrast=args.contrast)
+    elif args.method == "jac":
         res = track_jac(y, mesh, lam=lam, protocol=protocol, contrast=args.contrast)
     elif args.method == "kf":
         res = track_kalman(y, mesh, protocol=protocol, contrast=args.contrast)
@@ -169,27 +174,68 @@ def cmd_track(args) -> int:
         res = track_hmm(
             y, mesh, lam=lam, protocol=protocol, contrast=args.contrast, emission=emission
         )
+    spread = getattr(res, "spread", None)
+    spread = np.full(len(res.centers), np.nan) if spread is None else np.asarray(spread)
+    return res, spread
+
+
+def cmd_track(args) -> int:
+    _check_options(args)
+    if args.online:
+        from .online import run_online
+
+        mesh, protocol, fwd = _model(args)
+        return run_online(args, mesh, protocol, fwd)
+    check_replaceable(args.out, args.force)
+
+    from ..io import calibrate
+    from ..io.files import read_frames
+
+    frames, ref = read_frames(args.file, args.frames, args.reference)
+    ref.check_divisible(args.part)
+    mesh, protocol, fwd = _model(args)
+    y = calibrate(frames, ref.frame, fwd, part=args.part)
+    if args.max_targets is not None:
+        from .multi import write_multi
+
+        return write_multi(args, y, mesh, protocol)
+    res, spread = _track(args, y, mesh, protocol)
+    return _write(args, mesh, res, spread)
+
+
+def _write(args, mesh, res, spread) -> int:
+    import os
+
+    import numpy as np
+
+    from ..plots import track_animation, track_figure
+
     c = res.centers
     angle = np.unwrap(np.arctan2(c[:, 1], c[:, 0]))
     radius = np.hypot(c[:, 0], c[:, 1])
+    names = ["positions.csv", "trajectory.png"] + (["animation.gif"] if args.animate else [])
     with staged_output(args.out, args.force) as stage:
         np.savetxt(
-            os.path.join(stage, "positions.csv"),
-            np.column_stack([np.arange(len(c)), c, radius, angle, res.path]),
+            os.path.join(stage, names[0]),
+            np.column_stack([np.arange(len(c)), c, radius, angle, res.path, spread]),
             delimiter=",",
-            header="frame,x,y,radius,angle_rad,element",
+            header="frame,x,y,radius,angle_rad,element,spread",
             comments="",
-            fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f", "%d"],
+            fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f", "%d", "%.6f"],
         )
-        track_figure(mesh, c, os.path.join(stage, "trajectory.png"), title=args.method)
-    csv = os.path.join(args.out, "positions.csv")
-    png = os.path.join(args.out, "trajectory.png")
+        track_figure(mesh, c, os.path.join(stage, names[1]), title=args.method)
+        if args.animate:
+            track_animation(
+                mesh, c, spread, os.path.join(stage, names[2]), max_frames=ANIMATION_FRAMES
+            )
     turns = (angle[-1] - angle[0]) / (2 * np.pi)
     steps = np.sign(angle[-1] - angle[0]) * np.diff(angle)
     monotone = f", {np.mean(steps >= -0.01):.0%} of steps monotone" if steps.size else ""
+    error_bar = f", spread {np.mean(spread):.3f}" if np.isfinite(spread).all() else ""
     print(
         f"{len(c)} frames tracked with {args.method} ({args.contrast} target): "
         f"radius {radius.mean():.3f} +- {radius.std():.3f} (unit disk), "
-        f"{turns:+.2f} turns{monotone}; wrote {csv} and {png}"
+        f"{turns:+.2f} turns{monotone}{error_bar}; wrote "
+        + " and ".join(os.path.join(args.out, n) for n in names)
     )
     return 0
