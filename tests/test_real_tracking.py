@@ -173,11 +173,12 @@ def test_cli_tracks_the_rod(tmp_path, tracks):
     assert "turns" in proc.stdout
 
     lines = (out / "positions.csv").read_text().strip().splitlines()
-    assert lines[0] == "frame,x,y,radius,angle_rad,element"
+    assert lines[0] == "frame,x,y,radius,angle_rad,element,spread"
     assert len(lines) == 1 + N_FRAMES
     rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
-    assert rows.shape == (N_FRAMES, 6)
-    assert np.isfinite(rows).all()
+    assert rows.shape == (N_FRAMES, 7)
+    assert np.isfinite(rows[:, :6]).all()
+    assert np.isnan(rows[:, 6]).all()  # the paper HMM's Viterbi path has no spread
     np.testing.assert_array_equal(rows[:, 0], np.arange(N_FRAMES))
     np.testing.assert_allclose(rows[:, 3], np.hypot(rows[:, 1], rows[:, 2]), atol=2e-6)
     assert np.all(rows[:, 5] == np.round(rows[:, 5])) and rows[:, 5].min() >= 0

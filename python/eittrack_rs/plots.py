@@ -143,3 +143,17 @@ def track_animation(
     anim = FuncAnimation(fig, draw, frames=len(shown), blit=False)
     anim.save(path, writer=PillowWriter(fps=fps), dpi=80)
     return path
+
+
+def tracks_figure(mesh, tracks: dict, path: str, title: str = "") -> str:
+    """Several tracks ``{name: (n, 2) positions}`` on the mesh in one panel, one colour each."""
+    fig, axes = _subplots(figsize=(4.6, 4))
+    ax = axes[0][0]
+    draw_mesh(ax, mesh)
+    for name, c in tracks.items():
+        ax.plot(c[:, 0], c[:, 1], ".-", lw=0.6, ms=3, label=name)
+    if tracks:
+        ax.legend(fontsize=7, loc="lower left")
+    ax.set_title(title, fontsize=9)
+    fig.savefig(path, dpi=110)
+    return path

@@ -63,7 +63,8 @@ def file_kind(path: str, option: str) -> str:
 
 def parse_csv_line(line: str, where: str) -> np.ndarray | None:
     """One CSV line as a float64 row; None for a blank or ``#`` comment line. ``where`` names
-    the line in the error (e.g. ``"FILE 'x.csv' line 3"``)."""
+    the line in the error (e.g. ``"FILE 'x.csv' line 3"``). ``nan`` parses: the EIDORS
+    layout's unused slots may hold it; :func:`to_protocol` refuses it in a kept channel."""
     text = line.strip()
     if not text or text.startswith("#"):
         return None
@@ -75,10 +76,7 @@ def parse_csv_line(line: str, where: str) -> np.ndarray | None:
         raise ValueError(
             f"{where}: column {col + 1} is {fields[col].strip()!r}, not a number"
         ) from None
-    if not np.isfinite(row).all():
-        col = int(np.flatnonzero(~np.isfinite(row))[0])
-        raise ValueError(f"{where}: column {col + 1} is {fields[col].strip()!r}, not finite")
-    return row
+    return row  # finite values are checked where the kept channels are known
 
 
 def _is_number(field: str) -> bool:
