@@ -105,9 +105,7 @@ def animation_frames(n_frames: int, max_frames: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n_frames - 1, max_frames)).astype(np.int64))
 
 
-def track_animation(
-    mesh, centers, spread, path: str, max_frames: int = 120, fps: int = 10
-) -> str:
+def track_animation(mesh, centers, spread, path: str, max_frames: int = 120, fps: int = 10) -> str:
     """A GIF of the estimate moving over the mesh, with a circle of radius ``spread`` (the
     posterior std of the position; not drawn where it is NaN) and the path so far.
 

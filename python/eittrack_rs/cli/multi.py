@@ -33,9 +33,7 @@ def write_multi(args, y, mesh, protocol) -> int:
         y, mesh, max_targets=args.max_targets, protocol=protocol, contrast=args.contrast
     )
     rows = multi_rows(res)
-    tracks = {
-        f"track {int(k)}": rows[rows[:, 1] == k][:, 2:4] for k in np.unique(rows[:, 1])
-    }
+    tracks = {f"track {int(k)}": rows[rows[:, 1] == k][:, 2:4] for k in np.unique(rows[:, 1])}
     with staged_output(args.out, args.force) as stage:
         np.savetxt(
             os.path.join(stage, "positions.csv"),

@@ -20,17 +20,42 @@ from __future__ import annotations
 import os
 import sys
 
+import numpy as np
 
-class _FixedModel:
-    """The forward model seen by ``calibrate``: its empty-surface voltages solved once, so
-    that each frame costs the calibration's arithmetic only."""
+from ..io import calibrate, eidors_adjacent_slots
+from ..io.calibration import relative_change
+from ..io.files import N_ELECTRODES, N_SLOTS, parse_csv_line, read_reference, to_protocol
 
-    def __init__(self, fwd):
-        self.protocol = fwd.protocol
+
+class _Stream:
+    """Frame lines to difference data. The first frame goes through the readers' and
+    ``calibrate``'s checks; the others, of the same width, only through the arithmetic and
+    one finiteness test (a failing frame is sent back through the checks for their message),
+    so that a frame costs little more than its parsing."""
+
+    def __init__(self, ref, fwd, part: str):
+        self.ref, self.part = ref, part
+        self.protocol = fwd.protocol  # what calibrate checks the width against
         self._v0 = fwd.solve(1.0)
+        self._rr = np.real(ref.frame) if part == "real" else np.abs(ref.frame)
+        self.width = None  # of the first frame; every later frame must match it
+        self._keep = None
 
-    def solve(self, sigma0):
+    def solve(self, sigma0):  # the forward model as calibrate sees it: v0 solved once
         return self._v0
+
+    def __call__(self, row: np.ndarray, where: str) -> np.ndarray:
+        if self.width is None:
+            f = to_protocol(row, where, rows_are_frames=True)[0]
+            self.width = row.size
+            self._keep = eidors_adjacent_slots(N_ELECTRODES) if row.size == N_SLOTS else slice(None)
+            return calibrate(f, self.ref.frame, self, part=self.part)
+        if row.size != self.width:
+            raise ValueError(f"{where}: {row.size} values; the first frame has {self.width}")
+        f = row[self._keep]
+        if not np.isfinite(f).all():
+            to_protocol(row, where, rows_are_frames=True)  # raises, naming the channel
+        return relative_change(f if self.part == "real" else np.abs(f), self._rr, self._v0)
 
 
 def online_tracker(args, mesh, protocol):
@@ -41,9 +66,7 @@ def online_tracker(args, mesh, protocol):
     from ..track import OnlineTracker
 
     lam = DEFAULT_LAM if args.lam is None else args.lam
-    return OnlineTracker(
-        mesh, protocol=protocol, lag=args.lag, lam=lam, contrast=args.contrast
-    )
+    return OnlineTracker(mesh, protocol=protocol, lag=args.lag, lam=lam, contrast=args.contrast)
 
 
 def _line(e) -> str:
@@ -51,30 +74,21 @@ def _line(e) -> str:
 
 
 def run_online(args, mesh, protocol, fwd, stdin=None, stdout=None) -> int:
-    from ..io import calibrate
-    from ..io.files import parse_csv_line, read_reference, to_protocol
-
     stdin = sys.stdin if stdin is None else stdin
     stdout = sys.stdout if stdout is None else stdout
     ref = read_reference(args.reference)
     ref.check_divisible(args.part)
-    model = _FixedModel(fwd)
+    stream = _Stream(ref, fwd, args.part)
     tracker = online_tracker(args, mesh, protocol)
-    width = None  # of the first frame; every later frame must match it
     try:
         stdout.write("frame,x,y,element\n")
         stdout.flush()
         try:
             for n, text in enumerate(stdin, start=1):
-                where = f"stdin line {n}"
-                row = parse_csv_line(text, where)
+                row = parse_csv_line(text, f"stdin line {n}")
                 if row is None:
                     continue
-                if width is not None and row.size != width:
-                    raise ValueError(f"{where}: {row.size} values; the first frame has {width}")
-                width = row.size
-                f = to_protocol(row, where, rows_are_frames=True)[0]
-                _, smoothed = tracker.update(calibrate(f, ref.frame, model, part=args.part))
+                _, smoothed = tracker.update(stream(row, f"stdin line {n}"))
                 if smoothed is not None:
                     stdout.write(_line(smoothed))
                     stdout.flush()

@@ -35,6 +35,12 @@ def _model_n_meas(forward_model: Any) -> int | None:
     return None
 
 
+def relative_change(fr: np.ndarray, rr: np.ndarray, v0: np.ndarray) -> np.ndarray:
+    """The calibration itself, ``v0 * (f - r) / r``, on checked real arrays (see
+    :func:`calibrate`, which checks them; a stream checks its first frame there once)."""
+    return v0 * ((fr - rr) / rr)
+
+
 def calibrate(
     frames: Any,
     reference: Any,
@@ -173,5 +179,5 @@ def calibrate(
             f"({float(rr[bad[0]])!r} with part={part!r}; need |r_k| > {tol:.3g}); "
             f"{bad.size} such channel(s): {bad[:10].tolist()}"
         )
-    y = v0 * ((fr - rr) / rr)
+    y = relative_change(fr, rr, v0)
     return y[0] if single else y

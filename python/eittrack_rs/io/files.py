@@ -155,8 +155,7 @@ def to_protocol(x: np.ndarray, what: str, *, rows_are_frames: bool) -> np.ndarra
     if x.ndim != 2 or x.shape[1] not in (N_SLOTS, N_MEAS):
         layout = "one frame per row, (T, W)" if rows_are_frames else "(W, T) or (T, W)"
         raise ValueError(
-            f"{what} has shape {x.shape}; expected {layout} with W = {WIDTHS} values per "
-            "frame"
+            f"{what} has shape {x.shape}; expected {layout} with W = {WIDTHS} values per frame"
         )
     if x.shape[0] == 0:
         raise ValueError(f"{what} has shape {x.shape}: no frames")
@@ -224,8 +223,7 @@ def _one_frame(x: np.ndarray, what: str, *, rows_are_frames: bool) -> Reference:
     ref = to_protocol(x, what, rows_are_frames=rows_are_frames)
     if ref.shape[0] != 1:
         raise ValueError(
-            f"{what} holds {ref.shape[0]} frames; expected one reference frame ({WIDTHS} "
-            "values)"
+            f"{what} holds {ref.shape[0]} frames; expected one reference frame ({WIDTHS} values)"
         )
     return Reference(ref[0], what, width)
 
@@ -255,9 +253,7 @@ def read_frames(
                 f"--frames: {path!r} is a {ext} file holding the frames itself (one per row); "
                 "--frames names a variable of a .mat or .npz file"
             )
-        y = to_protocol(
-            _load_rows(path, ext, "FILE"), f"FILE: file {path!r}", rows_are_frames=True
-        )
+        y = to_protocol(_load_rows(path, ext, "FILE"), f"FILE: file {path!r}", rows_are_frames=True)
         return y, read_reference(reference)
     data = _load_variables(path, ext, "FILE")
     if frames is None:
