@@ -193,6 +193,9 @@ def _bad_inputs(d, data) -> dict:
         "- without --online": (["-", *ref], "--online"),
         "--lag without --online": ([d / "frames.csv", "--lag", "3", *ref], "--lag"),
         "--online with jac": (["-", "--online", "--method", "jac", *ref], "no online form"),
+        "--animate with --online": (["-", "--online", "--animate", *ref], "--animate"),
+        "--max-targets with hmm": ([d / "frames.csv", "--max-targets", "2", "--method", "hmm",
+                                    *ref], "--max-targets"),
     }  # fmt: skip
 
 

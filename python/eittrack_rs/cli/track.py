@@ -119,8 +119,8 @@ def add_track_parser(sub) -> None:
         "--out",
         type=output_dir,
         default="eittrack-track",
-        help="output directory (default %(default)s); written whole at the end, and an "
-        "existing non-empty one is refused unless --force",
+        help="output directory (default %(default)s; not used with --online); written whole "
+        "at the end, and an existing non-empty one is refused unless --force",
     )
     t.add_argument("--force", action="store_true", help="replace an existing non-empty --out whole")
 
@@ -143,6 +143,8 @@ def _check_options(args) -> None:
         raise ValueError(
             "--max-targets: uses et.track_multi; not with --online or another --method"
         )
+    if args.animate and (args.online or args.max_targets is not None):
+        raise ValueError("--animate: draws one offline track; not with --online or --max-targets")
 
 
 def _model(args):
