@@ -17,6 +17,7 @@ Tests of ``--method track`` and ``--max-targets`` need ``et.track`` (``track/aut
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -339,7 +340,8 @@ def test_animate_writes_a_gif_of_every_frame(tmp_path, data):
 @pytest.mark.skipif(not HAS_TRACK, reason="et.track (track/auto.py) is not merged yet")
 def test_default_method_is_et_track_with_its_spread(tmp_path, data, model):
     """No --method: ``et.track`` with its defaults; positions and spread equal the library's
-    on the exact frames to the printed decimals, the spread positive."""
+    on the exact frames to the printed decimals, the spread positive; info.json holds the
+    choices it made (``TrackResult.info``)."""
     from eittrack_rs.track.auto import track
 
     mesh, protocol, _ = model
@@ -351,6 +353,8 @@ def test_default_method_is_et_track_with_its_spread(tmp_path, data, model):
     np.testing.assert_allclose(rows[:, 1:3], ref.centers, atol=2e-6)
     np.testing.assert_allclose(rows[:, 6], ref.spread, atol=2e-6)
     assert (rows[:, 6] > 0).all()
+    info = json.loads((out / "info.json").read_text())
+    assert set(info) == set(ref.info)
 
 
 @pytest.mark.skipif(not HAS_MULTI, reason="et.track_multi (track/multi.py) is not merged yet")

@@ -122,8 +122,8 @@ def track_animation(mesh, centers, spread, path: str, max_frames: int = 120, fps
     ax = axes[0][0]
     draw_mesh(ax, mesh)
     (trail,) = ax.plot([], [], "-", color="0.5", lw=0.6)
-    (dot,) = ax.plot([], [], "o", color="tab:red", ms=5, zorder=4)
-    ring = Circle((0.0, 0.0), 0.0, fill=False, color="tab:red", lw=1.0, zorder=4)
+    (dot,) = ax.plot([], [], "o", color="tab:red", ms=3, zorder=4)
+    ring = Circle((0.0, 0.0), 0.0, fill=False, color="tab:red", lw=1.2, zorder=4)
     ax.add_patch(ring)
     title = ax.set_title("", fontsize=9)
 

@@ -19,7 +19,8 @@ def add_track_parser(sub) -> None:
         description="Read absolute frames and a reference (empty-tank) frame, map them to "
         "the protocol Protocol.adjacent(16), calibrate them against the model "
         "(y = v0 (f - r) / r), track the target and write positions.csv and trajectory.png "
-        "(and animation.gif with --animate) to --out. A frame has 256 values (the EIDORS "
+        "(and animation.gif with --animate; info.json, the choices et.track made, with "
+        "--method track) to --out. A frame has 256 values (the EIDORS "
         "adjacent layout, mapped) or 208 (already in the protocol's order). With FILE '-' "
         "and --online, frames are read from standard input, one CSV line per frame, and one "
         "position line per frame is printed as it goes.",
@@ -205,7 +206,15 @@ def cmd_track(args) -> int:
     return _write(args, mesh, res, spread)
 
 
+def _plain(x):
+    """numpy scalars and arrays in ``TrackResult.info`` as JSON numbers and lists."""
+    import numpy as np
+
+    return x.tolist() if isinstance(x, (np.ndarray, np.generic)) else str(x)
+
+
 def _write(args, mesh, res, spread) -> int:
+    import json
     import os
 
     import numpy as np
@@ -215,7 +224,9 @@ def _write(args, mesh, res, spread) -> int:
     c = res.centers
     angle = np.unwrap(np.arctan2(c[:, 1], c[:, 0]))
     radius = np.hypot(c[:, 0], c[:, 1])
+    info = getattr(res, "info", None)
     names = ["positions.csv", "trajectory.png"] + (["animation.gif"] if args.animate else [])
+    names += ["info.json"] if info else []
     with staged_output(args.out, args.force) as stage:
         np.savetxt(
             os.path.join(stage, names[0]),
@@ -230,6 +241,9 @@ def _write(args, mesh, res, spread) -> int:
             track_animation(
                 mesh, c, spread, os.path.join(stage, names[2]), max_frames=ANIMATION_FRAMES
             )
+        if info:
+            with open(os.path.join(stage, names[-1]), "w", encoding="utf-8") as fh:
+                json.dump(info, fh, indent=1, default=_plain)
     turns = (angle[-1] - angle[0]) / (2 * np.pi)
     steps = np.sign(angle[-1] - angle[0]) * np.diff(angle)
     monotone = f", {np.mean(steps >= -0.01):.0%} of steps monotone" if steps.size else ""
