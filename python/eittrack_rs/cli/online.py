@@ -12,7 +12,11 @@ estimates of every frame before it are printed (the window is flushed), then one
 naming the input line goes to stderr and the exit status is 1. Skipping it would silently
 renumber the frames and hide a broken acquisition (a truncated write, a changed channel
 order) from the program reading the positions; a consumer that wants to go on restarts the
-tracker. Blank lines and ``#`` comments are skipped.
+tracker. Blank lines and ``#`` comments are skipped. Ctrl-C ends it like the end of input
+(the window flushed), with exit status 130.
+
+The tracker is the paper-emission ``OnlineTracker`` on the model mesh (see
+:func:`online_tracker`).
 """
 
 from __future__ import annotations
@@ -96,6 +100,8 @@ def run_online(args, mesh, protocol, fwd, stdin=None, stdout=None) -> int:
             for e in tracker.flush():
                 stdout.write(_line(e))
             stdout.flush()
+    except KeyboardInterrupt:
+        return 130  # stopped by the user (Ctrl-C): the window was flushed, as at end of input
     except BrokenPipeError:
         # The reader went away (e.g. `| head`): stop quietly, as a filter does, and keep
         # Python's exit-time flush from failing on the closed pipe.
