@@ -11,8 +11,9 @@ Widths: a frame of 256 values is in the EIDORS adjacent layout (slot ``16 i + j`
 stimulation ``i``, measurement ``j``) and is mapped by :func:`from_eidors_layout`; a frame of
 208 values is taken as already in the protocol's order and passed through unchanged. A
 variable of a ``.mat`` / ``.npz`` file may also be stored slots by frames, ``(256, T)`` or
-``(208, T)``, as EIDORS stores it (a ``(256, 256)`` or ``(208, 208)`` variable is read that
-way); rows of a ``.npy`` / ``.csv`` file are always frames.
+``(208, T)``, as EIDORS stores it: an axis of 256 is the slots axis if there is one (the
+first axis if both are), else an axis of 208 (the first if both are); rows of a ``.npy`` /
+``.csv`` file are always frames.
 
 CSV: comma-separated real numbers, one frame per line; blank lines and lines starting with
 ``#`` are skipped; no header line. Every failure is a one-line ``ValueError`` naming the
@@ -150,8 +151,11 @@ def to_protocol(x: np.ndarray, what: str, *, rows_are_frames: bool) -> np.ndarra
         )
     if x.ndim == 1:
         x = x[None, :]
-    elif x.ndim == 2 and not rows_are_frames and x.shape[0] in (N_SLOTS, N_MEAS):
-        x = x.T  # slots by frames, as EIDORS stores it
+    elif x.ndim == 2 and not rows_are_frames:
+        for width in (N_SLOTS, N_MEAS):  # a 256-long axis wins, then the first axis
+            if width in x.shape:
+                x = x.T if x.shape[0] == width else x  # slots by frames, as EIDORS stores it
+                break
     if x.ndim != 2 or x.shape[1] not in (N_SLOTS, N_MEAS):
         layout = "one frame per row, (T, W)" if rows_are_frames else "(W, T) or (T, W)"
         raise ValueError(
