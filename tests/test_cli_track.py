@@ -68,19 +68,22 @@ def data(model):
 
 
 def write_inputs(d, data) -> dict:
-    """The same recording as .npy, .csv, .mat (EIDORS's slots-by-frames) and .npz (in the
-    protocol's order, 208 wide): ``{format: command-line arguments}``."""
+    """The same recording as .npy, .csv (also with a spreadsheet's byte-order mark), .mat
+    (EIDORS's slots-by-frames) and .npz (in the protocol's order, 208 wide):
+    ``{format: command-line arguments}``."""
     sio = pytest.importorskip("scipy.io")
     f, r, slots = data["frames"], data["ref"], data["slots"]
     np.save(d / "frames.npy", f)
     np.save(d / "ref.npy", r)
     np.savetxt(d / "frames.csv", f, delimiter=",")
     np.savetxt(d / "ref.csv", r[None], delimiter=",")
+    (d / "bom.csv").write_text("\ufeff" + (d / "frames.csv").read_text(), encoding="utf-8")
     sio.savemat(d / "rec.mat", {"v_rotate": f.T, "v_reference": r[:, None]})
     np.savez(d / "rec.npz", frames=f[:, slots], ref=r[slots])
     return {
         "npy": [d / "frames.npy", "--reference", d / "ref.npy"],
         "csv": [d / "frames.csv", "--reference", d / "ref.csv"],
+        "csv with a byte-order mark": [d / "bom.csv", "--reference", d / "ref.csv"],
         "mat": [d / "rec.mat", "--frames", "v_rotate", "--reference", "v_reference"],
         "npz": [d / "rec.npz", "--frames", "frames", "--reference", "ref"],
     }
@@ -104,7 +107,7 @@ def test_formats_give_the_same_positions(tmp_path, data, model, capsys):
     inputs = write_inputs(tmp_path, data)
     texts = {}
     for fmt, args in inputs.items():
-        out = tmp_path / f"out-{fmt}"
+        out = tmp_path / f"out-{fmt.replace(' ', '-')}"
         assert run(*args, "--method", "jac", "--contrast", "insulating", "--out", out) == 0
         texts[fmt] = (out / "positions.csv").read_text()
         assert f"{T} frames tracked with jac" in capsys.readouterr().out
@@ -274,16 +277,18 @@ def online_rows(proc) -> np.ndarray:
     return np.array([[float(v) for v in s.split(",")] for s in lines[1:]])
 
 
-@pytest.mark.parametrize("lag", [0, T])
-def test_online_equals_the_offline_marginals(tmp_path, data, model, lag):
-    """``- --online`` through a pipe (256-wide CSV lines on stdin): each line is the most
-    probable state of the dense numpy filtered marginals (lag 0) or smoothed marginals
-    (lag >= T), and that state's centroid; one line per frame, in order."""
+@pytest.mark.parametrize("lag, width", [(0, 256), (T, 208)])
+def test_online_equals_the_offline_marginals(tmp_path, data, model, lag, width):
+    """``- --online`` through a pipe (CSV lines on stdin, in the EIDORS layout or already in
+    the protocol's order): each line is the most probable state of the dense numpy filtered
+    marginals (lag 0) or smoothed marginals (lag >= T), and that state's centroid; one line
+    per frame, in order."""
     mesh, protocol, _ = model
-    np.savetxt(tmp_path / "ref.csv", data["ref"][None], delimiter=",")
+    keep = slice(None) if width == 256 else data["slots"]
+    np.savetxt(tmp_path / "ref.csv", data["ref"][None, keep], delimiter=",")
     proc = eittrack(
         "-", "--online", "--method", "hmm", "--contrast", "insulating", "--lag", lag,
-        "--reference", tmp_path / "ref.csv", stdin=csv_lines(data["frames"]),
+        "--reference", tmp_path / "ref.csv", stdin=csv_lines(data["frames"][:, keep]),
     )  # fmt: skip
     rows = online_rows(proc)
     filtered, smoothed = dense_hmm(data["y"], mesh, protocol)
@@ -293,17 +298,31 @@ def test_online_equals_the_offline_marginals(tmp_path, data, model, lag):
     np.testing.assert_allclose(rows[:, 1:3], mesh.centroids[best], atol=1e-6)
 
 
-def test_online_stops_at_a_malformed_line(tmp_path, data):
-    """A line of the wrong width: the frames before it are all printed, then one error line
-    naming the input line, exit status 1."""
+def _nan_in_a_kept_channel(data) -> str:
+    f = data["frames"][5].copy()
+    f[data["slots"][3]] = np.nan
+    return csv_lines(f[None])
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (lambda data: "1.0,2.0\n", "stdin line 6: 2 values; the first frame has 256"),
+        (lambda data: "1.0,abc\n", "stdin line 6: column 2 is 'abc', not a number"),
+        (_nan_in_a_kept_channel, "stdin line 6: expected finite values in the kept slots"),
+    ],
+)
+def test_online_stops_at_a_malformed_line(tmp_path, data, bad, message):
+    """A malformed sixth line: the five frames before it are all printed (the lag-2 window
+    flushed), then one error line naming the input line, exit status 1."""
     np.savetxt(tmp_path / "ref.csv", data["ref"][None], delimiter=",")
-    text = csv_lines(data["frames"][:5]) + "1.0,2.0\n" + csv_lines(data["frames"][5:])
+    text = csv_lines(data["frames"][:5]) + bad(data) + csv_lines(data["frames"][6:])
     proc = eittrack(
         "-", "--online", "--method", "hmm", "--lag", 2, "--reference", tmp_path / "ref.csv",
         stdin=text,
     )  # fmt: skip
     assert proc.returncode == 1
-    assert proc.stderr.count("\n") == 1 and "stdin line 6: 2 values" in proc.stderr
+    assert proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
     frames = [int(s.split(",")[0]) for s in proc.stdout.strip().splitlines()[1:]]
     assert frames == [0, 1, 2, 3, 4]
 

@@ -90,7 +90,7 @@ def _is_number(field: str) -> bool:
 
 def _read_csv(path: str, option: str) -> np.ndarray:
     rows, width = [], None
-    with open(path, encoding="utf-8", errors="replace") as fh:
+    with open(path, encoding="utf-8-sig", errors="replace") as fh:  # -sig: spreadsheets' BOM
         for n, line in enumerate(fh, start=1):
             where = f"{option}: {path!r} line {n}"
             row = parse_csv_line(line, where)
