@@ -1,0 +1,110 @@
+"""``eittrack track - --online``: frames from standard input, one position line per frame.
+
+Output (stdout): the header ``frame,x,y,element``, then one line per frame as soon as its
+estimate exists, flushed: the frame index (counting frames, not input lines), the estimate
+in unit-disk coordinates (6 decimals) and the state's element index. With ``--lag L`` the
+line for frame ``t - L`` is printed when frame ``t`` arrives (fixed-lag smoothing) and the
+last ``L`` at the end of input; with ``L = 0`` (default) each line is the filtered estimate
+of the frame just read.
+
+A malformed line (wrong width, a field that is not a finite number) stops the command: the
+estimates of every frame before it are printed (the window is flushed), then one error line
+naming the input line goes to stderr and the exit status is 1. Skipping it would silently
+renumber the frames and hide a broken acquisition (a truncated write, a changed channel
+order) from the program reading the positions; a consumer that wants to go on restarts the
+tracker. Blank lines and ``#`` comments are skipped. Ctrl-C ends it like the end of input
+(the window flushed), with exit status 130.
+
+The tracker is the paper-emission ``OnlineTracker`` on the model mesh (see
+:func:`online_tracker`).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+from ..io import calibrate, eidors_adjacent_slots
+from ..io.calibration import relative_change
+from ..io.files import N_ELECTRODES, N_SLOTS, parse_csv_line, read_reference, to_protocol
+
+
+class _Stream:
+    """Frame lines to difference data. The first frame goes through the readers' and
+    ``calibrate``'s checks; the others, of the same width, only through the arithmetic and
+    one finiteness test (a failing frame is sent back through the checks for their message),
+    so that a frame costs little more than its parsing."""
+
+    def __init__(self, ref, fwd, part: str):
+        self.ref, self.part = ref, part
+        self.protocol = fwd.protocol  # what calibrate checks the width against
+        self._v0 = fwd.solve(1.0)
+        self._rr = np.real(ref.frame) if part == "real" else np.abs(ref.frame)
+        self.width = None  # of the first frame; every later frame must match it
+        self._keep = None
+
+    def solve(self, sigma0):  # the forward model as calibrate sees it: v0 solved once
+        return self._v0
+
+    def __call__(self, row: np.ndarray, where: str) -> np.ndarray:
+        if self.width is None:
+            f = to_protocol(row, where, rows_are_frames=True)[0]
+            self.width = row.size
+            self._keep = eidors_adjacent_slots(N_ELECTRODES) if row.size == N_SLOTS else slice(None)
+            return calibrate(f, self.ref.frame, self, part=self.part)
+        if row.size != self.width:
+            raise ValueError(f"{where}: {row.size} values; the first frame has {self.width}")
+        f = row[self._keep]
+        if not np.isfinite(f).all():
+            to_protocol(row, where, rows_are_frames=True)  # raises, naming the channel
+        return relative_change(f if self.part == "real" else np.abs(f), self._rr, self._v0)
+
+
+def online_tracker(args, mesh, protocol):
+    """The tracker behind ``--online``: the paper-emission ``OnlineTracker`` for both
+    ``--method track`` and ``hmm`` until the likelihood ``OnlineTracker`` can set itself up
+    (automatic state mesh, ``calibrate(frames)``) from what a pipe offers."""
+    from ..model.reconstruction import DEFAULT_LAM
+    from ..track import OnlineTracker
+
+    lam = DEFAULT_LAM if args.lam is None else args.lam
+    return OnlineTracker(mesh, protocol=protocol, lag=args.lag, lam=lam, contrast=args.contrast)
+
+
+def _line(e) -> str:
+    return f"{e.frame},{e.center[0]:.6f},{e.center[1]:.6f},{e.state}\n"
+
+
+def run_online(args, mesh, protocol, fwd, stdin=None, stdout=None) -> int:
+    stdin = sys.stdin if stdin is None else stdin
+    stdout = sys.stdout if stdout is None else stdout
+    ref = read_reference(args.reference)
+    ref.check_divisible(args.part)
+    stream = _Stream(ref, fwd, args.part)
+    tracker = online_tracker(args, mesh, protocol)
+    try:
+        stdout.write("frame,x,y,element\n")
+        stdout.flush()
+        try:
+            for n, text in enumerate(stdin, start=1):
+                row = parse_csv_line(text, f"stdin line {n}")
+                if row is None:
+                    continue
+                _, smoothed = tracker.update(stream(row, f"stdin line {n}"))
+                if smoothed is not None:
+                    stdout.write(_line(smoothed))
+                    stdout.flush()
+        finally:
+            for e in tracker.flush():
+                stdout.write(_line(e))
+            stdout.flush()
+    except KeyboardInterrupt:
+        return 130  # stopped by the user (Ctrl-C): the window was flushed, as at end of input
+    except BrokenPipeError:
+        # The reader went away (e.g. `| head`): stop quietly, as a filter does, and keep
+        # Python's exit-time flush from failing on the closed pipe.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
+        return 0
+    return 0
