@@ -239,3 +239,145 @@ impl OnlineHmm {
             .collect()
     }
 }
+
+/// What an `OnlineHmm` has taken from its frames since the last reset: with the
+/// constructor's arguments (the accessors below), enough to rebuild a tracker that continues
+/// exactly as the original would (pickling).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OnlineState {
+    /// Filtered log-marginals of the frames in the window, oldest first.
+    pub alphas: Vec<Vec<f64>>,
+    /// Log-emissions of the same frames.
+    pub emissions: Vec<Vec<f64>>,
+    /// Frames seen since the last reset.
+    pub frame: usize,
+    pub log_likelihood: f64,
+}
+
+impl OnlineHmm {
+    pub fn transition(&self) -> &Transition {
+        &self.trans
+    }
+    /// The (M x n) weights, row-major.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+    pub fn model(&self) -> &EmissionModel {
+        &self.model
+    }
+    pub fn positions(&self) -> &[[f64; 2]] {
+        &self.positions
+    }
+    pub fn lag(&self) -> usize {
+        self.lag
+    }
+    /// The first frame's prior (the constructor's, or the last `reset`'s).
+    pub fn log_prior(&self) -> &[f64] {
+        &self.log_prior
+    }
+
+    pub fn state(&self) -> OnlineState {
+        OnlineState {
+            alphas: self.alphas.iter().cloned().collect(),
+            emissions: self.emissions.iter().cloned().collect(),
+            frame: self.frame,
+            log_likelihood: self.log_likelihood,
+        }
+    }
+
+    /// Carries the tracker on to `state` (from `state()` of a tracker built with the same
+    /// arguments). A window that `update` could not have left (its length is
+    /// min(frame, lag + 1)), rows of the wrong length, NaN or +inf are refused.
+    pub fn restore(&mut self, state: OnlineState) -> Result<()> {
+        let (m, lag) = (self.trans.n_states(), self.lag);
+        let expected = state.frame.min(lag.saturating_add(1));
+        for (arg, rows) in [("alphas", &state.alphas), ("emissions", &state.emissions)] {
+            if rows.len() != expected {
+                return Err(Error::arg(
+                    arg,
+                    format!(
+                        "expected min(frame, lag + 1) = {expected} rows for frame {} and lag \
+                         {lag}, got {}",
+                        state.frame,
+                        rows.len()
+                    ),
+                ));
+            }
+            if let Some(r) = rows.iter().find(|r| r.len() != m) {
+                return Err(Error::arg(
+                    arg,
+                    format!("expected rows of {m} states, got {}", r.len()),
+                ));
+            }
+            if let Some(v) = rows
+                .iter()
+                .flatten()
+                .find(|v| v.is_nan() || **v == f64::INFINITY)
+            {
+                return Err(Error::arg(
+                    arg,
+                    format!("expected log-probabilities (< +inf, not NaN), got {v}"),
+                ));
+            }
+        }
+        if !state.log_likelihood.is_finite() {
+            return Err(Error::arg(
+                "log_likelihood",
+                format!("expected a finite value, got {}", state.log_likelihood),
+            ));
+        }
+        self.alphas = state.alphas.into();
+        self.emissions = state.emissions.into();
+        self.frame = state.frame;
+        self.log_likelihood = state.log_likelihood;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod state_tests {
+    use super::*;
+    use crate::mesh::ring_disk;
+
+    fn tracker(lag: usize) -> OnlineHmm {
+        let mesh = ring_disk(3, 8).unwrap();
+        let m = mesh.n_elements();
+        let weights = (0..m * 5).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
+        let model = EmissionModel::Likelihood { variance: 2.0 };
+        let trans = Transition::neighbour(&mesh);
+        OnlineHmm::new(trans, weights, model, mesh.centroids(), lag, vec![0.0; m]).unwrap()
+    }
+
+    #[test]
+    fn restored_from_its_state_continues_identically() {
+        let frames: Vec<Vec<f64>> = (0..9)
+            .map(|t| (0..5).map(|i| ((t * 5 + i) % 7) as f64 * 0.3 - 0.8).collect())
+            .collect();
+        for lag in [0, 2, 20] {
+            let mut a = tracker(lag);
+            for y in &frames[..4] {
+                a.update(y).unwrap();
+            }
+            let mut b = tracker(lag);
+            b.restore(a.state()).unwrap();
+            assert_eq!(a.state(), b.state());
+            for y in &frames[4..] {
+                assert_eq!(a.update(y).unwrap(), b.update(y).unwrap());
+            }
+            assert_eq!(a.flush(), b.flush());
+            assert_eq!(a.log_likelihood().to_bits(), b.log_likelihood().to_bits());
+        }
+    }
+
+    #[test]
+    fn a_window_update_could_not_leave_is_refused() {
+        let mut a = tracker(1);
+        a.update(&[1.0; 5]).unwrap();
+        let mut s = a.state();
+        s.frame = 5; // two rows expected, one given
+        match tracker(1).restore(s) {
+            Err(Error::InvalidArgument { arg, .. }) => assert_eq!(arg, "alphas"),
+            other => panic!("expected an invalid argument, got {other:?}"),
+        }
+    }
+}

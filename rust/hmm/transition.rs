@@ -170,6 +170,29 @@ impl Transition {
         t
     }
 
+    /// The column weight totals of the built-in rules (see `stationary`), None otherwise.
+    pub fn weight_totals(&self) -> Option<&[f64]> {
+        self.weight_totals.as_deref()
+    }
+    /// `from_csc`'s matrix with a built-in rule's column totals given back (a pickled
+    /// neighbour or Gaussian transition), so that `stationary` is its closed form again.
+    pub fn with_weight_totals(mut self, totals: Vec<f64>) -> Result<Self> {
+        if totals.len() != self.n {
+            return Err(Error::arg(
+                "weight_totals",
+                format!("expected {} column totals, got {}", self.n, totals.len()),
+            ));
+        }
+        if let Some(v) = totals.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(Error::arg(
+                "weight_totals",
+                format!("expected positive finite totals, got {v}"),
+            ));
+        }
+        self.weight_totals = Some(totals);
+        Ok(self)
+    }
+
     pub fn n_states(&self) -> usize {
         self.n
     }

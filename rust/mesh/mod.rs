@@ -19,7 +19,8 @@ pub struct Mesh {
     /// For CEM electrodes: the boundary edges (node pairs) that carry the electrode.
     electrode_edges: Vec<Vec<[usize; 2]>>,
     areas: Vec<f64>,
-    reoriented: usize,
+    /// The elements whose vertices 1 and 2 were swapped on input (ascending).
+    reoriented: Vec<usize>,
 }
 
 impl Mesh {
@@ -55,7 +56,7 @@ impl Mesh {
         }
         let mut elements = elements;
         let mut areas = Vec::with_capacity(elements.len());
-        let mut reoriented = 0;
+        let mut reoriented = Vec::new();
         let scale = bounding_scale(&nodes);
         for (e, tri) in elements.iter_mut().enumerate() {
             for &v in tri.iter() {
@@ -81,7 +82,7 @@ impl Mesh {
             }
             if a < 0.0 {
                 tri.swap(1, 2);
-                reoriented += 1;
+                reoriented.push(e);
             }
             areas.push(a.abs());
         }
@@ -136,7 +137,12 @@ impl Mesh {
         &self.areas
     }
     pub fn n_reoriented(&self) -> usize {
-        self.reoriented
+        self.reoriented.len()
+    }
+    /// The elements re-ordered to counter-clockwise on input: with them swapped back, the
+    /// elements are the input again (what a pickled mesh is rebuilt from).
+    pub fn reoriented(&self) -> &[usize] {
+        &self.reoriented
     }
     /// True when every electrode is a single node (point-electrode model).
     pub fn is_point_electrode(&self) -> bool {
@@ -355,6 +361,7 @@ mod tests {
         let (n, _) = square();
         let m = Mesh::new(n, vec![[0, 2, 1], [0, 2, 3]], vec![vec![0], vec![2]]).unwrap();
         assert_eq!(m.n_reoriented(), 1);
+        assert_eq!(m.reoriented(), [0]);
         assert!(m.areas().iter().all(|&a| (a - 0.5).abs() < 1e-15));
     }
 

@@ -7,6 +7,17 @@ use super::*;
 pub struct PyKalmanFilter {
     pub(super) inner: kalman::KalmanFilter,
     n: usize,
+    /// The constructor's arguments (A and J row-major), for pickling.
+    args: KalmanArgs,
+}
+
+struct KalmanArgs {
+    a: Vec<f64>,
+    jac: Vec<f64>,
+    n_meas: usize,
+    q: f64,
+    r: f64,
+    max_steps: usize,
 }
 
 #[pymethods]
@@ -27,7 +38,35 @@ impl PyKalmanFilter {
         let inner = py.detach(|| {
             kalman::KalmanFilter::new(mat_ref(&av, ar, ac), mat_ref(&jv, jr, jc), q, r, max_steps)
         })?;
-        Ok(PyKalmanFilter { inner, n: jc })
+        let args = KalmanArgs {
+            a: av.into_owned(),
+            jac: jv.into_owned(),
+            n_meas: jr,
+            q,
+            r,
+            max_steps,
+        };
+        Ok(PyKalmanFilter { inner, n: jc, args })
+    }
+
+    /// The constructor and its arguments: the rebuilt filter runs the same (sequential)
+    /// covariance recursion again, so its gains are the same to the bit. They are not
+    /// carried: n_gains of them can be far larger than A and J.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>)> {
+        let py = slf.py();
+        let k = &slf.get().args;
+        let n = slf.get().n;
+        let a = to_array2(py, k.a.clone(), n, n)?;
+        let jac = to_array2(py, k.jac.clone(), k.n_meas, n)?;
+        let args = (a, jac, k.q, k.r, k.max_steps).into_pyobject(py)?;
+        Ok((slf.get_type().into_any(), args))
+    }
+
+    #[getter]
+    fn max_steps(&self) -> usize {
+        self.args.max_steps
     }
 
     #[getter]
@@ -110,6 +149,7 @@ impl PyOnlineHmm {
     #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
+        py: Python<'_>,
         transition: PyRef<'_, PyTransition>,
         weights: PyReadonlyArray2<'_, f64>,
         kind: &str,
@@ -149,32 +189,109 @@ impl PyOnlineHmm {
             .into_iter()
             .map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)])
             .collect();
-        let inner = crate::hmm::online::OnlineHmm::new(
-            transition.inner.clone(),
-            slice2(&weights).into_owned(),
-            model,
-            pos,
-            lag,
-            slice1(&log_prior).into_owned(),
-        )?;
+        let (tr, w, lp) = (&transition.inner, slice2(&weights), slice1(&log_prior));
+        let inner = py.detach(|| {
+            crate::hmm::online::OnlineHmm::new(
+                tr.clone(),
+                w.into_owned(),
+                model,
+                pos,
+                lag,
+                lp.into_owned(),
+            )
+        })?;
         Ok(PyOnlineHmm { inner })
+    }
+
+    /// The constructor with its arguments (the prior of the last `reset`), and the window
+    /// and counters as the state (`__setstate__`): the rebuilt tracker continues exactly as
+    /// this one would.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>, Bound<'py, PyTuple>)> {
+        use crate::hmm::online::EmissionModel;
+        let py = slf.py();
+        let this = slf.borrow();
+        let h = &this.inner;
+        let m = h.transition().n_states();
+        let transition = PyTransition {
+            inner: h.transition().clone(),
+        };
+        let weights = to_array2(py, h.weights().to_vec(), m, h.weights().len() / m)?;
+        let positions = to_array2(py, h.positions().iter().flatten().copied().collect(), m, 2)?;
+        let (kind, log_pi, floor, sign, variance) = match h.model() {
+            EmissionModel::Paper {
+                log_pi,
+                floor,
+                sign,
+            } => ("paper", Some(PyArray1::from_slice(py, log_pi)), *floor, *sign, 1.0),
+            EmissionModel::Likelihood { variance } => ("likelihood", None, 1e-12, 1.0, *variance),
+        };
+        let args = (
+            transition,
+            weights,
+            kind,
+            positions,
+            h.lag(),
+            PyArray1::from_slice(py, h.log_prior()),
+            log_pi,
+            floor,
+            sign,
+            variance,
+        )
+            .into_pyobject(py)?;
+        let s = h.state();
+        let w = s.alphas.len();
+        let alphas = to_array2(py, s.alphas.concat(), w, m)?;
+        let emissions = to_array2(py, s.emissions.concat(), w, m)?;
+        let state = (alphas, emissions, s.frame, s.log_likelihood).into_pyobject(py)?;
+        Ok((slf.get_type().into_any(), args, state))
+    }
+
+    /// (alphas (W, M), emissions (W, M), frames seen, log-likelihood), as `__reduce__`
+    /// gives them.
+    fn __setstate__(
+        &mut self,
+        state: (
+            PyReadonlyArray2<'_, f64>,
+            PyReadonlyArray2<'_, f64>,
+            usize,
+            f64,
+        ),
+    ) -> PyResult<()> {
+        let (alphas, emissions, frame, log_likelihood) = state;
+        let rows = |a: &PyReadonlyArray2<'_, f64>| -> Vec<Vec<f64>> {
+            a.as_array().rows().into_iter().map(|r| r.to_vec()).collect()
+        };
+        self.inner.restore(crate::hmm::online::OnlineState {
+            alphas: rows(&alphas),
+            emissions: rows(&emissions),
+            frame,
+            log_likelihood,
+        })?;
+        Ok(())
     }
 
     /// Returns ((frame, state, mean), smoothed or None).
     #[allow(clippy::type_complexity)]
     fn update(
         &mut self,
+        py: Python<'_>,
         y: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<(
         (usize, usize, (f64, f64)),
         Option<(usize, usize, (f64, f64))>,
     )> {
-        let (f, s) = self.inner.update(&slice1(&y))?;
+        let y = slice1(&y);
+        let inner = &mut self.inner;
+        let (f, s) = py.detach(|| inner.update(&y))?;
         Ok((estimate_tuple(f), s.map(estimate_tuple)))
     }
 
-    fn flush(&self) -> Vec<(usize, usize, (f64, f64))> {
-        self.inner.flush().into_iter().map(estimate_tuple).collect()
+    fn flush(&self, py: Python<'_>) -> Vec<(usize, usize, (f64, f64))> {
+        let inner = &self.inner;
+        let e = py.detach(|| inner.flush());
+        e.into_iter().map(estimate_tuple).collect()
     }
 
     #[pyo3(signature = (log_prior=None))]
@@ -199,9 +316,12 @@ impl PyOnlineHmm {
 pub fn neighbour_state_matrix<'py>(
     py: Python<'py>,
     transition: PyRef<'py, PyTransition>,
-) -> Bound<'py, PyArray2<f64>> {
-    mat_to_array2(
-        py,
-        kalman::neighbour_state_matrix(&transition.inner).as_ref(),
-    )
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let tr = &transition.inner;
+    let n = tr.n_states();
+    let v = py.detach(|| {
+        let a = kalman::neighbour_state_matrix(tr);
+        (0..n * n).map(|k| a[(k / n, k % n)]).collect()
+    });
+    to_array2(py, v, n, n)
 }

@@ -21,7 +21,9 @@ use numpy::{
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyTuple;
 use std::borrow::Cow;
+use std::hash::{Hash, Hasher};
 
 create_exception!(
     _core,
@@ -86,6 +88,26 @@ fn mat_to_array2<'py>(py: Python<'py>, m: MatRef<'_, f64>) -> Bound<'py, PyArray
 
 fn mat_ref<'a>(data: &'a [f64], rows: usize, cols: usize) -> MatRef<'a, f64> {
     MatRef::from_row_major_slice(data, rows, cols)
+}
+
+/// `__reduce__`'s answer for an object rebuilt by calling its type with `args`; a Python
+/// subclass's instance `__dict__`, when it holds anything, comes along as the state.
+fn reduce_by_constructor<'py>(
+    obj: &Bound<'py, PyAny>,
+    args: Bound<'py, PyTuple>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let cls = obj.get_type().into_any();
+    match obj.getattr_opt("__dict__")? {
+        Some(d) if d.len()? > 0 => PyTuple::new(obj.py(), [cls, args.into_any(), d]),
+        _ => PyTuple::new(obj.py(), [cls, args.into_any()]),
+    }
+}
+
+/// `__hash__` of an immutable object from the values its `__eq__` compares.
+fn content_hash(v: impl Hash) -> u64 {
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    v.hash(&mut h);
+    h.finish()
 }
 
 fn check_states(arg: &str, got: usize, m: usize) -> PyResult<()> {

@@ -11,6 +11,7 @@ pub struct PyMesh {
 impl PyMesh {
     #[new]
     fn new(
+        py: Python<'_>,
         nodes: PyReadonlyArray2<'_, f64>,
         elements: PyReadonlyArray2<'_, i64>,
         electrodes: Vec<Vec<i64>>,
@@ -49,9 +50,41 @@ impl PyMesh {
             .into_iter()
             .map(|e| e.into_iter().map(|v| idx("electrodes", v)).collect())
             .collect::<PyResult<Vec<_>>>()?;
-        Ok(PyMesh {
-            inner: mesh::Mesh::new(nodes_v, elems_v, elec_v)?,
-        })
+        let inner = py.detach(|| mesh::Mesh::new(nodes_v, elems_v, elec_v))?;
+        Ok(PyMesh { inner })
+    }
+
+    /// The constructor and its input (clockwise triangles as given), and a Python
+    /// subclass's `__dict__`: the rebuilt mesh is the same, `n_reoriented` included.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let m = &slf.get().inner;
+        let mut elements: Vec<[i64; 3]> = m.elements().iter().map(|t| t.map(|v| v as i64)).collect();
+        for &e in m.reoriented() {
+            elements[e].swap(1, 2);
+        }
+        let electrodes: Vec<Vec<i64>> = m
+            .electrodes()
+            .iter()
+            .map(|e| e.iter().map(|&v| v as i64).collect())
+            .collect();
+        let nodes = PyMesh::nodes(slf.get(), py)?;
+        let elements = to_array2(py, elements.into_iter().flatten().collect(), m.n_elements(), 3)?;
+        let args = (nodes, elements, electrodes).into_pyobject(py)?;
+        reduce_by_constructor(slf.as_any(), args)
+    }
+
+    /// The same nodes, elements (after re-orientation) and electrodes.
+    fn __eq__(&self, other: PyRef<'_, Self>) -> bool {
+        let (a, b) = (&self.inner, &other.inner);
+        a.nodes() == b.nodes() && a.elements() == b.elements() && a.electrodes() == b.electrodes()
+    }
+
+    fn __hash__(&self) -> u64 {
+        let m = &self.inner;
+        // + 0.0 makes -0.0 hash as 0.0, which it equals.
+        let bits: Vec<u64> = m.nodes().iter().flatten().map(|x| (x + 0.0).to_bits()).collect();
+        content_hash((bits, m.elements(), m.electrodes()))
     }
 
     #[getter]
@@ -91,7 +124,7 @@ impl PyMesh {
     }
     #[getter]
     fn centroids<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let v = self.inner.centroids().into_iter().flatten().collect();
+        let v = py.detach(|| self.inner.centroids().into_iter().flatten().collect());
         to_array2(py, v, self.inner.n_elements(), 2)
     }
     #[getter]
@@ -100,7 +133,7 @@ impl PyMesh {
     }
     #[getter]
     fn boundary_edges<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<i64>> {
-        let b = self.inner.boundary_edges();
+        let b = py.detach(|| self.inner.boundary_edges());
         Array2::from_shape_fn((b.len(), 2), |(i, j)| b[i][j] as i64).into_pyarray(py)
     }
     /// Element adjacency (shares an edge or a node) as CSR (indptr, indices).
@@ -108,7 +141,7 @@ impl PyMesh {
         &self,
         py: Python<'py>,
     ) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>) {
-        let adj = self.inner.adjacency();
+        let adj = py.detach(|| self.inner.adjacency());
         let mut ptr = vec![0i64];
         let mut idx = Vec::new();
         for a in &adj {
@@ -121,10 +154,9 @@ impl PyMesh {
 
 /// A structured disk mesh of 6 n_rings^2 triangles (for large benchmarks and convergence).
 #[pyfunction]
-pub fn ring_disk(n_rings: usize, n_electrodes: usize) -> PyResult<PyMesh> {
-    Ok(PyMesh {
-        inner: mesh::ring_disk(n_rings, n_electrodes)?,
-    })
+pub fn ring_disk(py: Python<'_>, n_rings: usize, n_electrodes: usize) -> PyResult<PyMesh> {
+    let inner = py.detach(|| mesh::ring_disk(n_rings, n_electrodes))?;
+    Ok(PyMesh { inner })
 }
 
 #[pyclass(name = "Protocol", subclass, module = "eittrack_rs._core", frozen)]
@@ -174,6 +206,26 @@ impl PyProtocol {
         })
     }
 
+    /// The constructor and its arguments (and a Python subclass's `__dict__`).
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let p = &slf.get().inner;
+        let pair = |q: &[usize; 2]| [q[0] as i64, q[1] as i64];
+        let drive: Vec<[i64; 2]> = p.drive().iter().map(pair).collect();
+        let meas: Vec<Vec<[i64; 2]>> = p.meas().iter().map(|m| m.iter().map(pair).collect()).collect();
+        let args = (drive, meas, p.n_electrodes()).into_pyobject(slf.py())?;
+        reduce_by_constructor(slf.as_any(), args)
+    }
+
+    /// The same electrode count, drive pairs and measurement pairs.
+    fn __eq__(&self, other: PyRef<'_, Self>) -> bool {
+        self.inner == other.inner
+    }
+
+    fn __hash__(&self) -> u64 {
+        let p = &self.inner;
+        content_hash((p.n_electrodes(), p.drive(), p.meas()))
+    }
+
     /// pyEIT's `protocol.create(n_el, dist_exc, step_meas, parser_meas="std")`.
     #[staticmethod]
     fn pyeit_std(n_electrodes: usize, dist_exc: usize, step_meas: usize) -> PyResult<Self> {
@@ -213,6 +265,8 @@ impl PyProtocol {
 #[pyclass(name = "ForwardModel", subclass, module = "eittrack_rs._core", frozen)]
 pub struct PyForwardModel {
     pub(crate) inner: fem::ForwardModel,
+    /// As given (None: the default on CEM electrodes), for pickling.
+    contact_impedance: Option<Vec<f64>>,
 }
 
 #[pymethods]
@@ -220,14 +274,42 @@ impl PyForwardModel {
     #[new]
     #[pyo3(signature = (mesh, protocol, contact_impedance=None))]
     fn new(
+        py: Python<'_>,
         mesh: PyRef<'_, PyMesh>,
         protocol: PyRef<'_, PyProtocol>,
         contact_impedance: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
         let z = contact_impedance.as_ref().map(slice1);
-        let inner =
-            fem::ForwardModel::new(mesh.inner.clone(), protocol.inner.clone(), z.as_deref())?;
-        Ok(PyForwardModel { inner })
+        let (m, p) = (&mesh.inner, &protocol.inner);
+        let inner = py.detach(|| fem::ForwardModel::new(m.clone(), p.clone(), z.as_deref()))?;
+        Ok(PyForwardModel {
+            inner,
+            contact_impedance: z.map(Cow::into_owned),
+        })
+    }
+
+    /// The contact impedance as given (one value or one per electrode), None for the default.
+    #[getter]
+    fn contact_impedance<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.contact_impedance
+            .as_ref()
+            .map(|z| PyArray1::from_slice(py, z))
+    }
+
+    /// The constructor with the mesh, protocol and contact impedance: the rebuilt model
+    /// assembles and factorises the same system again (symbolically; the numeric Cholesky
+    /// is per conductivity), so its results are the same to the bit.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let f = slf.get();
+        let mesh = PyMesh {
+            inner: f.inner.mesh().clone(),
+        };
+        let protocol = PyProtocol {
+            inner: f.inner.protocol().clone(),
+        };
+        let args = (mesh, protocol, f.contact_impedance(py)).into_pyobject(py)?;
+        reduce_by_constructor(slf.as_any(), args)
     }
 
     #[getter]

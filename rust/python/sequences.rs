@@ -10,13 +10,19 @@ pub struct PyTransition {
 
 #[pymethods]
 impl PyTransition {
-    /// From scipy CSC arrays (P[i, j] = P(next = i | now = j)).
+    /// From scipy CSC arrays (P[i, j] = P(next = i | now = j)). `weight_totals`: for P
+    /// built from symmetric weights w(i, j) normalised per column, the column totals, to
+    /// which the stationary distribution is then proportional (what `neighbour` and
+    /// `gaussian` keep, and a pickled transition gives back).
     #[new]
+    #[pyo3(signature = (n, indptr, indices, data, weight_totals=None))]
     fn new(
+        py: Python<'_>,
         n: usize,
         indptr: PyReadonlyArray1<'_, i64>,
         indices: PyReadonlyArray1<'_, i64>,
         data: PyReadonlyArray1<'_, f64>,
+        weight_totals: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
         let conv = |a: &PyReadonlyArray1<'_, i64>| -> PyResult<Vec<usize>> {
             a.as_array()
@@ -27,25 +33,56 @@ impl PyTransition {
                 })
                 .collect()
         };
-        let d = slice1(&data);
-        Ok(PyTransition {
-            inner: transition::Transition::from_csc(n, &conv(&indptr)?, &conv(&indices)?, &d)?,
-        })
+        let (d, w) = (slice1(&data), weight_totals.as_ref().map(slice1));
+        let (p, i) = (conv(&indptr)?, conv(&indices)?);
+        let inner = py.detach(|| {
+            let t = transition::Transition::from_csc(n, &p, &i, &d)?;
+            match w {
+                Some(w) => t.with_weight_totals(w.into_owned()),
+                None => Ok(t),
+            }
+        })?;
+        Ok(PyTransition { inner })
     }
 
     #[staticmethod]
-    fn neighbour(mesh: PyRef<'_, PyMesh>) -> Self {
+    fn neighbour(py: Python<'_>, mesh: PyRef<'_, PyMesh>) -> Self {
+        let m = &mesh.inner;
         PyTransition {
-            inner: transition::Transition::neighbour(&mesh.inner),
+            inner: py.detach(|| transition::Transition::neighbour(m)),
         }
     }
 
     #[staticmethod]
     #[pyo3(signature = (mesh, step, cutoff=3.0))]
-    fn gaussian(mesh: PyRef<'_, PyMesh>, step: f64, cutoff: f64) -> PyResult<Self> {
-        Ok(PyTransition {
-            inner: transition::Transition::gaussian(&mesh.inner, step, cutoff)?,
-        })
+    fn gaussian(py: Python<'_>, mesh: PyRef<'_, PyMesh>, step: f64, cutoff: f64) -> PyResult<Self> {
+        let m = &mesh.inner;
+        let inner = py.detach(|| transition::Transition::gaussian(m, step, cutoff))?;
+        Ok(PyTransition { inner })
+    }
+
+    /// The constructor with the columns and the weight totals: the same matrix, the same
+    /// stationary distribution.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>)> {
+        let py = slf.py();
+        let t = &slf.get().inner;
+        let (p, i, d) = slf.get().csc(py);
+        let w = t.weight_totals().map(|w| PyArray1::from_slice(py, w));
+        let args = (t.n_states(), p, i, d, w).into_pyobject(py)?;
+        Ok((slf.get_type().into_any(), args))
+    }
+
+    /// The same matrix and weight totals.
+    fn __eq__(&self, other: PyRef<'_, Self>) -> bool {
+        let (a, b) = (&self.inner, &other.inner);
+        a.n_states() == b.n_states() && a.csc() == b.csc() && a.weight_totals() == b.weight_totals()
+    }
+
+    fn __hash__(&self) -> u64 {
+        let (p, i, d) = self.inner.csc();
+        // Stored probabilities are > 0: no -0.0 to hash apart from 0.0.
+        let bits: Vec<u64> = d.iter().map(|x| x.to_bits()).collect();
+        content_hash((self.inner.n_states(), p, i, bits))
     }
 
     #[getter]
@@ -79,7 +116,8 @@ pub fn neighbour_stationary<'py>(
     py: Python<'py>,
     mesh: PyRef<'py, PyMesh>,
 ) -> Bound<'py, PyArray1<f64>> {
-    PyArray1::from_vec(py, transition::neighbour_stationary(&mesh.inner))
+    let m = &mesh.inner;
+    PyArray1::from_vec(py, py.detach(|| transition::neighbour_stationary(m)))
 }
 
 #[pyfunction]
@@ -198,6 +236,7 @@ pub fn posterior_mean_batch<'py>(
 /// log p(y_t | past).
 #[pyfunction]
 pub fn forward_step(
+    py: Python<'_>,
     transition: PyRef<'_, PyTransition>,
     mut log_p: numpy::PyReadwriteArray1<'_, f64>,
     log_em: PyReadonlyArray1<'_, f64>,
@@ -213,8 +252,9 @@ pub fn forward_step(
     if ps.len() != m || le.len() != m {
         return Err(shape_err("log_em", format!("expected {m} states")));
     }
+    let tr = &transition.inner;
     let mut scratch = vec![0.0; 2 * m];
-    Ok(hmm::forward_step(&transition.inner, ps, &le, &mut scratch)?)
+    Ok(py.detach(|| hmm::forward_step(tr, ps, &le, &mut scratch))?)
 }
 
 /// The paper's log-emissions (T x M) from reconstructions (T x M).

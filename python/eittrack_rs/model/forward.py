@@ -68,6 +68,11 @@ class ForwardModel(_core.ForwardModel):
             self._sigma("background", background), positive_scalar("target", target)
         )
 
+    def __reduce__(self):
+        # The wrapped mesh and protocol themselves (not the core's copies): pickled once,
+        # shared with any other object of the same pickle, and rebuilt as given.
+        return type(self), (self.mesh, self.protocol, self.contact_impedance), self.__dict__
+
     @property
     def n_electrodes(self) -> int:
         return self.mesh.n_electrodes
