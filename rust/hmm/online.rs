@@ -345,13 +345,18 @@ mod state_tests {
         let weights = (0..m * 5).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
         let model = EmissionModel::Likelihood { variance: 2.0 };
         let trans = Transition::neighbour(&mesh);
-        OnlineHmm::new(trans, weights, model, mesh.centroids(), lag, vec![0.0; m]).unwrap()
+        let prior = vec![-(m as f64).ln(); m];
+        OnlineHmm::new(trans, weights, model, mesh.centroids(), lag, prior).unwrap()
     }
 
     #[test]
     fn restored_from_its_state_continues_identically() {
         let frames: Vec<Vec<f64>> = (0..9)
-            .map(|t| (0..5).map(|i| ((t * 5 + i) % 7) as f64 * 0.3 - 0.8).collect())
+            .map(|t| {
+                (0..5)
+                    .map(|i| ((t * 5 + i) % 7) as f64 * 0.3 - 0.8)
+                    .collect()
+            })
             .collect();
         for lag in [0, 2, 20] {
             let mut a = tracker(lag);

@@ -224,7 +224,13 @@ impl PyOnlineHmm {
                 log_pi,
                 floor,
                 sign,
-            } => ("paper", Some(PyArray1::from_slice(py, log_pi)), *floor, *sign, 1.0),
+            } => (
+                "paper",
+                Some(PyArray1::from_slice(py, log_pi)),
+                *floor,
+                *sign,
+                1.0,
+            ),
             EmissionModel::Likelihood { variance } => ("likelihood", None, 1e-12, 1.0, *variance),
         };
         let args = (
@@ -261,7 +267,11 @@ impl PyOnlineHmm {
     ) -> PyResult<()> {
         let (alphas, emissions, frame, log_likelihood) = state;
         let rows = |a: &PyReadonlyArray2<'_, f64>| -> Vec<Vec<f64>> {
-            a.as_array().rows().into_iter().map(|r| r.to_vec()).collect()
+            a.as_array()
+                .rows()
+                .into_iter()
+                .map(|r| r.to_vec())
+                .collect()
         };
         self.inner.restore(crate::hmm::online::OnlineState {
             alphas: rows(&alphas),

@@ -59,7 +59,8 @@ impl PyMesh {
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
         let py = slf.py();
         let m = &slf.get().inner;
-        let mut elements: Vec<[i64; 3]> = m.elements().iter().map(|t| t.map(|v| v as i64)).collect();
+        let mut elements: Vec<[i64; 3]> =
+            m.elements().iter().map(|t| t.map(|v| v as i64)).collect();
         for &e in m.reoriented() {
             elements[e].swap(1, 2);
         }
@@ -69,7 +70,12 @@ impl PyMesh {
             .map(|e| e.iter().map(|&v| v as i64).collect())
             .collect();
         let nodes = PyMesh::nodes(slf.get(), py)?;
-        let elements = to_array2(py, elements.into_iter().flatten().collect(), m.n_elements(), 3)?;
+        let elements = to_array2(
+            py,
+            elements.into_iter().flatten().collect(),
+            m.n_elements(),
+            3,
+        )?;
         let args = (nodes, elements, electrodes).into_pyobject(py)?;
         reduce_by_constructor(slf.as_any(), args)
     }
@@ -83,7 +89,12 @@ impl PyMesh {
     fn __hash__(&self) -> u64 {
         let m = &self.inner;
         // + 0.0 makes -0.0 hash as 0.0, which it equals.
-        let bits: Vec<u64> = m.nodes().iter().flatten().map(|x| (x + 0.0).to_bits()).collect();
+        let bits: Vec<u64> = m
+            .nodes()
+            .iter()
+            .flatten()
+            .map(|x| (x + 0.0).to_bits())
+            .collect();
         content_hash((bits, m.elements(), m.electrodes()))
     }
 
@@ -211,7 +222,11 @@ impl PyProtocol {
         let p = &slf.get().inner;
         let pair = |q: &[usize; 2]| [q[0] as i64, q[1] as i64];
         let drive: Vec<[i64; 2]> = p.drive().iter().map(pair).collect();
-        let meas: Vec<Vec<[i64; 2]>> = p.meas().iter().map(|m| m.iter().map(pair).collect()).collect();
+        let meas: Vec<Vec<[i64; 2]>> = p
+            .meas()
+            .iter()
+            .map(|m| m.iter().map(pair).collect())
+            .collect();
         let args = (drive, meas, p.n_electrodes()).into_pyobject(slf.py())?;
         reduce_by_constructor(slf.as_any(), args)
     }

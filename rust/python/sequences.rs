@@ -63,7 +63,9 @@ impl PyTransition {
 
     /// The constructor with the columns and the weight totals: the same matrix, the same
     /// stationary distribution.
-    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>)> {
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>)> {
         let py = slf.py();
         let t = &slf.get().inner;
         let (p, i, d) = slf.get().csc(py);

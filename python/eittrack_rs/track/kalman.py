@@ -52,6 +52,18 @@ class KalmanFilter:
         self.gains_ = self._core.n_gains
         self.converged_ = self._core.converged
 
+    def __getstate__(self) -> dict:
+        # The core filter is rebuilt from A and J (its gains are recomputed to the bit, see
+        # ``_core.KalmanFilter.__reduce__``): this keeps them out of the pickle a second time.
+        state = self.__dict__.copy()
+        state["_core"] = self._core.max_steps
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        max_steps = state.pop("_core")
+        self.__dict__.update(state)
+        self._core = _core.KalmanFilter(self._a, self.J, self.q, self.r, max_steps=max_steps)
+
     def _batch(self, y) -> np.ndarray:
         arr = real_array("y", y)
         if arr.ndim == 2:
