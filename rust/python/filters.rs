@@ -211,7 +211,7 @@ impl PyOnlineHmm {
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyTuple>, Bound<'py, PyTuple>)> {
         use crate::hmm::online::EmissionModel;
         let py = slf.py();
-        let this = slf.borrow();
+        let this = slf.try_borrow()?;
         let h = &this.inner;
         let m = h.transition().n_states();
         let transition = PyTransition {
