@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import shutil
+import sys
 import time
 
 from ..experiment.config import ALL_METHODS, Config
 from .args import float_list, method_list, positive_float, positive_int
-from .output import check_replaceable, output_dir, staged_output
+from .output import check_replaceable, output_dir, partial_dir, staged_output
 
 
 def add_experiment_parser(sub) -> None:
@@ -95,13 +97,45 @@ def add_experiment_parser(sub) -> None:
         help="output directory (default %(default)s); written whole at the end, and an "
         "existing non-empty one is refused unless --force",
     )
-    e.add_argument("--force", action="store_true", help="replace an existing non-empty --out whole")
+    e.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing non-empty --out whole (and discard an interrupted run's "
+        "OUT.partial)",
+    )
+    e.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run: the tasks it finished (kept in OUT.partial beside "
+        "--out) are not recomputed",
+    )
+    where = e.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="run on a local Dask cluster of this many single-threaded worker processes, "
+        "started and stopped by the command (needs eittrack-rs[dask]); default in-process",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on the existing Dask cluster at this scheduler address, e.g. "
+        "tcp://HOST:8786 (needs eittrack-rs[dask])",
+    )
+    e.add_argument(
+        "--chunk-size",
+        type=positive_int,
+        default=None,
+        help="repetitions per task (default: by method, see docs/scale-out.md); "
+        "the results do not depend on it",
+    )
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def cmd_experiment(args) -> int:
     from ..experiment import report
-    from ..experiment.run import run
 
     cfg = Config(
         reps=5 if args.quick else args.reps,
@@ -117,13 +151,60 @@ def cmd_experiment(args) -> int:
         tune_reps=min(args.tune_reps, 5) if args.quick else args.tune_reps,
     )
     check_replaceable(args.out, args.force)
-    t0 = time.perf_counter()
-    res = run(cfg, progress=not args.no_progress)
-    res.timings["total run"] = time.perf_counter() - t0
+    store = _store(args, cfg)
+    try:
+        res = _run(args, cfg, store)
+    except KeyboardInterrupt:
+        print(
+            f"eittrack experiment: interrupted; {store.loaded + store.saved} finished tasks "
+            f"kept in {store.path}: run the same command with --resume to continue",
+            file=sys.stderr,
+        )
+        return 130
+    except ImportError as e:
+        print(f"eittrack experiment: error: {e}", file=sys.stderr)
+        return 1
+    # The final files appear together (staged, then renamed); only then are the finished
+    # tasks dropped, so an interruption at any point leaves one of the two.
     with staged_output(args.out, args.force) as stage:
         paths = report.write_all(res, stage)
         with open(os.path.join(stage, "summary.md")) as fh:
             summary = fh.read()
+    store.remove()
     print(summary)
+    if store.loaded:
+        print(f"resumed {store.loaded} of {res.tasks.tasks} tasks from {store.path}")
     print("wrote " + ", ".join(os.path.basename(p) for p in paths) + f" to {args.out}")
     return 0
+
+
+def _store(args, cfg: Config):
+    """The directory of finished tasks beside ``--out``: continued with ``--resume``; a
+    leftover one is discarded with ``--force`` and otherwise refused, never silently lost."""
+    from ..experiment.tasks import Store
+
+    path = partial_dir(args.out)
+    if os.path.exists(path) and not args.resume:
+        if not args.force:
+            raise FileExistsError(
+                f"{path!r} holds the finished tasks of an interrupted run; give --resume to "
+                "continue it or --force to discard it"
+            )
+        shutil.rmtree(path)
+    return Store(path, cfg)
+
+
+def _run(args, cfg: Config, store):
+    from ..experiment.distributed import connect
+    from ..experiment.run import run
+
+    t0 = time.perf_counter()
+    with connect(args.scheduler, args.workers) as client:
+        t1 = time.perf_counter()
+        res = run(
+            cfg, client, progress=not args.no_progress, chunk_size=args.chunk_size, store=store
+        )
+    if client is not None:
+        res.timings["dask cluster start"] = t1 - t0
+    res.timings["total run"] = time.perf_counter() - t0
+    return res

@@ -30,6 +30,12 @@ def check_replaceable(out: str, force: bool) -> None:
         )
 
 
+def partial_dir(out: str) -> str:
+    """Where a run keeps its finished tasks until its outputs are in place: beside ``out``,
+    so that ``out`` itself only ever holds a complete set of outputs."""
+    return os.path.abspath(out).rstrip(os.sep) + ".partial"
+
+
 @contextmanager
 def staged_output(out: str, force: bool):
     """Yields a fresh directory beside ``out`` to write into. On success it replaces ``out``

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import platform
@@ -106,6 +107,13 @@ def write_summary(res: Results, path: str) -> str:
                 lines.append(f"- {key}: " + ", ".join(f"{k} = {p[k]:.3g}" for k in sorted(p)))
     lines += ["", "## Timings (s)", ""]
     lines += [f"- {k}: {t:.3f}" for k, t in res.timings.items()]
+    st = res.tasks
+    where = f"on {st.workers} Dask workers" if st.workers else "in-process"
+    lines += [
+        "",
+        f"Tasks: {st.tasks} {where} ({st.resumed} resumed), {st.busy_seconds:.3f} s of compute "
+        f"summed over them, {st.wall_seconds:.3f} s wall.",
+    ]
     if res.thread_seconds:
         parts = ", ".join(f"{k} {t:.3f}" for k, t in res.thread_seconds.items())
         lines += ["", f"Inside the fused pass, thread-seconds summed over threads: {parts}."]
@@ -124,6 +132,7 @@ def write_config(res: Results, path: str) -> str:
         "params": res.params,
         "timings_s": res.timings,
         "fused_thread_seconds": res.thread_seconds,
+        "tasks": dataclasses.asdict(res.tasks),
     }
     with open(path, "w") as f:
         json.dump(d, f, indent=2)

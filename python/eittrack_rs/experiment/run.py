@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .cells import group_tasks, params_name
 from .config import PAPER_METHODS, Config
-from .methods import Frames, locate, locate_paper, mean_errors, method_params
+from .methods import method_params
 from .setup import Setup, build_setup
-from .simulation import noise_seeds, simulate_frames, simulate_paths
+from .simulation import simulate_paths
+from .tasks import Stats, Store, execute, share_setup
 from .tuning import tune
 
 
@@ -40,6 +42,7 @@ class Results:
     sample: dict  # one repetition's true and estimated centres, for the trajectory figure
     meshes: tuple
     thread_seconds: dict = field(default_factory=dict)  # inside the fused pass, per part
+    tasks: Stats = field(default_factory=Stats)  # what the task layer did
 
     def mae(self, method: str, snr: float, variant: str) -> np.ndarray:
         return np.array(
@@ -48,72 +51,95 @@ class Results:
 
 
 def _param_key(p: dict) -> str:
-    return repr(sorted((k, v) for k, v in p.items() if k != "cfg"))
+    return repr(params_name(p))
 
 
-def run(cfg: Config, progress: bool = False) -> Results:
+def evaluation_groups(cfg: Config, variants: dict) -> list[tuple]:
+    """``(snr_index, members, fused)`` per group of work: at each SNR, the paper methods of
+    each variant in one fused pass, every other method alone; variants with the same
+    parameters (e.g. untuned methods) share one group."""
+    groups = []
+    for k, s in enumerate(cfg.snrs):
+        done = set()
+        for params in variants.values():
+            todo = []
+            for m in cfg.methods:
+                if m in PAPER_METHODS and (m, _param_key(params[(m, s)])) not in done:
+                    todo.append((m, params[(m, s)]))
+                    done.add((m, _param_key(params[(m, s)])))
+            if todo:
+                groups.append((k, tuple(todo), True))
+            for m in cfg.methods:
+                if (m, _param_key(params[(m, s)])) not in done:
+                    groups.append((k, ((m, params[(m, s)]),), False))
+                    done.add((m, _param_key(params[(m, s)])))
+    return groups
+
+
+def run(
+    cfg: Config,
+    client=None,
+    progress: bool = False,
+    *,
+    chunk_size: int | None = None,
+    store: Store | None = None,
+) -> Results:
     """Runs the experiment: the paper-literal parameters, and with ``cfg.tune`` also the
     per-SNR tuned ones (picked on ``cfg.tune_seed``, evaluated on ``cfg.seed``).
 
+    The work is a list of tasks (chunks of ``chunk_size`` repetitions of one SNR and group of
+    methods, :mod:`.tasks`), run in-process, or on the Dask cluster of ``client`` (a
+    ``dask.distributed.Client``): the rows are the same either way, whatever the chunking.
+    ``store`` (a :class:`.tasks.Store`) saves each finished task and skips those it holds.
     The paper's methods run fused with the simulation (:func:`locate_paper`); the others
     on stored frames (:func:`locate`)."""
     from tqdm.auto import tqdm
 
     cfg.validate()
-    timings = {}
     setup = build_setup(cfg)
-    timings.update(setup.timings)
+    share_setup(cfg, setup)
+    timings = dict(setup.timings)
+    stats = Stats(workers=len(client.scheduler_info()["workers"]) if client is not None else 0)
     variants = {
         "paper": {(m, s): method_params(m, cfg, setup, s) for m in cfg.methods for s in cfg.snrs}
     }
-    n_steps = len(cfg.methods) * len(cfg.snrs) * (2 if cfg.tune else 1)
-    bar = tqdm(total=n_steps, desc="experiment", disable=not progress, unit="step")
+    bar = tqdm(total=0, desc="experiment", disable=not progress, unit="task")
     if cfg.tune:
         t0 = time.perf_counter()
-        variants["tuned"] = tune(setup, cfg, bar)
+        variants["tuned"] = tune(
+            setup, cfg, bar, client=client, chunk_size=chunk_size, store=store, stats=stats
+        )
         timings["tuning"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     paths = simulate_paths(setup, cfg, cfg.seed, cfg.reps)
     timings["paths"] = time.perf_counter() - t0
+    tasks, owner = [], []
+    for k, members, fused in evaluation_groups(cfg, variants):
+        group = group_tasks(cfg, "eval", k, members, cfg.seed, cfg.reps, fused, chunk_size)
+        tasks += group
+        owner += [(k, members)] * len(group)
+    bar.total += len(tasks)
+    bar.refresh()
+    errors, done, thread_s = {}, {}, {}
+    for (k, members), res in zip(owner, execute(cfg, tasks, client, bar, store, stats)):
+        s = cfg.snrs[k]
+        for j, (m, p) in enumerate(members):
+            errors.setdefault((s, m, _param_key(p)), []).append(res["errors"][j])
+            if res["sample"] is not None:
+                done[(s, m, _param_key(p))] = res["sample"][j]
+        for key, t in res["seconds"].items():
+            timings[key] = timings.get(key, 0.0) + t
+        for part, t in res["threads"].items():
+            thread_s[part] = thread_s.get(part, 0.0) + t
+    bar.close()
     rows, sample = [], {"truth": setup.forward_mesh.centroids[paths[0]]}
-    thread_s = {}
-    for k, s in enumerate(cfg.snrs):
-        seeds = noise_seeds(cfg.seed, cfg.reps, k)
-        frames = None
-        # Variants with the same parameters (e.g. untuned methods) share one run.
-        done = {}
-        for params in variants.values():
-            todo = {
-                m: params[(m, s)]
-                for m in cfg.methods
-                if m in PAPER_METHODS and (m, _param_key(params[(m, s)])) not in done
-            }
-            if todo:
-                t0 = time.perf_counter()
-                centers, secs = locate_paper(todo, setup, paths, s, seeds)
-                key = "paper methods, fused with the simulation"
-                timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
-                for part, t in secs.items():
-                    thread_s[part] = thread_s.get(part, 0.0) + t
-                done.update({(m, _param_key(todo[m])): c for m, c in centers.items()})
-            for method in cfg.methods:
-                p = params[(method, s)]
-                if (method, _param_key(p)) in done:
-                    continue
-                t0 = time.perf_counter()
-                if frames is None:
-                    frames = Frames(simulate_frames(setup, paths, s, seeds), setup)
-                done[(method, _param_key(p))] = locate(method, frames, setup, p)
-                key = f"method {method}"
-                timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
+    for s in cfg.snrs:
         for method in cfg.methods:
             for variant, params in variants.items():
-                centers = done[(method, _param_key(params[(method, s)]))]
-                for rep, e in enumerate(mean_errors(paths, centers, setup)):
+                key = (s, method, _param_key(params[(method, s)]))
+                for rep, e in enumerate(np.concatenate(errors[key])):
                     rows.append((rep, s, method, variant, float(e)))
-                sample[(method, s, variant)] = centers[0]
-        bar.update(len(cfg.methods))
-    bar.close()
+                sample[(method, s, variant)] = done[key]
     return Results(
         config=cfg,
         rows=rows,
@@ -128,4 +154,5 @@ def run(cfg: Config, progress: bool = False) -> Results:
         sample=sample,
         meshes=(setup.forward_mesh, setup.inverse_mesh),
         thread_seconds=thread_s,
+        tasks=stats,
     )

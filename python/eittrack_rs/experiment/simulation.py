@@ -32,25 +32,27 @@ def random_walk(table: np.ndarray, deg: np.ndarray, start: np.ndarray, u: np.nda
     return path
 
 
-def simulate_paths(setup, cfg, seed: int, reps: int) -> np.ndarray:
-    """True paths (R, T): repetition r draws its start and the walk's uniforms from
-    ``default_rng([seed, r])``."""
+def simulate_paths(setup, cfg, seed: int, reps: int, first: int = 0) -> np.ndarray:
+    """True paths (R, T) of repetitions ``first .. first + reps - 1``: repetition r draws its
+    start and the walk's uniforms from ``default_rng([seed, r])``, so any range of
+    repetitions gives the same rows as the whole run (what lets a run be split into tasks)."""
     n_el = setup.forward_mesh.n_elements
     starts = np.empty(reps, dtype=np.int64)
     u = np.empty((reps, cfg.frames - 1))
-    for r in range(reps):
+    for i, r in enumerate(range(first, first + reps)):
         rng = np.random.default_rng([seed, r])
-        starts[r] = rng.integers(n_el)
-        u[r] = rng.random(cfg.frames - 1)
+        starts[i] = rng.integers(n_el)
+        u[i] = rng.random(cfg.frames - 1)
     return random_walk(setup.table, setup.degree, starts, u)
 
 
-def noise_seeds(seed: int, reps: int, snr_index: int) -> np.ndarray:
-    """One 64-bit noise seed per repetition for the SNR at ``snr_index``."""
+def noise_seeds(seed: int, reps: int, snr_index: int, first: int = 0) -> np.ndarray:
+    """One 64-bit noise seed per repetition ``first .. first + reps - 1`` for the SNR at
+    ``snr_index``, from (seed, repetition, SNR index) only."""
     return np.array(
         [
             np.random.SeedSequence([seed, r, snr_index]).generate_state(1, np.uint64)[0]
-            for r in range(reps)
+            for r in range(first, first + reps)
         ],
         dtype=np.uint64,
     )

@@ -4,40 +4,60 @@ from __future__ import annotations
 
 import numpy as np
 
+from .cells import group_tasks
 from .config import LAM_GRID, LIKELIHOOD_METHODS, NOISE_RATIO_GRID, Config, default_params
-from .methods import Frames, locate, mean_errors, method_params
+from .methods import method_params
 from .setup import Setup
-from .simulation import noise_seeds, simulate_frames, simulate_paths
+from .tasks import Stats, Store, execute
 
 
-def tune(setup: Setup, cfg: Config, progress=None) -> dict:
-    """Per (method, snr), the parameters with the lowest mean error on the tuning seed:
-    lambda for JAC and HMM, the noise ratio q / r for the Kalman filter (only the ratio
-    changes its estimates)."""
-    paths = simulate_paths(setup, cfg, cfg.tune_seed, cfg.tune_reps)
-    frames = {
-        s: Frames(
-            simulate_frames(setup, paths, s, noise_seeds(cfg.tune_seed, cfg.tune_reps, k)), setup
-        )
-        for k, s in enumerate(cfg.snrs)
-    }
+def grid(method: str, cfg: Config, setup: Setup, snr: float) -> list[dict]:
+    """The parameters tried for a method at an SNR: lambda for JAC and HMM, the noise ratio
+    q / r for the Kalman filter (only the ratio changes its estimates); the likelihood
+    methods have nothing to tune."""
+    if method == "kf":
+        return [dict(default_params(cfg), q=g, r=1.0) for g in NOISE_RATIO_GRID]
+    if method in LIKELIHOOD_METHODS:
+        return [method_params(method, cfg, setup, snr)]
+    return [dict(default_params(cfg), lam=g) for g in LAM_GRID]
+
+
+def tune(
+    setup: Setup,
+    cfg: Config,
+    progress=None,
+    *,
+    client=None,
+    chunk_size: int | None = None,
+    store: Store | None = None,
+    stats: Stats | None = None,
+) -> dict:
+    """Per (method, snr), the parameters with the lowest mean error on the tuning seed. Each
+    (SNR, method) grid is a group of tasks (chunks of the tuning repetitions, every grid point
+    on the same frames), run as :func:`.tasks.execute` runs them."""
+    grids = {(m, s): grid(m, cfg, setup, s) for m in cfg.methods for s in cfg.snrs}
+    tasks, owner = [], []
+    for k, s in enumerate(cfg.snrs):
+        for m in cfg.methods:
+            g = grids[(m, s)]
+            if len(g) > 1:
+                members = tuple((m, p) for p in g)
+                group = group_tasks(
+                    cfg, "tune", k, members, cfg.tune_seed, cfg.tune_reps, False, chunk_size
+                )
+                tasks += group
+                owner += [(m, s)] * len(group)
+    if progress is not None:
+        progress.total += len(tasks)
+        progress.refresh()
+    parts = {}
+    for key, res in zip(owner, execute(cfg, tasks, client, progress, store, stats)):
+        parts.setdefault(key, []).append(res["errors"])
     chosen = {}
-    for method in cfg.methods:
-        if method == "kf":
-            grid = [dict(default_params(cfg), q=g, r=1.0) for g in NOISE_RATIO_GRID]
-        elif method in ("jac", "hmm"):
-            grid = [dict(default_params(cfg), lam=g) for g in LAM_GRID]
-        for s in cfg.snrs:
-            if method in LIKELIHOOD_METHODS:
-                grid = [method_params(method, cfg, setup, s)]
-            if len(grid) == 1:
-                chosen[(method, s)] = grid[0]
-            else:
-                scores = [
-                    mean_errors(paths, locate(method, frames[s], setup, p), setup).mean()
-                    for p in grid
-                ]
-                chosen[(method, s)] = grid[int(np.argmin(scores))]
-            if progress is not None:
-                progress.update(1)
+    for key, g in grids.items():
+        if len(g) == 1:
+            chosen[key] = g[0]
+        else:
+            scores = [np.concatenate([e[j] for e in parts[key]]).mean() for j in range(len(g))]
+            chosen[key] = g[int(np.argmin(scores))]
     return chosen

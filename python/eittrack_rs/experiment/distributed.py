@@ -1,0 +1,89 @@
+"""Running an experiment's tasks on Dask (``dask.distributed``), an optional dependency
+(``pip install "eittrack-rs[dask]"``): nothing here is imported by an in-process run.
+
+Faults: a task whose code raises is retried (``retries``); a task whose worker dies is
+rescheduled by the scheduler on another worker (up to ``distributed.scheduler.allowed-failures``
+times, 3 by default). Either costs that task, not the run.
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import contextmanager
+
+from .config import Config
+
+RETRIES = 2
+#: Seconds to wait for an existing scheduler before giving up with an error.
+CONNECT_TIMEOUT = 5
+
+
+def _dask():
+    try:
+        import dask.distributed as dd
+    except ImportError as e:
+        raise ImportError(
+            "running on Dask needs dask.distributed: pip install 'eittrack-rs[dask]'"
+        ) from e
+    return dd
+
+
+def submit_all(client, runner, cfg: Config, tasks: list, todo: list[int], suffix: str):
+    """Yields ``(i, runner(task.fn, cfg, task.args))`` for each index of ``todo`` as its task
+    finishes on the cluster. The keys end in ``suffix`` (the configuration's digest), so two
+    runs sharing a cluster never mix results; unfinished tasks are cancelled if the caller
+    stops early."""
+    dd = _dask()
+    futures = {
+        client.submit(
+            runner,
+            tasks[i].fn,
+            cfg,
+            tasks[i].args,
+            key=f"{tasks[i].key}-{suffix}",
+            retries=RETRIES,
+            pure=False,
+        ): i
+        for i in todo
+    }
+    try:
+        for fut in dd.as_completed(futures):
+            out = fut.result()
+            fut.release()
+            yield futures[fut], out
+    finally:
+        client.cancel([f for f in futures if not f.done()])
+
+
+@contextmanager
+def connect(scheduler: str | None = None, workers: int | None = None):
+    """A Dask client: on the existing cluster at ``scheduler``, or on a local cluster of
+    ``workers`` single-threaded worker processes started here and stopped on exit; ``None``
+    (in-process) when neither is given."""
+    if scheduler is None and workers is None:
+        yield None
+        return
+    dd = _dask()
+    if scheduler is not None:
+        try:
+            client = dd.Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError) as e:
+            raise OSError(
+                f"scheduler: cannot reach {scheduler!r} within {CONNECT_TIMEOUT} s ({e})"
+            ) from None
+        with client:
+            yield client
+        return
+    # One thread per worker, Rust's pool included: the workers are the parallelism.
+    with (
+        dd.LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+            env={"RAYON_NUM_THREADS": "1"},
+        ) as cluster,
+        dd.Client(cluster) as client,
+    ):
+        yield client

@@ -1,0 +1,230 @@
+"""An experiment's work as tasks: each a chunk of repetitions of one cell, run in-process or on
+Dask by the same code.
+
+A task is a module-level function of the (picklable) configuration and a few small arguments;
+it draws every random number from (seed, repetition, stream) only, so its rows are the rows
+the whole run would give, whatever the chunking, the worker or the order of completion.
+Results are put back in the tasks' order. The in-process run goes through :func:`execute` as
+well, so a run on a cluster is identical to it by construction (and tested).
+
+Large shared inputs (meshes, dictionaries, gains: the :class:`Setup`) never travel with a task:
+each worker process rebuilds them once from the configuration (:func:`worker_setup`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import pickle
+import shutil
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from .config import Config, config_dict
+from .setup import Setup, build_setup
+
+#: The configuration fields a :class:`Setup` depends on (its meshes, models and the state
+#: mesh of the likelihood methods); runs that agree on them share a worker's setup.
+SETUP_FIELDS = (
+    "n_electrodes",
+    "forward_h0",
+    "inverse_h0",
+    "mesh_seed",
+    "background",
+    "target",
+    "state_h0",
+)
+_SETUPS: OrderedDict = OrderedDict()
+_MAX_SETUPS = 2  # a worker serving two configurations in turn keeps both
+
+
+def _setup_key(cfg: Config) -> tuple:
+    return tuple(getattr(cfg, f) for f in SETUP_FIELDS)
+
+
+def worker_setup(cfg: Config) -> Setup:
+    """This process's :class:`Setup` for ``cfg``, built on first use."""
+    key = _setup_key(cfg)
+    if key not in _SETUPS:
+        _SETUPS[key] = build_setup(cfg)
+        while len(_SETUPS) > _MAX_SETUPS:
+            _SETUPS.popitem(last=False)
+    _SETUPS.move_to_end(key)
+    return _SETUPS[key]
+
+
+def share_setup(cfg: Config, setup: Setup) -> None:
+    """Lets in-process tasks use the driver's setup instead of building their own."""
+    _SETUPS[_setup_key(cfg)] = setup
+    while len(_SETUPS) > _MAX_SETUPS:
+        _SETUPS.popitem(last=False)
+
+
+#: Frames per task: a paper-method pass costs about a microsecond per frame, so 50,000 frames
+#: make tens of milliseconds against Dask's millisecond per task; the likelihood methods cost
+#: ~100x more per frame, so fewer frames keep a task to a few seconds (what a lost worker
+#: costs). Measured figures: docs/scale-out.md.
+FRAMES_PER_TASK = {"paper": 50_000, "likelihood": 1_000}
+
+
+def chunk_size(cfg: Config, heavy: bool, override: int | None = None) -> int:
+    """Repetitions per task: ``override`` if given, else the rule of :data:`FRAMES_PER_TASK`."""
+    if override is not None:
+        if override < 1:
+            raise ValueError(f"chunk_size: expected at least 1, got {override}")
+        return override
+    per = FRAMES_PER_TASK["likelihood" if heavy else "paper"]
+    return max(1, math.ceil(per / cfg.frames))
+
+
+def chunks(reps: int, size: int) -> list[tuple[int, int]]:
+    """Repetition ranges [r0, r1) of at most ``size``, in order."""
+    return [(r0, min(r0 + size, reps)) for r0 in range(0, reps, size)]
+
+
+def digest(obj) -> str:
+    """A short stable name for small JSON-able values (task keys, file names)."""
+    return hashlib.sha1(json.dumps(obj, sort_keys=True, default=repr).encode()).hexdigest()[:12]
+
+
+@dataclass(frozen=True)
+class Task:
+    """``fn(cfg, *args)``: ``fn`` a module-level function (it pickles by reference) whose
+    result is small (per-repetition numbers, not frames). ``key`` names the task stably
+    across runs: the file its result is saved in, its key on the cluster."""
+
+    key: str
+    fn: Callable
+    args: tuple = ()
+
+
+def run_task(fn: Callable, cfg: Config, args: tuple) -> tuple:
+    """Runs one task; returns its result and its seconds (of compute, where it ran)."""
+    t0 = time.perf_counter()
+    out = fn(cfg, *args)
+    return out, time.perf_counter() - t0
+
+
+@dataclass
+class Stats:
+    """What the task layer did in a run: tasks run and loaded from a resume directory, and
+    the seconds tasks computed for (summed over workers) against the wall time they took."""
+
+    tasks: int = 0
+    resumed: int = 0
+    busy_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    workers: int = 0
+
+    def as_timings(self) -> dict:
+        return {
+            "tasks run": self.tasks - self.resumed,
+            "tasks resumed": self.resumed,
+            "task compute, summed over workers": self.busy_seconds,
+            "tasks, wall": self.wall_seconds,
+        }
+
+
+@dataclass
+class Store:
+    """A resume directory: one file per finished task, written by the driver as results come
+    back (workers need no shared file system), each atomically (a temporary file renamed).
+    ``config.json`` records the configuration the tasks belong to; a directory written for
+    another configuration is refused rather than mixed in."""
+
+    path: str
+    cfg: Config
+    saved: int = 0
+    loaded: int = 0
+    _names: set = field(default_factory=set)
+
+    def __post_init__(self):
+        cells = os.path.join(self.path, "cells")
+        os.makedirs(cells, exist_ok=True)
+        meta = os.path.join(self.path, "config.json")
+        want = config_dict(self.cfg)
+        if os.path.exists(meta):
+            with open(meta) as f:
+                have = json.load(f)
+            diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+            if diff:
+                raise ValueError(
+                    f"resume: {self.path!r} holds the tasks of another configuration "
+                    f"(differs in {', '.join(diff)}); remove it or use the same options"
+                )
+        else:
+            _atomic_write(meta, json.dumps(want, indent=2).encode())
+        self._names = set(os.listdir(cells))
+
+    def _file(self, task: Task) -> str:
+        return os.path.join(self.path, "cells", task.key + ".pkl")
+
+    def load(self, task: Task):
+        if task.key + ".pkl" not in self._names:
+            return None
+        with open(self._file(task), "rb") as f:
+            out = pickle.load(f)
+        self.loaded += 1
+        return out
+
+    def save(self, task: Task, result) -> None:
+        _atomic_write(self._file(task), pickle.dumps(result))
+        self.saved += 1
+
+    def remove(self) -> None:
+        shutil.rmtree(self.path, ignore_errors=True)
+
+
+def _atomic_write(path: str, data: bytes) -> None:
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def execute(
+    cfg: Config,
+    tasks: list[Task],
+    client=None,
+    progress=None,
+    store: Store | None = None,
+    stats: Stats | None = None,
+) -> list:
+    """The tasks' results, in the tasks' order: those in ``store`` loaded, the others run
+    in-process (``client`` None) or on the Dask cluster of ``client``, each saved to
+    ``store`` as it finishes. ``progress`` (a tqdm bar) advances by one per finished task."""
+    if len({t.key for t in tasks}) != len(tasks):
+        raise ValueError("tasks: keys must be unique")
+    stats = stats if stats is not None else Stats()
+    t0 = time.perf_counter()
+    results: list = [None] * len(tasks)
+    todo = []
+    for i, t in enumerate(tasks):
+        saved = store.load(t) if store is not None else None
+        if saved is None:
+            todo.append(i)
+        else:
+            results[i] = saved[0]
+            stats.resumed += 1
+            if progress is not None:
+                progress.update(1)
+    if client is None:
+        done = ((i, run_task(tasks[i].fn, cfg, tasks[i].args)) for i in todo)
+    else:
+        from .distributed import submit_all
+
+        done = submit_all(client, run_task, cfg, tasks, todo, digest(config_dict(cfg)))
+    for i, out in done:
+        if store is not None:
+            store.save(tasks[i], out)
+        results[i] = out[0]
+        stats.busy_seconds += out[1]
+        if progress is not None:
+            progress.update(1)
+    stats.tasks += len(tasks)
+    stats.wall_seconds += time.perf_counter() - t0
+    return results
