@@ -12,6 +12,8 @@ from .simulation import noise_seeds, simulate_frames, simulate_paths
 from .tasks import Task, chunk_size, chunks, digest, worker_setup
 
 FUSED_KEY = "paper methods, fused with the simulation"
+#: Building the setup where a task runs: once per worker process, zero in-process.
+SETUP_KEY = "setup on the workers"
 
 
 def params_name(p: dict) -> list:
@@ -34,11 +36,13 @@ def evaluate(
     its first repetition's estimated centres). ``fused``: the members are distinct paper
     methods, run in one pass with the simulation (:func:`locate_paper`); otherwise each on
     the stored frames (:func:`locate`), sharing their reconstructions."""
+    t0 = time.perf_counter()
     setup = worker_setup(cfg)
+    seconds = {SETUP_KEY: time.perf_counter() - t0}
     snr = cfg.snrs[snr_index]
     paths = simulate_paths(setup, cfg, seed, reps, first)
     seeds = noise_seeds(seed, reps, snr_index, first)
-    seconds, threads = {}, {}
+    threads = {}
     if fused:
         t0 = time.perf_counter()
         found, threads = locate_paper(dict(members), setup, paths, snr, seeds)

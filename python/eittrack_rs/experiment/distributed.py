@@ -68,9 +68,7 @@ def connect(scheduler: str | None = None, workers: int | None = None):
         try:
             client = dd.Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as e:
-            raise OSError(
-                f"scheduler: cannot reach {scheduler!r} within {CONNECT_TIMEOUT} s ({e})"
-            ) from None
+            raise OSError(f"scheduler: cannot reach {scheduler!r}: {e}") from None
         with client:
             yield client
         return
