@@ -58,9 +58,7 @@ def test_a_range_of_repetitions_draws_the_rows_of_the_whole_run():
     paths = ex.simulate_paths(setup, cfg, 3, cfg.reps)
     seeds = ex.noise_seeds(3, cfg.reps, 1)
     for r0, r1 in chunks(cfg.reps, 3):
-        np.testing.assert_array_equal(
-            ex.simulate_paths(setup, cfg, 3, r1 - r0, r0), paths[r0:r1]
-        )
+        np.testing.assert_array_equal(ex.simulate_paths(setup, cfg, 3, r1 - r0, r0), paths[r0:r1])
         np.testing.assert_array_equal(ex.noise_seeds(3, r1 - r0, 1, r0), seeds[r0:r1])
     assert chunks(7, 3) == [(0, 3), (3, 6), (6, 7)]
 
@@ -198,8 +196,13 @@ def test_workers_2_from_the_shell_writes_the_in_process_results_csv(tmp_path):
 def test_an_unreachable_scheduler_is_one_line_and_an_error_not_a_hang(tmp_path):
     """The timeout only guards against a hang; the connection gives up after 5 s."""
     p = _shell(
-        "experiment", "--quick", "--scheduler", "tcp://127.0.0.1:9", "--out",
-        str(tmp_path / "x"), timeout=120,
+        "experiment",
+        "--quick",
+        "--scheduler",
+        "tcp://127.0.0.1:9",
+        "--out",
+        str(tmp_path / "x"),
+        timeout=120,
     )
     assert p.returncode == 1
     assert p.stderr.count("\n") == 1 and "cannot reach 'tcp://127.0.0.1:9'" in p.stderr

@@ -12,7 +12,7 @@ from .simulation import noise_seeds, simulate_frames, simulate_paths
 from .tasks import Task, chunk_size, chunks, digest, worker_setup
 
 FUSED_KEY = "paper methods, fused with the simulation"
-#: Building the setup where a task runs: once per worker process, zero in-process.
+#: Building the setup where a task runs: once per worker process, never in-process.
 SETUP_KEY = "setup on the workers"
 
 
@@ -36,9 +36,8 @@ def evaluate(
     its first repetition's estimated centres). ``fused``: the members are distinct paper
     methods, run in one pass with the simulation (:func:`locate_paper`); otherwise each on
     the stored frames (:func:`locate`), sharing their reconstructions."""
-    t0 = time.perf_counter()
-    setup = worker_setup(cfg)
-    seconds = {SETUP_KEY: time.perf_counter() - t0}
+    setup, built = worker_setup(cfg)
+    seconds = {SETUP_KEY: built} if built else {}
     snr = cfg.snrs[snr_index]
     paths = simulate_paths(setup, cfg, seed, reps, first)
     seeds = noise_seeds(seed, reps, snr_index, first)
@@ -63,6 +62,14 @@ def evaluate(
         "seconds": seconds,
         "threads": threads,
     }
+
+
+def warm(cfg: Config) -> None:
+    """What a worker builds before its first task: the setup and, for the likelihood methods,
+    their emission on the state mesh."""
+    setup, _ = worker_setup(cfg)
+    if any(m in LIKELIHOOD_METHODS for m in cfg.methods):
+        setup.likelihood(cfg)
 
 
 def group_tasks(

@@ -55,6 +55,18 @@ def submit_all(client, runner, cfg: Config, tasks: list, todo: list[int], suffix
         client.cancel([f for f in futures if not f.done()])
 
 
+def warm(client, fn, cfg: Config, suffix: str) -> list:
+    """Starts ``fn(cfg)`` once on every worker now, ahead of the tasks, so that the workers
+    build their setups while the driver builds its own. Returns the futures: they must be
+    held until the run ends (Dask forgets a task nobody holds)."""
+    return [
+        client.submit(
+            fn, cfg, key=f"warm-{suffix}-{w}", workers=[w], allow_other_workers=False, pure=False
+        )
+        for w in client.scheduler_info()["workers"]
+    ]
+
+
 @contextmanager
 def connect(scheduler: str | None = None, workers: int | None = None):
     """A Dask client: on the existing cluster at ``scheduler``, or on a local cluster of

@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import cells
 from .cells import group_tasks, params_name
-from .config import PAPER_METHODS, Config
+from .config import PAPER_METHODS, Config, config_dict
 from .methods import method_params
 from .setup import Setup, build_setup
 from .simulation import simulate_paths
-from .tasks import Stats, Store, execute, share_setup
+from .tasks import Stats, Store, digest, execute, share_setup
 from .tuning import tune
 
 
@@ -96,6 +97,10 @@ def run(
     from tqdm.auto import tqdm
 
     cfg.validate()
+    if client is not None:
+        from .distributed import warm
+
+        warming = warm(client, cells.warm, cfg, digest(config_dict(cfg)))  # noqa: F841 (held)
     setup = build_setup(cfg)
     share_setup(cfg, setup)
     timings = dict(setup.timings)

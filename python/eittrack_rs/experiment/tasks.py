@@ -46,20 +46,22 @@ def _setup_key(cfg: Config) -> tuple:
     return tuple(getattr(cfg, f) for f in SETUP_FIELDS)
 
 
-def worker_setup(cfg: Config) -> Setup:
-    """This process's :class:`Setup` for ``cfg``, built on first use."""
+def worker_setup(cfg: Config) -> tuple[Setup, float]:
+    """This process's :class:`Setup` for ``cfg``, built on first use; and the seconds spent
+    building it in this call (0 when it was there)."""
     key = _setup_key(cfg)
-    if key not in _SETUPS:
-        _SETUPS[key] = build_setup(cfg)
-        while len(_SETUPS) > _MAX_SETUPS:
-            _SETUPS.popitem(last=False)
-    _SETUPS.move_to_end(key)
-    return _SETUPS[key]
+    if key in _SETUPS:
+        _SETUPS.move_to_end(key)
+        return _SETUPS[key], 0.0
+    t0 = time.perf_counter()
+    share_setup(cfg, build_setup(cfg))
+    return _SETUPS[key], time.perf_counter() - t0
 
 
 def share_setup(cfg: Config, setup: Setup) -> None:
     """Lets in-process tasks use the driver's setup instead of building their own."""
     _SETUPS[_setup_key(cfg)] = setup
+    _SETUPS.move_to_end(_setup_key(cfg))
     while len(_SETUPS) > _MAX_SETUPS:
         _SETUPS.popitem(last=False)
 
