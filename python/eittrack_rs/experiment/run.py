@@ -17,11 +17,11 @@ import numpy as np
 
 from . import cells
 from .cells import group_tasks, params_name
-from .config import PAPER_METHODS, Config, config_dict
+from .config import PAPER_METHODS, Config
 from .methods import method_params
 from .setup import Setup, build_setup
 from .simulation import simulate_paths
-from .tasks import Stats, Store, digest, execute, share_setup
+from .tasks import Stats, Store, config_json, digest, execute, share_setup
 from .tuning import tune
 
 
@@ -100,7 +100,7 @@ def run(
     if client is not None:
         from .distributed import warm
 
-        warming = warm(client, cells.warm, cfg, digest(config_dict(cfg)))  # noqa: F841 (held)
+        warming = warm(client, cells.warm, cfg, digest(config_json(cfg)))  # noqa: F841 (held)
     setup = build_setup(cfg)
     share_setup(cfg, setup)
     timings = dict(setup.timings)

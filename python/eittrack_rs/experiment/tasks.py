@@ -13,6 +13,7 @@ each worker process rebuilds them once from the configuration (:func:`worker_set
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -24,7 +25,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from .config import Config, config_dict
+from .config import Config
 from .setup import Setup, build_setup
 
 #: The configuration fields a :class:`Setup` depends on (its meshes, models and the state
@@ -38,32 +39,49 @@ SETUP_FIELDS = (
     "target",
     "state_h0",
 )
-_SETUPS: OrderedDict = OrderedDict()
-_MAX_SETUPS = 2  # a worker serving two configurations in turn keeps both
+_CACHE: OrderedDict = OrderedDict()
+_MAX_CACHED = 2  # a worker serving two configurations in turn keeps both
 
 
-def _setup_key(cfg: Config) -> tuple:
-    return tuple(getattr(cfg, f) for f in SETUP_FIELDS)
+def _cache_key(build: Callable, cfg, fields: tuple) -> tuple:
+    return (build.__module__, build.__qualname__, *(getattr(cfg, f) for f in fields))
+
+
+def _put(key: tuple, value) -> None:
+    _CACHE[key] = value
+    _CACHE.move_to_end(key)
+    while len(_CACHE) > _MAX_CACHED:
+        _CACHE.popitem(last=False)
+
+
+def worker_cached(build: Callable, cfg, fields: tuple = SETUP_FIELDS) -> tuple:
+    """``build(cfg)``, built once per process for the values of ``fields`` (a scenario's
+    large shared inputs: each worker rebuilds them from the configuration rather than
+    receiving them with every task); and the seconds spent building in this call (0 when
+    cached)."""
+    key = _cache_key(build, cfg, fields)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key], 0.0
+    t0 = time.perf_counter()
+    _put(key, build(cfg))
+    return _CACHE[key], time.perf_counter() - t0
 
 
 def worker_setup(cfg: Config) -> tuple[Setup, float]:
-    """This process's :class:`Setup` for ``cfg``, built on first use; and the seconds spent
-    building it in this call (0 when it was there)."""
-    key = _setup_key(cfg)
-    if key in _SETUPS:
-        _SETUPS.move_to_end(key)
-        return _SETUPS[key], 0.0
-    t0 = time.perf_counter()
-    share_setup(cfg, build_setup(cfg))
-    return _SETUPS[key], time.perf_counter() - t0
+    """This process's :class:`Setup` for ``cfg`` (:func:`worker_cached`)."""
+    return worker_cached(build_setup, cfg)
 
 
 def share_setup(cfg: Config, setup: Setup) -> None:
     """Lets in-process tasks use the driver's setup instead of building their own."""
-    _SETUPS[_setup_key(cfg)] = setup
-    _SETUPS.move_to_end(_setup_key(cfg))
-    while len(_SETUPS) > _MAX_SETUPS:
-        _SETUPS.popitem(last=False)
+    _put(_cache_key(build_setup, cfg, SETUP_FIELDS), setup)
+
+
+def config_json(cfg) -> dict:
+    """A configuration (any dataclass) as JSON values: what a resume directory records and
+    what a run's task keys are a digest of."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=repr))
 
 
 #: Frames per task: a paper-method pass costs about a microsecond per frame, so 50,000 frames
@@ -148,7 +166,7 @@ class Store:
         cells = os.path.join(self.path, "cells")
         os.makedirs(cells, exist_ok=True)
         meta = os.path.join(self.path, "config.json")
-        want = config_dict(self.cfg)
+        want = config_json(self.cfg)
         if os.path.exists(meta):
             with open(meta) as f:
                 have = json.load(f)
@@ -219,7 +237,7 @@ def execute(
     else:
         from .distributed import submit_all
 
-        done = submit_all(client, run_task, cfg, tasks, todo, digest(config_dict(cfg)))
+        done = submit_all(client, run_task, cfg, tasks, todo, digest(config_json(cfg)))
     for i, out in done:
         if store is not None:
             store.save(tasks[i], out)
