@@ -64,12 +64,14 @@ def evaluate(
     }
 
 
-def warm(cfg: Config) -> None:
+def warm(cfg: Config) -> float:
     """What a worker builds before its first task: the setup and, for the likelihood methods,
-    their emission on the state mesh."""
+    their emission on the state mesh. Returns the seconds it took."""
+    t0 = time.perf_counter()
     setup, _ = worker_setup(cfg)
     if any(m in LIKELIHOOD_METHODS for m in cfg.methods):
         setup.likelihood(cfg)
+    return time.perf_counter() - t0
 
 
 def group_tasks(

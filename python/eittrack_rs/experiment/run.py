@@ -97,10 +97,11 @@ def run(
     from tqdm.auto import tqdm
 
     cfg.validate()
+    warming = []  # held until the end: Dask forgets a task nobody holds
     if client is not None:
         from .distributed import warm
 
-        warming = warm(client, cells.warm, cfg, digest(config_json(cfg)))  # noqa: F841 (held)
+        warming = warm(client, cells.warm, cfg, digest(config_json(cfg)))
     setup = build_setup(cfg)
     share_setup(cfg, setup)
     timings = dict(setup.timings)
@@ -137,6 +138,9 @@ def run(
         for part, t in res["threads"].items():
             thread_s[part] = thread_s.get(part, 0.0) + t
     bar.close()
+    warmed = [f.result() for f in warming if f.status == "finished"]
+    if warmed:
+        timings[cells.SETUP_KEY] = timings.get(cells.SETUP_KEY, 0.0) + sum(warmed)
     rows, sample = [], {"truth": setup.forward_mesh.centroids[paths[0]]}
     for s in cfg.snrs:
         for method in cfg.methods:
