@@ -5,7 +5,7 @@
 //! once, up to the frame where it has converged, and every sequence is then filtered as
 //! x(t|t) = K_t y(t) + F_t x(t-1|t-1), with F_t = (I - K_t J) A, batched over sequences.
 
-use crate::error::{ensure_finite, Error, Result};
+use crate::error::{checked_count, ensure_finite, ensure_fits, Error, Result};
 use crate::hmm::transition::Transition;
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::Solve;
@@ -54,6 +54,15 @@ impl KalmanFilter {
         if max_steps == 0 {
             return Err(Error::arg("max_steps", "expected at least 1"));
         }
+        // The covariances (n x n, three of them), the innovation terms (m x m, n x m) and
+        // one stored [K | F] step, allocated by faer, which aborts when it cannot.
+        let work = [[n, n, 3], [m, m, 1], [n, m, 2], [n, m + n, 1]]
+            .iter()
+            .try_fold(0usize, |acc, d| {
+                acc.checked_add(checked_count("J", d).ok()?)
+            })
+            .ok_or_else(|| Error::arg("J", format!("the size ({m}, {n}) overflows")))?;
+        ensure_fits("J", work, std::mem::size_of::<f64>())?;
         ensure_finite("J", &dense_values(j))?;
         ensure_finite("A", &dense_values(a))?;
         let par = Par::Seq;

@@ -68,6 +68,12 @@ impl Protocol {
                 "drive distance and measurement step must not be multiples of the electrode count",
             ));
         }
+        // L drive pairs, each with up to L measurement pairs.
+        crate::error::ensure_fits(
+            "n_electrodes",
+            crate::error::checked_count("n_electrodes", &[l, l])?,
+            std::mem::size_of::<[usize; 2]>(),
+        )?;
         let drive: Vec<[usize; 2]> = (0..l).map(|i| [i, (i + dist_exc) % l]).collect();
         let meas = drive
             .iter()

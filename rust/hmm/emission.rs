@@ -3,7 +3,7 @@
 //! The p_Z(y_t) factor of the paper is the same for every state at time t; it is left out
 //! here (it changes the sequence likelihood, never the path) and added by the caller.
 
-use crate::error::{Error, Result};
+use crate::error::{ensure_finite, Error, Result};
 use crate::ln::ln_normal;
 use rayon::prelude::*;
 
@@ -24,12 +24,19 @@ pub fn paper_log_emission(
     sign: f64,
 ) -> Result<()> {
     check_floor(floor)?;
+    check_sign(sign)?;
     if log_pi.len() != m || m == 0 || x.len() % m != 0 || out.len() != x.len() {
         return Err(Error::arg(
-            "H",
-            "reconstruction and stationary distribution sizes differ",
+            "log_pi",
+            format!(
+                "expected one entry per state of the reconstructions ({m}), got {}",
+                log_pi.len()
+            ),
         ));
     }
+    // (x)_+ would turn NaN into 0 and an infinite total into a uniform frame, silently.
+    ensure_finite("recon", x)?;
+    ensure_finite("log_pi", log_pi)?;
     let frame = |(row, o): (&[f64], &mut [f64])| log_frame(row, o, log_pi, floor, sign);
     // Threads only pay off for many frames; online tracking calls this one frame at a time.
     if x.len() / m >= PARALLEL_FRAMES {
@@ -38,6 +45,16 @@ pub fn paper_log_emission(
         x.chunks(m).zip(out.chunks_mut(m)).for_each(frame);
     }
     Ok(())
+}
+
+/// The sign selects conductive (+1) or insulating (-1) targets; anything else (NaN
+/// included) would scale or erase every reconstruction.
+pub fn check_sign(sign: f64) -> Result<()> {
+    if sign == 1.0 || sign == -1.0 {
+        Ok(())
+    } else {
+        Err(Error::arg("sign", format!("expected +1 or -1, got {sign}")))
+    }
 }
 
 /// The emission floor must be a normal number (ln_normal does not take subnormals) below 1.

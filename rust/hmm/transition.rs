@@ -27,10 +27,35 @@ pub struct Transition {
 impl Transition {
     /// From compressed sparse columns. Explicit zeros are dropped.
     pub fn from_csc(n: usize, indptr: &[usize], indices: &[usize], data: &[f64]) -> Result<Self> {
-        if indptr.len() != n + 1 || indptr[0] != 0 || indptr[n] != indices.len() {
+        if n == 0 {
+            return Err(Error::arg("n", "expected at least one state, got 0"));
+        }
+        if indptr.len() != n.saturating_add(1) {
             return Err(Error::arg(
-                "transition",
-                "malformed sparse column structure",
+                "indptr",
+                format!(
+                    "expected n + 1 = {} entries, got {}",
+                    n.saturating_add(1),
+                    indptr.len()
+                ),
+            ));
+        }
+        // Every column's range must lie inside `indices` before any entry is read.
+        if indptr[0] != 0 || indptr[n] != indices.len() || indptr.windows(2).any(|w| w[0] > w[1]) {
+            let bad = indptr.windows(2).position(|w| w[0] > w[1]);
+            return Err(Error::arg(
+                "indptr",
+                format!(
+                    "expected offsets rising from 0 to len(indices) = {}, got first {}, last {}{}",
+                    indices.len(),
+                    indptr[0],
+                    indptr[n],
+                    bad.map_or(String::new(), |k| format!(
+                        ", and {} > {} at {k}",
+                        indptr[k],
+                        indptr[k + 1]
+                    ))
+                ),
             ));
         }
         if indices.len() != data.len() {
@@ -43,12 +68,6 @@ impl Transition {
         let (mut col_idx, mut col_val) = (Vec::new(), Vec::new());
         for j in 0..n {
             let (lo, hi) = (indptr[j], indptr[j + 1]);
-            if lo > hi {
-                return Err(Error::arg(
-                    "transition",
-                    "malformed sparse column structure",
-                ));
-            }
             let mut sum = 0.0;
             for k in lo..hi {
                 let (i, p) = (indices[k], data[k]);
@@ -138,9 +157,15 @@ impl Transition {
                 format!("expected a positive length, got {step}"),
             ));
         }
+        if !(cutoff.is_finite() && cutoff > 0.0) {
+            return Err(Error::arg(
+                "cutoff",
+                format!("expected a positive number of steps, got {cutoff}"),
+            ));
+        }
         let c = mesh.centroids();
         let radius = cutoff * step;
-        let near = within_radius(&c, radius);
+        let near = within_radius(&c, radius)?;
         Ok(Self::from_neighbour_lists(&near, |i, j| {
             let d2 = (c[i][0] - c[j][0]).powi(2) + (c[i][1] - c[j][1]).powi(2);
             (-d2 / (2.0 * step * step)).exp()
@@ -262,8 +287,10 @@ pub fn neighbour_stationary(mesh: &Mesh) -> Vec<f64> {
 }
 
 /// For each point, the indices of the points within `radius` (itself included), by a
-/// uniform grid of cell size `radius`.
-fn within_radius(c: &[[f64; 2]], radius: f64) -> Vec<Vec<usize>> {
+/// uniform grid of cell size `radius`. A radius that takes in most of the mesh makes
+/// E^2 pairs: refused (naming `cutoff`) when the pairs of neighbouring cells, an upper
+/// bound on the result, cannot be allocated (with the transition built from them).
+fn within_radius(c: &[[f64; 2]], radius: f64) -> Result<Vec<Vec<usize>>> {
     use std::collections::HashMap;
     let cell = |p: [f64; 2]| {
         (
@@ -275,7 +302,16 @@ fn within_radius(c: &[[f64; 2]], radius: f64) -> Vec<Vec<usize>> {
     for (i, &p) in c.iter().enumerate() {
         grid.entry(cell(p)).or_default().push(i);
     }
-    c.iter()
+    let pairs = grid.iter().fold(0usize, |total, (&(cx, cy), v)| {
+        let near: usize = (-1..=1)
+            .flat_map(|dx| (-1..=1).map(move |dy| (cx + dx, cy + dy)))
+            .filter_map(|k| grid.get(&k).map(Vec::len))
+            .sum();
+        total.saturating_add(v.len().saturating_mul(near))
+    });
+    // Per pair: the index here, then row and column copies with values and logs.
+    crate::error::ensure_fits("cutoff", pairs, 64)?;
+    Ok(c.iter()
         .map(|&p| {
             let (cx, cy) = cell(p);
             let mut out = Vec::new();
@@ -291,7 +327,7 @@ fn within_radius(c: &[[f64; 2]], radius: f64) -> Vec<Vec<usize>> {
             out.sort_unstable();
             out
         })
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]
@@ -332,5 +368,26 @@ mod tests {
         assert!(Transition::from_csc(2, &[0, 1, 2], &[0, 1], &[1.0, 0.5]).is_err());
         assert!(Transition::from_csc(2, &[0, 2, 3], &[0, 1, 1], &[1.5, -0.5, 1.0]).is_err());
         assert!(Transition::from_csc(2, &[0, 1, 2], &[0, 2], &[1.0, 1.0]).is_err());
+    }
+
+    /// The crash of issue 10: a column range past the end of `indices` was read.
+    #[test]
+    fn rejects_column_ranges_outside_the_indices() {
+        let e = Transition::from_csc(2, &[0, 3, 1], &[0], &[1.0]).unwrap_err();
+        assert!(
+            matches!(e, Error::InvalidArgument { ref arg, .. } if arg == "indptr"),
+            "{e}"
+        );
+        assert!(Transition::from_csc(0, &[0], &[], &[]).is_err());
+        assert!(Transition::from_csc(usize::MAX, &[0], &[], &[]).is_err());
+    }
+
+    #[test]
+    fn gaussian_refuses_a_cutoff_that_is_not_a_positive_number() {
+        let m = ring_disk(2, 8).unwrap();
+        for c in [f64::NAN, f64::INFINITY, 0.0, -1.0] {
+            let e = Transition::gaussian(&m, 0.2, c).unwrap_err();
+            assert!(matches!(e, Error::InvalidArgument { ref arg, .. } if arg == "cutoff"));
+        }
     }
 }

@@ -21,6 +21,9 @@ pub fn ring_disk(n_rings: usize, n_electrodes: usize) -> Result<Mesh> {
             ),
         ));
     }
+    // 6 n^2 triangles and about 3 n^2 nodes, with the mesh's own tables several times over.
+    let elements = crate::error::checked_count("n_rings", &[6, n_rings, n_rings])?;
+    crate::error::ensure_fits("n_rings", elements, 16 * std::mem::size_of::<[usize; 3]>())?;
     let mut nodes = vec![[0.0, 0.0]];
     let ring_start = |k: usize| if k == 0 { 0 } else { 1 + 3 * k * (k - 1) };
     for k in 1..=n_rings {

@@ -85,18 +85,24 @@ impl Mesh {
             }
             areas.push(a.abs());
         }
-        let mut used = vec![false; n];
+        let mut degree = vec![0usize; n];
         for tri in &elements {
             for &v in tri {
-                used[v] = true;
+                degree[v] += 1;
             }
         }
-        if let Some(i) = used.iter().position(|u| !u) {
+        if let Some(i) = degree.iter().position(|&d| d == 0) {
             return Err(Error::arg(
                 "nodes",
                 format!("node {i} belongs to no element (the system would be singular)"),
             ));
         }
+        // Elements sharing a node are neighbours: a node of d elements adds up to d^2
+        // entries to the adjacency (and the neighbour transition), quadratic for a fan.
+        let pairs = degree
+            .iter()
+            .fold(0usize, |a, &d| a.saturating_add(d.saturating_mul(d)));
+        crate::error::ensure_fits("elements", pairs, 4 * std::mem::size_of::<usize>())?;
         let boundary = boundary_edges(&elements)?;
         let electrode_edges = validate_electrodes(&electrodes, &boundary, n)?;
         let mesh = Mesh {

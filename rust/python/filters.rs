@@ -2,6 +2,7 @@
 
 use super::sequences::PyTransition;
 use super::*;
+use crate::error::{checked_count, ensure_fits, try_filled};
 
 #[pyclass(name = "KalmanFilter", module = "eittrack_rs._core", frozen)]
 pub struct PyKalmanFilter {
@@ -12,18 +13,20 @@ pub struct PyKalmanFilter {
 #[pymethods]
 impl PyKalmanFilter {
     #[new]
-    #[pyo3(signature = (a, jac, q=1.0, r=1.0, max_steps=10_000))]
+    #[pyo3(signature = (a, jac, q=1.0, r=1.0, max_steps=Count(Ok(10_000))))]
+    #[pyo3(text_signature = "(a, jac, q=1.0, r=1.0, max_steps=10000)")]
     fn new(
         py: Python<'_>,
         a: PyReadonlyArray2<'_, f64>,
         jac: PyReadonlyArray2<'_, f64>,
         q: f64,
         r: f64,
-        max_steps: usize,
+        max_steps: Count,
     ) -> PyResult<Self> {
+        let max_steps = max_steps.get("max_steps")?;
         let (ar, ac) = a.as_array().dim();
         let (jr, jc) = jac.as_array().dim();
-        let (av, jv) = (slice2(&a), slice2(&jac));
+        let (av, jv) = (slice2(&a)?, slice2(&jac)?);
         let inner = py.detach(|| {
             kalman::KalmanFilter::new(mat_ref(&av, ar, ac), mat_ref(&jv, jr, jc), q, r, max_steps)
         })?;
@@ -38,8 +41,8 @@ impl PyKalmanFilter {
     fn converged(&self) -> bool {
         self.inner.converged()
     }
-    fn gain<'py>(&self, py: Python<'py>, t: usize) -> Bound<'py, PyArray2<f64>> {
-        mat_to_array2(py, self.inner.gain(t))
+    fn gain<'py>(&self, py: Python<'py>, t: Count) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        Ok(mat_to_array2(py, self.inner.gain(t.get("t")?)))
     }
 
     /// Filtered states x(t|t) for y of shape (B, T, n_meas): (B, T, n_states).
@@ -50,8 +53,8 @@ impl PyKalmanFilter {
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let (b, t, _) = y.as_array().dim();
         let n = self.n;
-        let yv = c_slice(&y);
-        let mut out = vec![0.0; b * t * n];
+        let yv = c_slice(&y)?;
+        let mut out = try_filled("y", checked_count("y", &[b, t, n])?, 0.0)?;
         py.detach(|| {
             self.inner
                 .filter_batch(&yv, b, t, &mut out, |ti, x, share| {
@@ -71,8 +74,9 @@ impl PyKalmanFilter {
         y: PyReadonlyArray3<'py, f64>,
         sign: f64,
     ) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        emission::check_sign(sign)?;
         let (b, t, _) = y.as_array().dim();
-        let yv = c_slice(&y);
+        let yv = c_slice(&y)?;
         let mut out = vec![0i64; b * t];
         py.detach(|| {
             self.inner
@@ -114,21 +118,46 @@ impl PyOnlineHmm {
         weights: PyReadonlyArray2<'_, f64>,
         kind: &str,
         positions: PyReadonlyArray2<'_, f64>,
-        lag: usize,
+        lag: Count,
         log_prior: PyReadonlyArray1<'_, f64>,
         log_pi: Option<PyReadonlyArray1<'_, f64>>,
         floor: f64,
         sign: f64,
         variance: f64,
     ) -> PyResult<Self> {
+        let m = transition.inner.n_states();
+        let lag = lag.get("lag")?;
+        let (wr, wc) = weights.as_array().dim();
+        if wr != m || wc == 0 {
+            return Err(shape_err(
+                "weights",
+                format!("expected shape ({m}, n) with n >= 1, got ({wr}, {wc})"),
+            ));
+        }
+        let (pr, pc) = positions.as_array().dim();
+        if (pr, pc) != (m, 2) {
+            return Err(shape_err(
+                "positions",
+                format!("expected shape ({m}, 2), got ({pr}, {pc})"),
+            ));
+        }
+        let pos_v = slice2(&positions)?;
+        crate::error::ensure_finite("positions", &pos_v)?;
+        // The window holds lag + 1 frames of filtered marginals and emissions (m values
+        // each, plus the two vectors' headers).
+        let frame_bytes = 2 * (8 * m + std::mem::size_of::<Vec<f64>>());
+        crate::error::ensure_fits("lag", lag.saturating_add(1), frame_bytes)?;
         let model = match kind {
             "paper" => {
                 let lp = log_pi
                     .as_ref()
-                    .map(|a| slice1(a).into_owned())
+                    .map(|a| slice1(a).map(Cow::into_owned))
+                    .transpose()?
                     .ok_or_else(|| {
                         shape_err("log_pi", "required for the paper's emission".into())
                     })?;
+                crate::error::ensure_finite("log_pi", &lp)?;
+                emission::check_sign(sign)?;
                 crate::hmm::online::EmissionModel::Paper {
                     log_pi: lp,
                     floor,
@@ -143,19 +172,14 @@ impl PyOnlineHmm {
                 ))
             }
         };
-        let pos: Vec<[f64; 2]> = positions
-            .as_array()
-            .rows()
-            .into_iter()
-            .map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)])
-            .collect();
+        let pos: Vec<[f64; 2]> = pos_v.chunks(2).map(|r| [r[0], r[1]]).collect();
         let inner = crate::hmm::online::OnlineHmm::new(
             transition.inner.clone(),
-            slice2(&weights).into_owned(),
+            slice2(&weights)?.into_owned(),
             model,
             pos,
             lag,
-            slice1(&log_prior).into_owned(),
+            slice1(&log_prior)?.into_owned(),
         )?;
         Ok(PyOnlineHmm { inner })
     }
@@ -169,7 +193,7 @@ impl PyOnlineHmm {
         (usize, usize, (f64, f64)),
         Option<(usize, usize, (f64, f64))>,
     )> {
-        let (f, s) = self.inner.update(&slice1(&y))?;
+        let (f, s) = self.inner.update(&slice1(&y)?)?;
         Ok((estimate_tuple(f), s.map(estimate_tuple)))
     }
 
@@ -179,9 +203,8 @@ impl PyOnlineHmm {
 
     #[pyo3(signature = (log_prior=None))]
     fn reset(&mut self, log_prior: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
-        Ok(self
-            .inner
-            .reset(log_prior.as_ref().map(|a| slice1(a).into_owned()))?)
+        let p = log_prior.as_ref().map(slice1).transpose()?;
+        Ok(self.inner.reset(p.map(Cow::into_owned))?)
     }
 
     #[getter]
@@ -199,9 +222,12 @@ impl PyOnlineHmm {
 pub fn neighbour_state_matrix<'py>(
     py: Python<'py>,
     transition: PyRef<'py, PyTransition>,
-) -> Bound<'py, PyArray2<f64>> {
-    mat_to_array2(
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let n = transition.inner.n_states();
+    // The dense matrix, then its numpy copy.
+    ensure_fits("transition", checked_count("transition", &[n, n, 2])?, 8)?;
+    Ok(mat_to_array2(
         py,
         kalman::neighbour_state_matrix(&transition.inner).as_ref(),
-    )
+    ))
 }

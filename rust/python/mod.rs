@@ -46,22 +46,71 @@ impl From<Error> for PyErr {
 }
 
 /// The array's elements in C order: borrowed when it is C-contiguous, else copied
-/// (`as_slice` alone would also accept Fortran-ordered memory and misread it).
+/// (`as_slice` alone would also accept Fortran-ordered memory and misread it). The copy of
+/// a strided view (e.g. `np.broadcast_to`) can be far larger than its memory: an error
+/// when it cannot be allocated.
 fn c_slice<'a, T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
     a: &'a numpy::PyReadonlyArray<'_, T, D>,
-) -> Cow<'a, [T]> {
+) -> PyResult<Cow<'a, [T]>> {
     match a.as_slice() {
-        Ok(s) if a.is_c_contiguous() => Cow::Borrowed(s),
-        _ => Cow::Owned(a.as_array().iter().copied().collect()),
+        Ok(s) if a.is_c_contiguous() => Ok(Cow::Borrowed(s)),
+        _ => {
+            let mut v = Vec::new();
+            v.try_reserve_exact(a.len()).map_err(|_| {
+                shape_err(
+                    "array",
+                    format!(
+                        "a C-ordered copy of shape {:?} cannot be allocated",
+                        a.shape()
+                    ),
+                )
+            })?;
+            v.extend(a.as_array().iter().copied());
+            Ok(Cow::Owned(v))
+        }
     }
 }
 
-fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>) -> Cow<'a, [f64]> {
+fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>) -> PyResult<Cow<'a, [f64]>> {
     c_slice(a)
 }
 
-fn slice2<'a>(a: &'a PyReadonlyArray2<'_, f64>) -> Cow<'a, [f64]> {
+fn slice2<'a>(a: &'a PyReadonlyArray2<'_, f64>) -> PyResult<Cow<'a, [f64]>> {
     c_slice(a)
+}
+
+/// A Python int taken as a size or an index. pyo3's `usize` conversion raises
+/// `OverflowError` (neither a `ValueError` nor named) for a negative or huge int; this one
+/// takes any int and leaves the range to [`Count::get`], which names the argument.
+/// Anything but an int is still pyo3's `TypeError`, with the argument in its note.
+pub struct Count(std::result::Result<usize, String>);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Count {
+    type Error = PyErr;
+
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let py = obj.py();
+        match obj.extract::<i64>() {
+            Ok(v) => {
+                Ok(Count(usize::try_from(v).map_err(|_| {
+                    format!("expected a non-negative integer, got {v}")
+                })))
+            }
+            Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(py) => {
+                let text = obj.str().map(|s| s.to_string()).unwrap_or_default();
+                Ok(Count(Err(format!(
+                    "expected a non-negative integer below 2**63, got {text}"
+                ))))
+            }
+            Err(e) => Err(e),
+        }
+    }
+}
+
+impl Count {
+    fn get(self, arg: &str) -> PyResult<usize> {
+        self.0.map_err(|msg| shape_err(arg, msg))
+    }
 }
 
 fn shape_err(arg: &str, msg: String) -> PyErr {

@@ -1,6 +1,10 @@
 //! Bindings for meshes, protocols, the forward model and the reconstruction matrix.
 
 use super::*;
+use crate::error::{checked_count, ensure_fits};
+
+/// `solve_many` starts one OS thread per chunk of rows: more than this is a mistake.
+const MAX_THREADS: usize = 1024;
 
 #[pyclass(name = "Mesh", subclass, module = "eittrack_rs._core", frozen)]
 pub struct PyMesh {
@@ -13,7 +17,7 @@ impl PyMesh {
     fn new(
         nodes: PyReadonlyArray2<'_, f64>,
         elements: PyReadonlyArray2<'_, i64>,
-        electrodes: Vec<Vec<i64>>,
+        electrodes: Vec<Vec<Count>>,
     ) -> PyResult<Self> {
         let nd = nodes.as_array();
         if nd.ncols() != 2 {
@@ -47,7 +51,7 @@ impl PyMesh {
             .collect::<PyResult<Vec<_>>>()?;
         let elec_v = electrodes
             .into_iter()
-            .map(|e| e.into_iter().map(|v| idx("electrodes", v)).collect())
+            .map(|e| e.into_iter().map(|v| v.get("electrodes")).collect())
             .collect::<PyResult<Vec<_>>>()?;
         Ok(PyMesh {
             inner: mesh::Mesh::new(nodes_v, elems_v, elec_v)?,
@@ -121,7 +125,8 @@ impl PyMesh {
 
 /// A structured disk mesh of 6 n_rings^2 triangles (for large benchmarks and convergence).
 #[pyfunction]
-pub fn ring_disk(n_rings: usize, n_electrodes: usize) -> PyResult<PyMesh> {
+pub fn ring_disk(n_rings: Count, n_electrodes: Count) -> PyResult<PyMesh> {
+    let (n_rings, n_electrodes) = (n_rings.get("n_rings")?, n_electrodes.get("n_electrodes")?);
     Ok(PyMesh {
         inner: mesh::ring_disk(n_rings, n_electrodes)?,
     })
@@ -137,17 +142,12 @@ impl PyProtocol {
     #[new]
     #[pyo3(signature = (drive_pairs, meas_pairs, n_electrodes=None))]
     fn new(
-        drive_pairs: Vec<[i64; 2]>,
-        meas_pairs: Vec<Vec<[i64; 2]>>,
-        n_electrodes: Option<usize>,
+        drive_pairs: Vec<[Count; 2]>,
+        meas_pairs: Vec<Vec<[Count; 2]>>,
+        n_electrodes: Option<Count>,
     ) -> PyResult<Self> {
-        let conv = |arg: &str, p: [i64; 2]| -> PyResult<[usize; 2]> {
-            let f = |v: i64| {
-                usize::try_from(v).map_err(|_| {
-                    shape_err(arg, format!("expected electrode indices >= 0, got {v}"))
-                })
-            };
-            Ok([f(p[0])?, f(p[1])?])
+        let conv = |arg: &str, [a, b]: [Count; 2]| -> PyResult<[usize; 2]> {
+            Ok([a.get(arg)?, b.get(arg)?])
         };
         let drive = drive_pairs
             .into_iter()
@@ -168,7 +168,10 @@ impl PyProtocol {
             .copied()
             .max()
             .unwrap_or(0);
-        let l = n_electrodes.unwrap_or(max + 1);
+        let l = match n_electrodes {
+            Some(l) => l.get("n_electrodes")?,
+            None => max + 1,
+        };
         Ok(PyProtocol {
             inner: protocol::Protocol::new(l, drive, meas)?,
         })
@@ -176,9 +179,11 @@ impl PyProtocol {
 
     /// pyEIT's `protocol.create(n_el, dist_exc, step_meas, parser_meas="std")`.
     #[staticmethod]
-    fn pyeit_std(n_electrodes: usize, dist_exc: usize, step_meas: usize) -> PyResult<Self> {
+    fn pyeit_std(n_electrodes: Count, dist_exc: Count, step_meas: Count) -> PyResult<Self> {
+        let l = n_electrodes.get("n_electrodes")?;
+        let (d, s) = (dist_exc.get("dist_exc")?, step_meas.get("step_meas")?);
         Ok(PyProtocol {
-            inner: protocol::Protocol::pyeit_std(n_electrodes, dist_exc, step_meas)?,
+            inner: protocol::Protocol::pyeit_std(l, d, s)?,
         })
     }
 
@@ -224,7 +229,7 @@ impl PyForwardModel {
         protocol: PyRef<'_, PyProtocol>,
         contact_impedance: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
-        let z = contact_impedance.as_ref().map(slice1);
+        let z = contact_impedance.as_ref().map(slice1).transpose()?;
         let inner =
             fem::ForwardModel::new(mesh.inner.clone(), protocol.inner.clone(), z.as_deref())?;
         Ok(PyForwardModel { inner })
@@ -240,20 +245,33 @@ impl PyForwardModel {
         py: Python<'py>,
         sigma: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let s = slice1(&sigma);
+        let s = slice1(&sigma)?;
         let v = py.detach(|| self.inner.solve(&s))?;
         Ok(PyArray1::from_vec(py, v))
     }
 
-    #[pyo3(signature = (sigmas, threads=2))]
+    #[pyo3(signature = (sigmas, threads=Count(Ok(2))))]
+    #[pyo3(text_signature = "($self, sigmas, threads=2)")]
     fn solve_many<'py>(
         &self,
         py: Python<'py>,
         sigmas: PyReadonlyArray2<'py, f64>,
-        threads: usize,
+        threads: Count,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let threads = threads.get("threads")?;
+        if threads > MAX_THREADS {
+            return Err(shape_err(
+                "threads",
+                format!("expected at most {MAX_THREADS} threads, got {threads}"),
+            ));
+        }
         let k = sigmas.as_array().nrows();
-        let s = slice2(&sigmas);
+        ensure_fits(
+            "sigmas",
+            checked_count("sigmas", &[k, self.inner.n_meas()])?,
+            8,
+        )?;
+        let s = slice2(&sigmas)?;
         let v = py.detach(|| self.inner.solve_many(&s, threads))?;
         to_array2(py, v, k, self.inner.n_meas())
     }
@@ -263,7 +281,13 @@ impl PyForwardModel {
         py: Python<'py>,
         sigma: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let s = slice1(&sigma);
+        let s = slice1(&sigma)?;
+        // The Jacobian and its transpose, built by the core.
+        let n = checked_count(
+            "protocol",
+            &[self.inner.n_meas(), self.inner.mesh().n_elements(), 2],
+        )?;
+        ensure_fits("protocol", n, 8)?;
         let v = py.detach(|| self.inner.jacobian(&s))?;
         to_array2(py, v, self.inner.n_meas(), self.inner.mesh().n_elements())
     }
@@ -274,7 +298,12 @@ impl PyForwardModel {
         background: PyReadonlyArray1<'py, f64>,
         target: f64,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let b = slice1(&background);
+        let b = slice1(&background)?;
+        let n = checked_count(
+            "protocol",
+            &[self.inner.n_meas(), self.inner.mesh().n_elements()],
+        )?;
+        ensure_fits("protocol", n, 8)?;
         let v = py.detach(|| self.inner.dictionary(&b, target))?;
         to_array2(py, v, self.inner.mesh().n_elements(), self.inner.n_meas())
     }
@@ -289,7 +318,7 @@ pub fn jac_matrix<'py>(
     p: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = jac.as_array().dim();
-    let j = slice2(&jac);
+    let j = slice2(&jac)?;
     let h = py.detach(|| reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, Par::rayon(0)))?;
     Ok(mat_to_array2(py, h.as_ref()))
 }

@@ -2,6 +2,7 @@
 
 use super::model::PyMesh;
 use super::*;
+use crate::hmm::viterbi::check_log_table;
 
 #[pyclass(name = "Transition", module = "eittrack_rs._core", frozen)]
 pub struct PyTransition {
@@ -13,7 +14,7 @@ impl PyTransition {
     /// From scipy CSC arrays (P[i, j] = P(next = i | now = j)).
     #[new]
     fn new(
-        n: usize,
+        n: Count,
         indptr: PyReadonlyArray1<'_, i64>,
         indices: PyReadonlyArray1<'_, i64>,
         data: PyReadonlyArray1<'_, f64>,
@@ -27,7 +28,8 @@ impl PyTransition {
                 })
                 .collect()
         };
-        let d = slice1(&data);
+        let n = n.get("n")?;
+        let d = slice1(&data)?;
         Ok(PyTransition {
             inner: transition::Transition::from_csc(n, &conv(&indptr)?, &conv(&indices)?, &d)?,
         })
@@ -94,8 +96,8 @@ pub fn viterbi<'py>(
         log_emission.as_array().ncols(),
         transition.inner.n_states(),
     )?;
-    let le = slice2(&log_emission);
-    let lp = slice1(&log_prior);
+    let le = slice2(&log_emission)?;
+    let lp = slice1(&log_prior)?;
     let tr = &transition.inner;
     let (path, score) = py.detach(|| crate::hmm::viterbi::viterbi(&le, tr, &lp))?;
     Ok((
@@ -116,8 +118,8 @@ pub fn viterbi_batch<'py>(
 ) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
-    let le = c_slice(&log_emission);
-    let lp = slice1(&log_prior);
+    let le = c_slice(&log_emission)?;
+    let lp = slice1(&log_prior)?;
     let tr = &transition.inner;
     let mut states = vec![0usize; b * t];
     let mut scores = vec![0.0; b];
@@ -140,8 +142,8 @@ pub fn forward_backward<'py>(
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let (t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
-    let le = slice2(&log_emission);
-    let lp = slice1(&log_prior);
+    let le = slice2(&log_emission)?;
+    let lp = slice1(&log_prior)?;
     let tr = &transition.inner;
     let (post, ll) = py.detach(|| hmm::marginals(&le, tr, &lp, smooth))?;
     Ok((to_array2(py, post, t, m)?, ll))
@@ -163,9 +165,12 @@ pub fn posterior_mean_batch<'py>(
     if positions.as_array().dim() != (m, 2) {
         return Err(shape_err("positions", format!("expected shape ({m}, 2)")));
     }
-    let le = c_slice(&log_emission);
-    let lp = slice1(&log_prior);
-    let pos = slice2(&positions);
+    let le = c_slice(&log_emission)?;
+    let lp = slice1(&log_prior)?;
+    let pos = slice2(&positions)?;
+    crate::error::ensure_finite("positions", &pos)?;
+    // Checked here too: an empty batch must not let a bad prior through.
+    hmm::check_log_prior(&lp, m)?;
     let tr = &transition.inner;
     let mut out = vec![0.0; b * t * 2];
     let mut lls = vec![0.0; b];
@@ -203,15 +208,21 @@ pub fn forward_step(
     log_em: PyReadonlyArray1<'_, f64>,
 ) -> PyResult<f64> {
     let m = transition.inner.n_states();
-    let le = slice1(&log_em);
+    let le = slice1(&log_em)?;
     if !log_p.is_c_contiguous() {
         return Err(shape_err("log_p", "expected a C-contiguous array".into()));
     }
     let ps = log_p
         .as_slice_mut()
         .map_err(|_| shape_err("log_p", "expected a contiguous array".into()))?;
-    if ps.len() != m || le.len() != m {
-        return Err(shape_err("log_em", format!("expected {m} states")));
+    for (arg, v) in [("log_p", &*ps), ("log_em", &*le)] {
+        if v.len() != m {
+            return Err(shape_err(
+                arg,
+                format!("expected {m} states, got {}", v.len()),
+            ));
+        }
+        check_log_table(arg, v, m)?;
     }
     let mut scratch = vec![0.0; 2 * m];
     Ok(hmm::forward_step(&transition.inner, ps, &le, &mut scratch)?)
@@ -227,7 +238,7 @@ pub fn paper_log_emission<'py>(
     sign: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, m) = recon.as_array().dim();
-    let (x, lp) = (slice2(&recon), slice1(&log_pi));
+    let (x, lp) = (slice2(&recon)?, slice1(&log_pi)?);
     let mut out = vec![0.0; t * m];
     py.detach(|| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))?;
     to_array2(py, out, t, m)
@@ -244,7 +255,10 @@ pub fn profiled_log_likelihood<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, n) = y.as_array().dim();
     let (m, nd) = d.as_array().dim();
-    let (yv, dv) = (slice2(&y), slice2(&d));
+    let (yv, dv) = (slice2(&y)?, slice2(&d)?);
+    crate::error::ensure_finite("y", &yv)?;
+    crate::error::ensure_finite("d", &dv)?;
+    crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 8)?;
     let out = py.detach(|| {
         emission::profiled_log_likelihood(
             mat_ref(&yv, t, n),
@@ -268,9 +282,11 @@ pub fn reconstruct_frames<'py>(
     if ny != n {
         return Err(shape_err("y", format!("expected {n} columns, got {ny}")));
     }
-    let (hv, yv) = (slice2(&h), slice2(&y));
+    let (hv, yv) = (slice2(&h)?, slice2(&y)?);
+    crate::error::ensure_finite("h", &hv)?;
+    crate::error::ensure_finite("y", &yv)?;
     // x^T (M x K, column-major) is x (K x M, row-major): the output needs no copy.
-    let mut x = vec![0.0; k * m];
+    let mut x = crate::error::try_filled("y", crate::error::checked_count("y", &[k, m])?, 0.0)?;
     py.detach(|| {
         faer::linalg::matmul::matmul(
             faer::MatMut::from_column_major_slice_mut(&mut x, m, k),

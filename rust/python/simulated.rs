@@ -34,8 +34,8 @@ impl<'a> Simulation<'a> {
             })
             .collect::<PyResult<Vec<_>>>()?;
         Ok(Simulation {
-            dictionary: slice2(dictionary),
-            v0: slice1(v0),
+            dictionary: slice2(dictionary)?,
+            v0: slice1(v0)?,
             n: dictionary.as_array().ncols(),
             shape: paths.as_array().dim(),
             paths: paths_usize,
@@ -108,9 +108,9 @@ pub fn track_simulated<'py>(
             }
         }
     }
-    let hj = h_jac.as_ref().map(slice2);
-    let hh = h_hmm.as_ref().map(slice2);
-    let lp = log_pi.as_ref().map(slice1);
+    let hj = h_jac.as_ref().map(slice2).transpose()?;
+    let hh = h_hmm.as_ref().map(slice2).transpose()?;
+    let lp = log_pi.as_ref().map(slice1).transpose()?;
     let hmm = match (&hh, &transition, &lp) {
         (Some(h), Some(tr), Some(lp)) => Some(PaperHmm {
             h,

@@ -1,6 +1,6 @@
 //! Noisy difference voltages for simulated trajectories, drawn in parallel.
 
-use crate::error::{ensure_finite, Error, Result};
+use crate::error::{checked_count, ensure_finite, try_filled, Error, Result};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -25,7 +25,10 @@ impl<'a> FrameSource<'a> {
                 "rows and v0 must have the same length",
             ));
         }
-        ensure_finite("snr", &[snr_db])?;
+        ensure_finite("snr_db", &[snr_db])?;
+        // Noise of a non-finite row or offset would be NaN in every frame drawn from it.
+        ensure_finite("dictionary", dictionary)?;
+        ensure_finite("v0", v0)?;
         let scale = 10f64.powf(-snr_db / 20.0);
         let noise_std = dictionary
             .chunks(n)
@@ -91,7 +94,8 @@ pub fn noisy_frames(
 ) -> Result<Vec<f64>> {
     let source = FrameSource::new(dictionary, n, v0, snr_db)?;
     source.check_paths(paths, t_len, seeds)?;
-    let mut out = vec![0.0; paths.len() * n];
+    // A few short paths over long rows can ask for far more than the inputs hold.
+    let mut out = try_filled("paths", checked_count("paths", &[paths.len(), n])?, 0.0)?;
     out.par_chunks_mut(t_len * n)
         .zip(paths.par_chunks(t_len))
         .zip(seeds.par_iter())

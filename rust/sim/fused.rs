@@ -6,8 +6,8 @@
 //! Every step is the code the separate functions use (`FrameSource`, `kalman::Batch`,
 //! `log_frame`, `Lockstep`), so the estimates are theirs.
 
-use crate::error::{ensure_finite, Error, Result};
-use crate::hmm::emission::{check_floor, log_frame};
+use crate::error::{checked_count, ensure_finite, ensure_fits, Error, Result};
+use crate::hmm::emission::{check_floor, check_sign, log_frame};
 use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{infeasible, with_back_pointer, BackPointer};
 use crate::hmm::viterbi_lanes::{name_sequence, Lanes, Lockstep, LANES};
@@ -81,12 +81,7 @@ pub fn track_simulated(
 ) -> Result<Estimates> {
     source.check_paths(paths, t_len, seeds)?;
     let n = source.n_meas();
-    if trackers.sign != 1.0 && trackers.sign != -1.0 {
-        return Err(Error::arg(
-            "sign",
-            format!("expected +1 or -1, got {}", trackers.sign),
-        ));
-    }
+    check_sign(trackers.sign)?;
     if let Some(h) = trackers.jac {
         check_h("h_jac", h, n)?;
     }
@@ -114,6 +109,14 @@ pub fn track_simulated(
         }
         None => 0,
     };
+    if let Some(hmm) = &trackers.hmm {
+        // The lockstep Viterbi keeps T x M back-pointers (4 bytes at most) per sequence in
+        // flight: at most a group of MAX_GROUP per thread.
+        let in_flight = (seeds.len().div_ceil(LANES) * LANES)
+            .min(rayon::current_num_threads().max(1) * MAX_GROUP);
+        let back = checked_count("paths", &[t_len, hmm.transition.n_states(), in_flight])?;
+        ensure_fits("paths", back, 4)?;
+    }
     with_back_pointer!(max_in, run(source, paths, t_len, seeds, trackers))
 }
 
