@@ -39,6 +39,15 @@ pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<
         ));
     }
     let reg: Vec<f64> = diag.iter().map(|d| lam * d.powf(p)).collect();
+    if let Some(k) = reg.iter().position(|r| !(r.is_finite() && *r > 0.0)) {
+        return Err(Error::arg(
+            "p",
+            format!(
+                "lam diag(J^T J)^p is {} at element {k} (over- or underflow)",
+                reg[k]
+            ),
+        ));
+    }
     let singular = |e| Error::Singular(format!("J^T J + lam diag(J^T J)^p: {e:?}"));
     if n_elem > n_meas {
         // (J R^-1 J^T + I) X = J R^-1, then H = X^T.

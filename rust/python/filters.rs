@@ -26,7 +26,7 @@ impl PyKalmanFilter {
         let max_steps = max_steps.get("max_steps")?;
         let (ar, ac) = a.as_array().dim();
         let (jr, jc) = jac.as_array().dim();
-        let (av, jv) = (slice2(&a)?, slice2(&jac)?);
+        let (av, jv) = (slice2(&a, "a")?, slice2(&jac, "jac")?);
         let inner = py.detach(|| {
             kalman::KalmanFilter::new(mat_ref(&av, ar, ac), mat_ref(&jv, jr, jc), q, r, max_steps)
         })?;
@@ -53,7 +53,7 @@ impl PyKalmanFilter {
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let (b, t, _) = y.as_array().dim();
         let n = self.n;
-        let yv = c_slice(&y)?;
+        let yv = c_slice(&y, "y")?;
         let mut out = try_filled("y", checked_count("y", &[b, t, n])?, 0.0)?;
         py.detach(|| {
             self.inner
@@ -76,7 +76,7 @@ impl PyKalmanFilter {
     ) -> PyResult<Bound<'py, PyArray2<i64>>> {
         emission::check_sign(sign)?;
         let (b, t, _) = y.as_array().dim();
-        let yv = c_slice(&y)?;
+        let yv = c_slice(&y, "y")?;
         let mut out = vec![0i64; b * t];
         py.detach(|| {
             self.inner
@@ -141,7 +141,7 @@ impl PyOnlineHmm {
                 format!("expected shape ({m}, 2), got ({pr}, {pc})"),
             ));
         }
-        let pos_v = slice2(&positions)?;
+        let pos_v = slice2(&positions, "positions")?;
         crate::error::ensure_finite("positions", &pos_v)?;
         // The window holds lag + 1 frames of filtered marginals and emissions (m values
         // each, plus the two vectors' headers).
@@ -151,7 +151,7 @@ impl PyOnlineHmm {
             "paper" => {
                 let lp = log_pi
                     .as_ref()
-                    .map(|a| slice1(a).map(Cow::into_owned))
+                    .map(|a| slice1(a, "log_pi").map(Cow::into_owned))
                     .transpose()?
                     .ok_or_else(|| {
                         shape_err("log_pi", "required for the paper's emission".into())
@@ -175,11 +175,11 @@ impl PyOnlineHmm {
         let pos: Vec<[f64; 2]> = pos_v.chunks(2).map(|r| [r[0], r[1]]).collect();
         let inner = crate::hmm::online::OnlineHmm::new(
             transition.inner.clone(),
-            slice2(&weights)?.into_owned(),
+            slice2(&weights, "weights")?.into_owned(),
             model,
             pos,
             lag,
-            slice1(&log_prior)?.into_owned(),
+            slice1(&log_prior, "log_prior")?.into_owned(),
         )?;
         Ok(PyOnlineHmm { inner })
     }
@@ -193,7 +193,7 @@ impl PyOnlineHmm {
         (usize, usize, (f64, f64)),
         Option<(usize, usize, (f64, f64))>,
     )> {
-        let (f, s) = self.inner.update(&slice1(&y)?)?;
+        let (f, s) = self.inner.update(&slice1(&y, "y")?)?;
         Ok((estimate_tuple(f), s.map(estimate_tuple)))
     }
 
@@ -203,7 +203,10 @@ impl PyOnlineHmm {
 
     #[pyo3(signature = (log_prior=None))]
     fn reset(&mut self, log_prior: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
-        let p = log_prior.as_ref().map(slice1).transpose()?;
+        let p = log_prior
+            .as_ref()
+            .map(|a| slice1(a, "log_prior"))
+            .transpose()?;
         Ok(self.inner.reset(p.map(Cow::into_owned))?)
     }
 

@@ -51,6 +51,7 @@ impl From<Error> for PyErr {
 /// when it cannot be allocated.
 fn c_slice<'a, T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
     a: &'a numpy::PyReadonlyArray<'_, T, D>,
+    arg: &str,
 ) -> PyResult<Cow<'a, [T]>> {
     match a.as_slice() {
         Ok(s) if a.is_c_contiguous() => Ok(Cow::Borrowed(s)),
@@ -58,7 +59,7 @@ fn c_slice<'a, T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
             let mut v = Vec::new();
             v.try_reserve_exact(a.len()).map_err(|_| {
                 shape_err(
-                    "array",
+                    arg,
                     format!(
                         "a C-ordered copy of shape {:?} cannot be allocated",
                         a.shape()
@@ -71,12 +72,26 @@ fn c_slice<'a, T: numpy::Element + Copy, D: numpy::ndarray::Dimension>(
     }
 }
 
-fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>) -> PyResult<Cow<'a, [f64]>> {
-    c_slice(a)
+fn slice1<'a>(a: &'a PyReadonlyArray1<'_, f64>, arg: &str) -> PyResult<Cow<'a, [f64]>> {
+    c_slice(a, arg)
 }
 
-fn slice2<'a>(a: &'a PyReadonlyArray2<'_, f64>) -> PyResult<Cow<'a, [f64]>> {
-    c_slice(a)
+fn slice2<'a>(a: &'a PyReadonlyArray2<'_, f64>, arg: &str) -> PyResult<Cow<'a, [f64]>> {
+    c_slice(a, arg)
+}
+
+/// Non-negative int64 indices as `usize`, refusing negative ones by `arg`'s name.
+fn index_vec<D: numpy::ndarray::Dimension>(
+    a: &numpy::PyReadonlyArray<'_, i64, D>,
+    arg: &str,
+) -> PyResult<Vec<usize>> {
+    c_slice(a, arg)?
+        .iter()
+        .map(|&v| {
+            usize::try_from(v)
+                .map_err(|_| shape_err(arg, format!("expected indices >= 0, got {v}")))
+        })
+        .collect()
 }
 
 /// A Python int taken as a size or an index. pyo3's `usize` conversion raises

@@ -33,22 +33,14 @@ impl PyMesh {
                 format!("expected shape (E, 3), got (E, {})", el.ncols()),
             ));
         }
-        let idx = |arg: &str, v: i64| -> PyResult<usize> {
-            usize::try_from(v)
-                .map_err(|_| shape_err(arg, format!("expected non-negative indices, got {v}")))
-        };
-        let nodes_v = nd.rows().into_iter().map(|r| [r[0], r[1]]).collect();
-        let elems_v = el
-            .rows()
-            .into_iter()
-            .map(|r| {
-                Ok([
-                    idx("elements", r[0])?,
-                    idx("elements", r[1])?,
-                    idx("elements", r[2])?,
-                ])
-            })
-            .collect::<PyResult<Vec<_>>>()?;
+        let nodes_v = slice2(&nodes, "nodes")?
+            .chunks(2)
+            .map(|r| [r[0], r[1]])
+            .collect();
+        let elems_v = index_vec(&elements, "elements")?
+            .chunks(3)
+            .map(|r| [r[0], r[1], r[2]])
+            .collect();
         let elec_v = electrodes
             .into_iter()
             .map(|e| e.into_iter().map(|v| v.get("electrodes")).collect())
@@ -229,7 +221,10 @@ impl PyForwardModel {
         protocol: PyRef<'_, PyProtocol>,
         contact_impedance: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
-        let z = contact_impedance.as_ref().map(slice1).transpose()?;
+        let z = contact_impedance
+            .as_ref()
+            .map(|a| slice1(a, "contact_impedance"))
+            .transpose()?;
         let inner =
             fem::ForwardModel::new(mesh.inner.clone(), protocol.inner.clone(), z.as_deref())?;
         Ok(PyForwardModel { inner })
@@ -245,7 +240,7 @@ impl PyForwardModel {
         py: Python<'py>,
         sigma: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let s = slice1(&sigma)?;
+        let s = slice1(&sigma, "sigma")?;
         let v = py.detach(|| self.inner.solve(&s))?;
         Ok(PyArray1::from_vec(py, v))
     }
@@ -271,7 +266,7 @@ impl PyForwardModel {
             checked_count("sigmas", &[k, self.inner.n_meas()])?,
             8,
         )?;
-        let s = slice2(&sigmas)?;
+        let s = slice2(&sigmas, "sigmas")?;
         let v = py.detach(|| self.inner.solve_many(&s, threads))?;
         to_array2(py, v, k, self.inner.n_meas())
     }
@@ -281,7 +276,7 @@ impl PyForwardModel {
         py: Python<'py>,
         sigma: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let s = slice1(&sigma)?;
+        let s = slice1(&sigma, "sigma")?;
         // The Jacobian and its transpose, built by the core.
         let n = checked_count(
             "protocol",
@@ -298,7 +293,7 @@ impl PyForwardModel {
         background: PyReadonlyArray1<'py, f64>,
         target: f64,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let b = slice1(&background)?;
+        let b = slice1(&background, "background")?;
         let n = checked_count(
             "protocol",
             &[self.inner.n_meas(), self.inner.mesh().n_elements()],
@@ -318,7 +313,7 @@ pub fn jac_matrix<'py>(
     p: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = jac.as_array().dim();
-    let j = slice2(&jac)?;
+    let j = slice2(&jac, "jac")?;
     let h = py.detach(|| reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, Par::rayon(0)))?;
     Ok(mat_to_array2(py, h.as_ref()))
 }

@@ -19,19 +19,14 @@ impl PyTransition {
         indices: PyReadonlyArray1<'_, i64>,
         data: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Self> {
-        let conv = |a: &PyReadonlyArray1<'_, i64>| -> PyResult<Vec<usize>> {
-            a.as_array()
-                .iter()
-                .map(|&v| {
-                    usize::try_from(v)
-                        .map_err(|_| shape_err("transition", format!("negative index {v}")))
-                })
-                .collect()
-        };
         let n = n.get("n")?;
-        let d = slice1(&data)?;
+        let (p, i) = (
+            index_vec(&indptr, "indptr")?,
+            index_vec(&indices, "indices")?,
+        );
+        let d = slice1(&data, "data")?;
         Ok(PyTransition {
-            inner: transition::Transition::from_csc(n, &conv(&indptr)?, &conv(&indices)?, &d)?,
+            inner: transition::Transition::from_csc(n, &p, &i, &d)?,
         })
     }
 
@@ -96,8 +91,8 @@ pub fn viterbi<'py>(
         log_emission.as_array().ncols(),
         transition.inner.n_states(),
     )?;
-    let le = slice2(&log_emission)?;
-    let lp = slice1(&log_prior)?;
+    let le = slice2(&log_emission, "log_emission")?;
+    let lp = slice1(&log_prior, "log_prior")?;
     let tr = &transition.inner;
     let (path, score) = py.detach(|| crate::hmm::viterbi::viterbi(&le, tr, &lp))?;
     Ok((
@@ -118,8 +113,8 @@ pub fn viterbi_batch<'py>(
 ) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
-    let le = c_slice(&log_emission)?;
-    let lp = slice1(&log_prior)?;
+    let le = c_slice(&log_emission, "log_emission")?;
+    let lp = slice1(&log_prior, "log_prior")?;
     let tr = &transition.inner;
     let mut states = vec![0usize; b * t];
     let mut scores = vec![0.0; b];
@@ -142,8 +137,8 @@ pub fn forward_backward<'py>(
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let (t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
-    let le = slice2(&log_emission)?;
-    let lp = slice1(&log_prior)?;
+    let le = slice2(&log_emission, "log_emission")?;
+    let lp = slice1(&log_prior, "log_prior")?;
     let tr = &transition.inner;
     let (post, ll) = py.detach(|| hmm::marginals(&le, tr, &lp, smooth))?;
     Ok((to_array2(py, post, t, m)?, ll))
@@ -165,9 +160,9 @@ pub fn posterior_mean_batch<'py>(
     if positions.as_array().dim() != (m, 2) {
         return Err(shape_err("positions", format!("expected shape ({m}, 2)")));
     }
-    let le = c_slice(&log_emission)?;
-    let lp = slice1(&log_prior)?;
-    let pos = slice2(&positions)?;
+    let le = c_slice(&log_emission, "log_emission")?;
+    let lp = slice1(&log_prior, "log_prior")?;
+    let pos = slice2(&positions, "positions")?;
     crate::error::ensure_finite("positions", &pos)?;
     // Checked here too: an empty batch must not let a bad prior through.
     hmm::check_log_prior(&lp, m)?;
@@ -208,7 +203,7 @@ pub fn forward_step(
     log_em: PyReadonlyArray1<'_, f64>,
 ) -> PyResult<f64> {
     let m = transition.inner.n_states();
-    let le = slice1(&log_em)?;
+    let le = slice1(&log_em, "log_em")?;
     if !log_p.is_c_contiguous() {
         return Err(shape_err("log_p", "expected a C-contiguous array".into()));
     }
@@ -238,7 +233,7 @@ pub fn paper_log_emission<'py>(
     sign: f64,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, m) = recon.as_array().dim();
-    let (x, lp) = (slice2(&recon)?, slice1(&log_pi)?);
+    let (x, lp) = (slice2(&recon, "recon")?, slice1(&log_pi, "log_pi")?);
     let mut out = vec![0.0; t * m];
     py.detach(|| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))?;
     to_array2(py, out, t, m)
@@ -255,7 +250,7 @@ pub fn profiled_log_likelihood<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (t, n) = y.as_array().dim();
     let (m, nd) = d.as_array().dim();
-    let (yv, dv) = (slice2(&y)?, slice2(&d)?);
+    let (yv, dv) = (slice2(&y, "y")?, slice2(&d, "d")?);
     crate::error::ensure_finite("y", &yv)?;
     crate::error::ensure_finite("d", &dv)?;
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 8)?;
@@ -282,7 +277,7 @@ pub fn reconstruct_frames<'py>(
     if ny != n {
         return Err(shape_err("y", format!("expected {n} columns, got {ny}")));
     }
-    let (hv, yv) = (slice2(&h)?, slice2(&y)?);
+    let (hv, yv) = (slice2(&h, "h")?, slice2(&y, "y")?);
     crate::error::ensure_finite("h", &hv)?;
     crate::error::ensure_finite("y", &yv)?;
     // x^T (M x K, column-major) is x (K x M, row-major): the output needs no copy.

@@ -26,20 +26,14 @@ impl<'a> Simulation<'a> {
         paths: &PyReadonlyArray2<'_, i64>,
         seeds: &PyReadonlyArray1<'_, u64>,
     ) -> PyResult<Self> {
-        let paths_usize = paths
-            .as_array()
-            .iter()
-            .map(|&k| {
-                usize::try_from(k).map_err(|_| shape_err("paths", format!("negative index {k}")))
-            })
-            .collect::<PyResult<Vec<_>>>()?;
+        let paths_usize = index_vec(paths, "paths")?;
         Ok(Simulation {
-            dictionary: slice2(dictionary)?,
-            v0: slice1(v0)?,
+            dictionary: slice2(dictionary, "dictionary")?,
+            v0: slice1(v0, "v0")?,
             n: dictionary.as_array().ncols(),
             shape: paths.as_array().dim(),
             paths: paths_usize,
-            seeds: seeds.as_array().to_vec(),
+            seeds: c_slice(seeds, "seeds")?.into_owned(),
         })
     }
 }
@@ -108,9 +102,9 @@ pub fn track_simulated<'py>(
             }
         }
     }
-    let hj = h_jac.as_ref().map(slice2).transpose()?;
-    let hh = h_hmm.as_ref().map(slice2).transpose()?;
-    let lp = log_pi.as_ref().map(slice1).transpose()?;
+    let hj = h_jac.as_ref().map(|a| slice2(a, "h_jac")).transpose()?;
+    let hh = h_hmm.as_ref().map(|a| slice2(a, "h_hmm")).transpose()?;
+    let lp = log_pi.as_ref().map(|a| slice1(a, "log_pi")).transpose()?;
     let hmm = match (&hh, &transition, &lp) {
         (Some(h), Some(tr), Some(lp)) => Some(PaperHmm {
             h,
