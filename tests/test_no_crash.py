@@ -24,6 +24,7 @@ import sys
 
 import numpy as np
 import pytest
+from no_crash_support import Call, fixtures, given_examples, has_nan, strategies
 
 GROUPS = ("model", "forward", "hmm", "filters", "simulated")
 
@@ -53,251 +54,14 @@ def test_issue_10_crashes():
     assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stderr[-6000:]}"
 
 
-# --- everything below runs in the child interpreter ----------------------------------
-
-HUGE = 10**12
-
-
-def _names_argument(e: BaseException, names: set[str]) -> bool:
-    """The message leads with an argument's name, or pyo3's note names it; a singular
-    system (valid arguments with no solution) names its cause instead."""
-    from eittrack_rs import _core
-
-    if isinstance(e, _core.SingularSystemError):
-        return True
-    msg = str(e)
-    head = msg.split(":", 1)[0].strip()
-    if head in names or head.startswith("argument '"):
-        return True
-    notes = " ".join(getattr(e, "__notes__", []))
-    return any(f"'{n}'" in notes for n in names)
-
-
-def _has_nan(x) -> bool:
-    if isinstance(x, np.ndarray):
-        return x.dtype.kind in "fc" and bool(np.isnan(x).any())
-    if isinstance(x, float):
-        return x != x
-    if isinstance(x, (tuple, list)):
-        return any(_has_nan(v) for v in x)
-    if isinstance(x, dict):
-        return any(_has_nan(v) for v in x.values())
-    return False
-
-
-class Call:
-    """Calls ``fn(**kwargs)`` and checks what comes out; ``nan_given`` marks a NaN input."""
-
-    def __init__(self, names, aliases=()):
-        self.names = set(names) | set(aliases)
-
-    def __call__(self, fn, nan_given=False, **kwargs):
-        try:
-            out = fn(**kwargs)
-        except (ValueError, TypeError) as e:
-            assert _names_argument(e, self.names), (
-                f"{fn.__name__}: {type(e).__name__} names none of {sorted(self.names)}: {e!r}"
-            )
-            return None
-        assert not nan_given, f"{fn.__name__}: a NaN input passed silently"
-        assert not _has_nan(out), f"{fn.__name__}: NaN in the result"
-        return out
-
-
-def _strategies():
-    from hypothesis import strategies as st
-
-    float_kinds = ["valid"] * 10 + [
-        "nan",
-        "inf",
-        "-inf",
-        "int64",
-        "float32",
-        "complex",
-        "object",
-        "bool",
-        "fortran",
-        "strided",
-        "rank+",
-        "rank-",
-        "empty",
-        "short",
-        "broadcast",
-        "list",
-        "none",
-        "str",
-    ]
-    index_kinds = ["valid"] * 10 + [
-        "negative",
-        "range",
-        "overflow",
-        "float64",
-        "int32",
-        "uint64",
-        "object",
-        "bool",
-        "fortran",
-        "strided",
-        "rank+",
-        "rank-",
-        "empty",
-        "short",
-        "broadcast",
-        "list",
-        "none",
-    ]
-    scalar_kinds = ["valid"] * 6 + [
-        "nan",
-        "inf",
-        "-inf",
-        "zero",
-        "negative",
-        "big",
-        "tiny",
-        "int",
-        "bool",
-        "complex",
-        "str",
-        "none",
-        "array",
-    ]
-    count_kinds = ["valid"] * 6 + [
-        "-1",
-        "zero",
-        "huge",
-        "2**63",
-        "10**30",
-        "float",
-        "bool",
-        "none",
-        "numpy",
-        "str",
-    ]
-
-    def array_variant(x: np.ndarray, kind: str, rng: np.random.Generator):
-        """x (float64 or int64) changed as `kind` says; (value, nan_given)."""
-        flat = x.reshape(-1)
-        if kind == "valid":
-            return x, False
-        if kind in ("nan", "inf", "-inf"):
-            if x.size == 0:
-                return x, False
-            y = x.copy()
-            y.flat[rng.integers(x.size)] = {"nan": np.nan, "inf": np.inf, "-inf": -np.inf}[kind]
-            return y, kind == "nan"
-        if kind in ("negative", "range", "overflow"):
-            if x.size == 0:
-                return x, False
-            y = x.copy()
-            y.flat[rng.integers(x.size)] = {"negative": -1, "range": 10**9, "overflow": 2**62}[kind]
-            return y, False
-        if kind in ("int64", "float64", "int32", "uint64", "float32", "complex", "bool"):
-            dt = {"complex": np.complex128, "bool": np.bool_}.get(kind, kind)
-            return x.astype(dt), False
-        if kind == "object":
-            return x.astype(object), False
-        if kind == "fortran":
-            return np.asfortranarray(x), False
-        if kind == "strided":
-            return np.repeat(x, 2, axis=-1)[..., ::2] if x.ndim else x, False
-        if kind == "rank+":
-            return x[..., None], False
-        if kind == "rank-":
-            return flat if x.ndim > 1 else np.asarray(flat[0] if x.size else 0), False
-        if kind == "empty":
-            return x[:0], False
-        if kind == "short":
-            return x[..., :-1], False
-        if kind == "broadcast":
-            v = flat[0] if x.size else x.dtype.type(0)
-            shape = (HUGE,) + x.shape[1:] if x.ndim > 1 else (HUGE,)
-            return np.broadcast_to(v, shape), False
-        if kind == "list":
-            return x.tolist(), False
-        if kind == "none":
-            return None, False
-        return "x", False
-
-    def scalar_variant(v: float, kind: str):
-        table = {
-            "valid": v,
-            "nan": float("nan"),
-            "inf": float("inf"),
-            "-inf": float("-inf"),
-            "zero": 0.0,
-            "negative": -abs(v) - 1.0,
-            "big": 1e308,
-            "tiny": 5e-324,
-            "int": int(v) if v == v and abs(v) < 1e18 else 1,
-            "bool": True,
-            "complex": 1j,
-            "str": "1.0",
-            "none": None,
-            "array": np.array([v, v]),
-        }
-        return table[kind], kind == "nan"
-
-    def count_variant(v: int, kind: str):
-        table = {
-            "valid": v,
-            "-1": -1,
-            "zero": 0,
-            "huge": HUGE,
-            "2**63": 2**63,
-            "10**30": 10**30,
-            "float": float(v),
-            "bool": True,
-            "none": None,
-            "numpy": np.int64(v),
-            "str": "3",
-        }
-        return table[kind]
-
-    @st.composite
-    def arrays(draw, x, index=False):
-        kind = draw(st.sampled_from(index_kinds if index else float_kinds))
-        seed = draw(st.integers(0, 2**32 - 1))
-        return array_variant(np.asarray(x), kind, np.random.default_rng(seed))
-
-    @st.composite
-    def scalars(draw, v):
-        return scalar_variant(v, draw(st.sampled_from(scalar_kinds)))
-
-    @st.composite
-    def counts(draw, v):
-        return count_variant(v, draw(st.sampled_from(count_kinds)))
-
-    return arrays, scalars, counts
-
-
-def _given(*strategies, n=40):
-    from hypothesis import HealthCheck, given, settings
-
-    return lambda f: settings(
-        derandomize=True,
-        max_examples=n,
-        deadline=None,
-        database=None,
-        suppress_health_check=list(HealthCheck),
-    )(given(*strategies)(f))
-
-
-def _fixtures():
-    from eittrack_rs import _core
-
-    mesh = _core.ring_disk(2, 8)
-    prot = _core.Protocol.pyeit_std(8, 4, 1)
-    fm = _core.ForwardModel(mesh, prot)
-    tr = _core.Transition.neighbour(mesh)
-    m = tr.n_states
-    return _core, mesh, prot, fm, tr, m
+# --- the groups, run in the child interpreter ----------------------------------------
 
 
 def child_model():
     from hypothesis import strategies as st
 
-    arrays, scalars, counts = _strategies()
-    _core, mesh, prot, _, _, _ = _fixtures()
+    arrays, scalars, counts = strategies()
+    _core, mesh, prot, _, _, _ = fixtures()
     nodes, elements = mesh.nodes, mesh.elements
     electrodes = [e.tolist() for e in mesh.electrodes]
     call = Call(["nodes", "elements", "electrodes"])
@@ -317,7 +81,7 @@ def child_model():
         ]
     )
 
-    @_given(arrays(nodes), arrays(elements, index=True), bad_electrodes, n=80)
+    @given_examples(arrays(nodes), arrays(elements, index=True), bad_electrodes, n=80)
     def mesh_new(nd, el, ec):
         out = call(_core.Mesh, nd[1] or el[1], nodes=nd[0], elements=el[0], electrodes=ec)
         if out is not None:
@@ -332,12 +96,12 @@ def child_model():
                 "boundary_edges",
                 "n_reoriented",
             ):
-                assert not _has_nan(getattr(out, name))
+                assert not has_nan(getattr(out, name))
             out.adjacency_csr()
 
     call_rd = Call(["n_rings", "n_electrodes"])
 
-    @_given(counts(3), counts(8))
+    @given_examples(counts(3), counts(8))
     def ring_disk(r, e):
         call_rd(_core.ring_disk, n_rings=r, n_electrodes=e)
 
@@ -361,13 +125,13 @@ def child_model():
     )
     bad_meas = st.sampled_from([meas, [[[1, -2]]] * len(drive), [[]] * len(drive), [], None])
 
-    @_given(bad_pairs, bad_meas, st.one_of(st.none(), counts(8)))
+    @given_examples(bad_pairs, bad_meas, st.one_of(st.none(), counts(8)))
     def protocol_new(d, ms, n):
         p = call_p(_core.Protocol, drive_pairs=d, meas_pairs=ms, n_electrodes=n)
         if p is not None:
             p.rows(), p.drive_pairs, p.meas_pairs, p.n_meas, p.n_electrodes
 
-    @_given(counts(8), counts(4), counts(1))
+    @given_examples(counts(8), counts(4), counts(1))
     def pyeit_std(n, d, s):
         call_p(_core.Protocol.pyeit_std, n_electrodes=n, dist_exc=d, step_meas=s)
 
@@ -377,14 +141,14 @@ def child_model():
 def child_forward():
     from hypothesis import strategies as st
 
-    arrays, scalars, counts = _strategies()
-    _core, mesh, prot, fm, _, _ = _fixtures()
+    arrays, scalars, counts = strategies()
+    _core, mesh, prot, fm, _, _ = fixtures()
     e = mesh.n_elements
     sigma = np.linspace(0.5, 2.0, e)
     cem = _core.Mesh(mesh.nodes, mesh.elements, [[13, 14], [16, 17]])
     call_fm = Call(["mesh", "protocol", "contact_impedance"])
 
-    @_given(
+    @given_examples(
         st.sampled_from([mesh, cem, prot, None, "m"]),
         st.sampled_from([prot, _core.Protocol.pyeit_std(16, 8, 1), mesh, None]),
         st.one_of(st.none(), arrays([0.01, 0.02])),
@@ -400,7 +164,7 @@ def child_forward():
 
     call_s = Call(["sigma", "sigmas", "threads", "background", "target", "protocol"])
 
-    @_given(arrays(sigma), arrays(np.stack([sigma, 2 * sigma])), counts(2), scalars(3.0))
+    @given_examples(arrays(sigma), arrays(np.stack([sigma, 2 * sigma])), counts(2), scalars(3.0))
     def forward_methods(s, ss, threads, target):
         call_s(fm.solve, s[1], sigma=s[0])
         call_s(fm.jacobian, s[1], sigma=s[0])
@@ -410,7 +174,7 @@ def child_forward():
     jac = fm.jacobian(sigma)
     call_j = Call(["jac", "lam", "p", "J"])
 
-    @_given(arrays(jac), scalars(0.1), scalars(0.5))
+    @given_examples(arrays(jac), scalars(0.1), scalars(0.5))
     def jac_matrix(j, lam, p):
         call_j(_core.jac_matrix, j[1] or lam[1] or p[1], jac=j[0], lam=lam[0], p=p[0])
 
@@ -420,21 +184,21 @@ def child_forward():
 def child_hmm():
     from hypothesis import strategies as st
 
-    arrays, scalars, counts = _strategies()
-    _core, mesh, _, _, tr, m = _fixtures()
+    arrays, scalars, counts = strategies()
+    _core, mesh, _, _, tr, m = fixtures()
     ptr, idx, val = tr.csc()
     call_t = Call(["n", "indptr", "indices", "data", "transition"])
 
-    @_given(counts(m), arrays(ptr, index=True), arrays(idx, index=True), arrays(val), n=80)
+    @given_examples(counts(m), arrays(ptr, index=True), arrays(idx, index=True), arrays(val), n=80)
     def transition_new(n, p, i, d):
         t = call_t(_core.Transition, d[1], n=n, indptr=p[0], indices=i[0], data=d[0])
         if t is not None:
-            assert not _has_nan(t.csc())
+            assert not has_nan(t.csc())
             call_t(t.stationary)
 
     call_g = Call(["mesh", "step", "cutoff"])
 
-    @_given(scalars(0.3), scalars(3.0))
+    @given_examples(scalars(0.3), scalars(3.0))
     def transition_gaussian(step, cutoff):
         t = call_g(
             _core.Transition.gaussian,
@@ -455,7 +219,7 @@ def child_hmm():
     call_v = Call(names)
     trs = st.sampled_from([tr, tr, mesh, None, le])
 
-    @_given(arrays(le), trs, arrays(lp), arrays(np.stack([le, le])), arrays(mesh.centroids))
+    @given_examples(arrays(le), trs, arrays(lp), arrays(np.stack([le, le])), arrays(mesh.centroids))
     def sequences(e, t, p, eb, pos):
         nan = e[1] or p[1]
         call_v(_core.viterbi, nan, log_emission=e[0], transition=t, log_prior=p[0])
@@ -480,14 +244,14 @@ def child_hmm():
 
     call_f = Call(["transition", "log_p", "log_em"])
 
-    @_given(arrays(lp), arrays(le[0]))
+    @given_examples(arrays(lp), arrays(le[0]))
     def forward_step(p, e):
         call_f(_core.forward_step, p[1] or e[1], transition=tr, log_p=p[0], log_em=e[0])
 
     call_e = Call(["recon", "log_pi", "floor", "sign"])
     x = rng.normal(size=(4, m))
 
-    @_given(arrays(x), arrays(lp), scalars(1e-9), scalars(1.0))
+    @given_examples(arrays(x), arrays(lp), scalars(1e-9), scalars(1.0))
     def paper_log_emission(r, p, fl, sg):
         call_e(
             _core.paper_log_emission,
@@ -501,7 +265,7 @@ def child_hmm():
     call_l = Call(["y", "d", "variance", "h"])
     y, d = rng.normal(size=(4, 6)), rng.normal(size=(m, 6))
 
-    @_given(arrays(y), arrays(d), scalars(0.5))
+    @given_examples(arrays(y), arrays(d), scalars(0.5))
     def likelihood_and_frames(yy, dd, var):
         call_l(
             _core.profiled_log_likelihood,
@@ -514,7 +278,7 @@ def child_hmm():
 
     call_n = Call(["transition"])
 
-    @_given(trs, n=10)
+    @given_examples(trs, n=10)
     def state_matrix(t):
         call_n(_core.neighbour_state_matrix, transition=t)
 
@@ -532,15 +296,15 @@ def child_hmm():
 def child_filters():
     from hypothesis import strategies as st
 
-    arrays, scalars, counts = _strategies()
-    _core, mesh, _, fm, tr, m = _fixtures()
+    arrays, scalars, counts = strategies()
+    _core, mesh, _, fm, tr, m = fixtures()
     a = _core.neighbour_state_matrix(tr)
     jac = fm.jacobian(np.ones(m))
     jac /= np.abs(jac).max()
     call_k = Call(["a", "jac", "q", "r", "max_steps", "A", "J", "y", "t", "sign"])
     y = np.random.default_rng(1).normal(size=(2, 3, fm.n_meas))
 
-    @_given(
+    @given_examples(
         arrays(a),
         arrays(jac),
         scalars(1.0),
@@ -586,7 +350,7 @@ def child_filters():
     lp = np.full(m, -np.log(m))
     pos = mesh.centroids
 
-    @_given(
+    @given_examples(
         arrays(w),
         st.sampled_from(["paper", "likelihood", "x", 3]),
         arrays(pos),
@@ -619,9 +383,9 @@ def child_filters():
             hmm = _core.OnlineHmm(tr, w, "likelihood", pos, 2, lp)
         for _ in range(3):
             call_o(hmm.update, yy[1], y=yy[0])
-        assert not _has_nan(hmm.flush())
+        assert not has_nan(hmm.flush())
         call_o(hmm.reset, prior[1], log_prior=prior[0])
-        assert not _has_nan(hmm.log_likelihood)
+        assert not has_nan(hmm.log_likelihood)
 
     return [kalman, online]
 
@@ -629,8 +393,8 @@ def child_filters():
 def child_simulated():
     from hypothesis import strategies as st
 
-    arrays, scalars, counts = _strategies()
-    _core, mesh, _, fm, tr, m = _fixtures()
+    arrays, scalars, counts = strategies()
+    _core, mesh, _, fm, tr, m = fixtures()
     d = fm.dictionary(np.ones(m), 2.0)
     v0 = fm.solve(np.ones(m))
     paths = np.arange(12).reshape(2, 6) % m
@@ -654,7 +418,7 @@ def child_simulated():
     ]
     call = Call(names)
 
-    @_given(
+    @given_examples(
         arrays(d),
         arrays(v0),
         arrays(paths, index=True),
@@ -673,7 +437,7 @@ def child_simulated():
             seeds=s,
         )
 
-    @_given(
+    @given_examples(
         arrays(d),
         arrays(paths, index=True),
         arrays(h),
@@ -706,7 +470,7 @@ def child_simulated():
 
 def child_issue10():
     """The issue's crashes, each a named EitError now, and their valid neighbours."""
-    _core, mesh, _, _, tr, m = _fixtures()
+    _core, mesh, _, _, tr, m = fixtures()
 
     def named(name, fn, *args, **kwargs):
         try:
