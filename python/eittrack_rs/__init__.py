@@ -2,22 +2,26 @@
 
 import eittrack_rs as et
 mesh = et.disk_mesh(16, h0=0.212)
-result = et.track_hmm(y, mesh)   # y: (T, n_meas) difference voltages
-result.path, result.centers
+result = et.track(y, mesh)       # y: (T, n_meas) difference voltages
+result.centers, result.spread    # the posterior mean and its error bar
 """
 
 from ._core import DEFAULT_CONTACT_IMPEDANCE, EitError, SingularSystemError, __version__
 from .io import calibrate, from_eidors_layout
 from .model import ForwardModel, Mesh, Protocol, disk_mesh, jac_matrix, ring_disk_mesh
 from .track import (
+    AutoTracker,
     KalmanFilter,
     LikelihoodEmission,
     OnlineEstimate,
     OnlineTracker,
     TrackResult,
+    auto_state_mesh,
     estimate_step,
+    estimate_step_ml,
     forward_backward,
     forward_filter,
+    track,
     track_hmm,
     track_jac,
     track_kalman,
@@ -26,6 +30,7 @@ from .track import (
 )
 
 __all__ = [
+    "AutoTracker",
     "DEFAULT_CONTACT_IMPEDANCE",
     "EitError",
     "ForwardModel",
@@ -38,14 +43,17 @@ __all__ = [
     "SingularSystemError",
     "TrackResult",
     "__version__",
+    "auto_state_mesh",
     "calibrate",
     "disk_mesh",
     "estimate_step",
+    "estimate_step_ml",
     "forward_backward",
     "forward_filter",
     "from_eidors_layout",
     "jac_matrix",
     "ring_disk_mesh",
+    "track",
     "track_hmm",
     "track_jac",
     "track_kalman",

@@ -11,8 +11,10 @@ from ..model.reconstruction import DEFAULT_LAM
 from ..track.paper_emission import DEFAULT_FLOOR
 
 PAPER_METHODS = ("jac", "kf", "hmm")
-#: Beyond the paper: the likelihood emission on a finer state mesh with a distance motion
-#: model, estimated by the posterior mean (or the Viterbi path).
+#: Beyond the paper: ``hmm-likelihood`` is exactly ``et.track`` with its defaults (automatic
+#: state mesh, each sequence's own maximum-likelihood step, the posterior mean);
+#: ``hmm-likelihood-viterbi`` the likelihood emission's Viterbi path on a ``state_h0`` mesh
+#: with a step by maximum likelihood on tuning-seed data.
 LIKELIHOOD_METHODS = ("hmm-likelihood", "hmm-likelihood-viterbi")
 ALL_METHODS = PAPER_METHODS + LIKELIHOOD_METHODS
 LAM_GRID = tuple(float(x) for x in np.logspace(-5, 0, 11))

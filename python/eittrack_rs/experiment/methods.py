@@ -38,12 +38,15 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
         )
         paths, _ = _core.viterbi_batch(le.reshape(r, t, -1), setup.transition, setup.log_pi)
         return cent[paths]
+    if method == "hmm-likelihood":
+        # Exactly et.track with its defaults on the inverse mesh: the automatic state mesh,
+        # and each sequence's step, noise and mismatch from its own frames.
+        tracker = setup.auto_tracker()
+        return np.stack([tracker.track(seq).centers for seq in frames.y])
     sm = setup.state_mesh(params["cfg"])
     trans = _core.Transition.gaussian(sm, params["step"], 3.0)
     log_prior = np.log(trans.stationary())
     le = setup.likelihood(params["cfg"]).log_emission_batch(frames.y)
-    if method == "hmm-likelihood":
-        return _core.posterior_mean_batch(le, trans, log_prior, sm.centroids)[0]
     paths, _ = _core.viterbi_batch(le, trans, log_prior)
     return sm.centroids[paths]
 
@@ -82,6 +85,8 @@ def mean_errors(paths: np.ndarray, centers: np.ndarray, setup: Setup) -> np.ndar
 def method_params(method: str, cfg: Config, setup: Setup, snr: float) -> dict:
     """The parameters a method uses at an SNR when nothing is tuned."""
     p = default_params(cfg)
-    if method in LIKELIHOOD_METHODS:
+    if method == "hmm-likelihood":
+        p.update(cfg=cfg)
+    elif method in LIKELIHOOD_METHODS:
         p.update(cfg=cfg, step=setup.step(cfg, snr))
     return p

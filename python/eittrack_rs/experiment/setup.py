@@ -13,6 +13,7 @@ from ..model.forward import ForwardModel
 from ..model.mesh import disk_mesh
 from ..model.protocol import Protocol
 from ..model.reconstruction import jac_matrix
+from ..track.auto import AutoTracker
 from ..track.likelihood import LikelihoodEmission, estimate_step
 from .config import Config
 from .simulation import neighbour_table, noise_seeds, simulate_frames, simulate_paths
@@ -38,6 +39,7 @@ class Setup:
     _lik: object = None
     _state_mesh: object = None
     _steps: dict = field(default_factory=dict)
+    _auto: object = None
 
     def h(self, lam: float) -> np.ndarray:
         if lam not in self._h:
@@ -52,11 +54,18 @@ class Setup:
         return self._kf[key]
 
     def state_mesh(self, cfg: Config):
-        """The likelihood methods' state mesh: finer than the inverse mesh and, with its
+        """``hmm-likelihood-viterbi``'s state mesh: finer than the inverse mesh and, with its
         own mesh seed, never the forward mesh."""
         if self._state_mesh is None:
             self._state_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.state_h0, seed=cfg.mesh_seed + 1)
         return self._state_mesh
+
+    def auto_tracker(self):
+        """``et.track``'s model on the inverse mesh (the automatic state mesh and its
+        dictionary), built once: the ``hmm-likelihood`` method."""
+        if self._auto is None:
+            self._auto = AutoTracker.build(self.inverse_mesh)
+        return self._auto
 
     def likelihood(self, cfg: Config):
         if self._lik is None:

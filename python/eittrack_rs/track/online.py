@@ -9,6 +9,8 @@ import numpy as np
 from .. import _core
 from .._validate import choice, frames, positive_scalar, real_array
 from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
+from ..model.mesh import as_mesh
+from .auto import auto_state_mesh, estimate_step_ml, gaussian_model
 from .hmm import first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
 from .likelihood import LikelihoodEmission
@@ -36,10 +38,13 @@ class OnlineTracker:
     e.g. from the last state of the previous one.
 
     Emissions and defaults are ``track_hmm``'s: ``emission="paper"`` (H from ``lam`` unless
-    given, ``floor``, ``contrast``) or ``"likelihood"``, whose variance is fixed online: give
-    ``noise_var`` and ``mismatch_var``, or call :meth:`calibrate` on recorded frames first.
-    Online there is no Viterbi path: the estimate is the most probable state's centroid
-    (default) or the posterior mean.
+    given, ``floor``, ``contrast``, the neighbour transition on ``mesh``) or ``"likelihood"``,
+    which is ``et.track``'s model: ``state_mesh="auto"`` (``auto_state_mesh(mesh)``; a mesh,
+    or None for ``mesh`` itself) and ``step="auto"`` (a Gaussian motion model whose step
+    :meth:`calibrate` sets by maximum likelihood; or a number). Its variances are fixed
+    online: give ``noise_var`` and ``mismatch_var``, or call :meth:`calibrate` on recorded
+    frames first, which also sets an automatic step. Online there is no Viterbi path: the
+    estimate is the most probable state's centroid (default) or the posterior mean.
     """
 
     def __init__(
@@ -55,8 +60,8 @@ class OnlineTracker:
         prior=None,
         emission: str = "paper",
         estimate: str = "viterbi",
-        state_mesh=None,
-        step: float | None = None,
+        state_mesh="auto",
+        step="auto",
         transition=None,
         noise_var: float | None = None,
         mismatch_var: float | None = None,
@@ -68,9 +73,26 @@ class OnlineTracker:
         self.estimate = choice("estimate", estimate, ESTIMATES)
         self.mesh, self.protocol = model_and_protocol(mesh, protocol)
         self.contrast, self.floor, self.lam = contrast, positive_scalar("floor", floor), lam
-        if emission == "paper" and state_mesh is not None:
-            raise ValueError("state_mesh: the paper's emission lives on the reconstruction mesh")
-        self.state_mesh, self._trans = state_model(self.mesh, state_mesh, step, transition)
+        auto_mesh = isinstance(state_mesh, str) and choice("state_mesh", state_mesh, ("auto",))
+        self.auto_step = isinstance(step, str) and choice("step", step, ("auto",)) == "auto"
+        if emission == "paper":
+            if not (auto_mesh or state_mesh is None):
+                raise ValueError(
+                    "state_mesh: the paper's emission lives on the reconstruction mesh"
+                )
+            # The paper's model: the neighbour rule unless a numeric step says otherwise.
+            self.auto_step = False
+            self.state_mesh, self._trans = state_model(
+                self.mesh, None, None if isinstance(step, str) else step, transition
+            )
+        else:
+            sm = auto_state_mesh(self.mesh)[0] if auto_mesh else state_mesh
+            self.auto_step = self.auto_step and transition is None
+            fixed = None if self.auto_step else step
+            self.state_mesh = as_mesh(self.mesh if sm is None else sm)
+            self._trans = (
+                None if self.auto_step else state_model(self.mesh, sm, fixed, transition)[1]
+            )
         self.noise_var, self.mismatch_var = noise_var, mismatch_var
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
@@ -79,10 +101,15 @@ class OnlineTracker:
                 self.state_mesh, protocol=self.protocol, contrast=contrast
             )
             self._weights = self._lik.directions_
-        self._log_prior = self._prior(prior)
+        self._first = first_state_prior(prior, self.state_mesh.n_elements)
         self._core = None
-        if emission == "paper" or (noise_var is not None and mismatch_var is not None):
+        if self._ready():
             self._build()
+
+    def _ready(self) -> bool:
+        return self._trans is not None and (
+            self.emission == "paper" or None not in (self.noise_var, self.mismatch_var)
+        )
 
     def _prior(self, prior) -> np.ndarray:
         p = first_state_prior(prior, self.state_mesh.n_elements)
@@ -105,14 +132,22 @@ class OnlineTracker:
             self.emission,
             self.state_mesh.centroids,
             self.lag,
-            self._log_prior,
+            self._prior(self._first),
             **kw,
         )
 
     def calibrate(self, y) -> OnlineTracker:
-        """Fixes the likelihood emission's variances from recorded frames (T, n_meas)."""
+        """Fixes the likelihood emission's variances (noise and mismatch) from recorded frames
+        (T, n_meas) and, with ``step="auto"``, the motion step by maximum likelihood of those
+        frames (``estimate_step_ml``, as ``et.track``). Starts a new sequence."""
+        if self.emission != "likelihood":
+            raise ValueError("emission: calibrate() sets the likelihood emission's variances")
         yv = frames("y", y, self.protocol.n_meas)
-        self.noise_var, self.mismatch_var = self._lik.variances(yv)
+        le = self._lik.log_emission(yv)
+        self.noise_var, self.mismatch_var = self._lik.noise_var_, self._lik.mismatch_var_
+        if self.auto_step:
+            self.step_ = estimate_step_ml(le, self.state_mesh, prior=self._first)[0]
+            self._trans = gaussian_model(self.state_mesh, self.step_)[0]
         self._build()
         return self
 
@@ -129,8 +164,8 @@ class OnlineTracker:
         """Adds one frame (n_meas,); returns (filtered, smoothed or None)."""
         if self._core is None:
             raise ValueError(
-                "noise_var: the likelihood emission needs noise_var and mismatch_var, "
-                "or calibrate()"
+                "noise_var: the likelihood emission needs noise_var and mismatch_var and a "
+                "numeric step, or calibrate() on recorded frames"
             )
         y = real_array("y_t", y_t, ndim=1)
         if y.shape != (self.protocol.n_meas,):

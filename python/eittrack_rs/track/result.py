@@ -22,6 +22,11 @@ class TrackResult:
     path_log_prob : the Viterbi path's own log-probability (HMM), else None.
     gmm_used : whether the GMM evidence entered ``log_likelihood`` (None when not an HMM).
     posterior : (T, M) posterior marginals when asked for, else None.
+    spread : (T,) the posterior standard deviation of the position per frame (the root of
+        the trace of its posterior covariance: the user's error bar), from ``et.track``;
+        else None.
+    info : the choices ``et.track`` made (state-mesh size and levels, step, noise and
+        mismatch variances, seconds per stage), else None.
     """
 
     path: np.ndarray
@@ -30,6 +35,8 @@ class TrackResult:
     path_log_prob: float | None = None
     gmm_used: bool | None = None
     posterior: np.ndarray | None = None
+    spread: np.ndarray | None = None
+    info: dict | None = None
 
 
 def contrast_sign(contrast: str) -> float:

@@ -1,0 +1,317 @@
+"""``et.track``: the recommended tracker, every choice made from the frames and the model.
+
+The likelihood emission (``track/likelihood.py``: noise and model mismatch estimated from the
+frames) on a state mesh finer than the inverse mesh, a Gaussian motion model whose step is the
+maximum-likelihood step of the sequence itself, and the posterior mean with its spread. Nothing
+comes from the true SNR, a tuning seed or the true positions.
+
+The rules (measured in ``docs/likelihood.md``, "et.track"):
+
+- state mesh (:func:`auto_state_mesh`): ``mesh.refined(levels)`` (uniform red refinement, so
+  any geometry a user brings works: a disk, a square, an ellipse, CEM electrodes), with
+  ``levels`` the refinement whose element count is nearest to :data:`TARGET_STATES` on a
+  logarithmic scale, at most :data:`MAX_LEVELS`. A count of states over the domain is a
+  target element size relative to the domain: ``h ~ sqrt(area / TARGET_STATES)``.
+- step (:func:`estimate_step_ml`): Brent's bounded search on ``log(step)`` between
+  :func:`step_bounds`, ``STEP_LO_ELEMENTS`` state-mesh element sizes and
+  ``STEP_HI_DOMAIN`` times the domain's diameter, maximising the forward-algorithm
+  likelihood of the frames.
+
+The two kernel calls (:func:`sequence_log_likelihood`, :func:`posterior_moments`) are the only
+places that run the HMM recursions.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from .. import _core
+from .._validate import choice, positive_scalar, real_array
+from ..model.mesh import Mesh, as_mesh
+from ..model.protocol import as_protocol
+from .hmm import first_state_prior
+from .likelihood import LikelihoodEmission
+from .result import TrackResult
+
+#: The state count the automatic state mesh aims at (nearest refinement, log scale).
+TARGET_STATES = 2000
+#: At most this many uniform refinements (each multiplies the states by 4).
+MAX_LEVELS = 3
+#: The step search's lower bound, in state-mesh element sizes (sqrt of the mean area): below
+#: it the Gaussian kernel keeps almost all its mass on the element itself.
+STEP_LO_ELEMENTS = 0.5
+#: The upper bound, as a fraction of the domain's diameter: a target crossing a tenth of the
+#: domain per frame and axis is beyond what a frame rate resolves.
+STEP_HI_DOMAIN = 0.1
+#: Relative precision of the step (Brent's tolerance on log(step)).
+STEP_LOG_TOL = 0.03
+#: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
+CUTOFF = 3.0
+
+
+# ------------------------------------------------------------------ the reusable rules
+
+
+def auto_levels(n_elements: int, target: int = TARGET_STATES, max_levels: int = MAX_LEVELS) -> int:
+    """The number of uniform refinements whose element count ``n_elements * 4**levels`` is
+    nearest to ``target`` in ratio (ties to the finer), between 0 and ``max_levels``."""
+    if n_elements < 1:
+        raise ValueError(f"mesh: expected at least one element, got {n_elements}")
+    dist = [abs(np.log(n_elements * 4.0**k / target)) for k in range(max_levels + 1)]
+    best = min(dist)
+    return max(k for k, d in enumerate(dist) if d <= best + 1e-12)
+
+
+def auto_state_mesh(mesh, target: int = TARGET_STATES) -> tuple[Mesh, int]:
+    """The automatic state mesh of ``mesh`` and its refinement level: ``mesh.refined(levels)``
+    with :func:`auto_levels`. Works for any geometry and electrode model the mesh has."""
+    m = as_mesh(mesh)
+    levels = auto_levels(m.n_elements, target)
+    return (m.refined(levels) if levels else m), levels
+
+
+def element_size(mesh) -> float:
+    """The typical element length: the square root of the mean element area."""
+    return float(np.sqrt(np.mean(as_mesh(mesh).areas)))
+
+
+def domain_diameter(mesh) -> float:
+    """The largest distance between two nodes (from the convex hull's vertices)."""
+    nodes = as_mesh(mesh).nodes
+    from scipy.spatial import ConvexHull
+
+    hull = nodes[ConvexHull(nodes).vertices]
+    return float(np.sqrt(((hull[:, None, :] - hull[None, :, :]) ** 2).sum(-1).max()))
+
+
+def step_bounds(state_mesh) -> tuple[float, float]:
+    """(lowest, highest) step the search considers, in the mesh's length unit."""
+    lo = STEP_LO_ELEMENTS * element_size(state_mesh)
+    hi = STEP_HI_DOMAIN * domain_diameter(state_mesh)
+    return lo, max(hi, 2.0 * lo)
+
+
+def gaussian_model(state_mesh, step: float):
+    """The Gaussian-kernel transition and the log of its stationary distribution."""
+    trans = _core.Transition.gaussian(state_mesh, float(step), CUTOFF)
+    return trans, np.log(trans.stationary())
+
+
+# ------------------------------------------------------------------ the kernel calls
+
+
+def sequence_log_likelihood(log_emission: np.ndarray, trans, log_prior: np.ndarray) -> float:
+    """The forward-algorithm log-likelihood of one sequence (T, M) (up to the emission's
+    per-frame constants). The step search's only kernel call."""
+    return float(_core.forward_backward(log_emission, trans, log_prior, smooth=False)[1])
+
+
+def posterior_moments(
+    log_emission: np.ndarray, trans, log_prior: np.ndarray, positions: np.ndarray, keep: bool
+):
+    """Posterior mean (T, 2), spread (T,) (the root of the trace of the position's posterior
+    covariance), log-likelihood, and the marginals (T, M) when ``keep``. The final pass's
+    only kernel call."""
+    post, ll = _core.forward_backward(log_emission, trans, log_prior, smooth=True)
+    mean = post @ positions
+    # Centred second moments: E|c|^2 - |E c|^2 would cancel when the posterior is sharp.
+    dev2 = sum((positions[None, :, k] - mean[:, k, None]) ** 2 for k in range(2))
+    spread = np.sqrt(np.einsum("ti,ti->t", post, dev2))
+    return mean, spread, float(ll), (post if keep else None)
+
+
+# ------------------------------------------------------------------ the step search
+
+
+def estimate_step_ml(
+    log_emission: np.ndarray, state_mesh, *, bounds: tuple[float, float] | None = None, prior=None
+) -> tuple[float, float, int]:
+    """The motion step that maximises the forward-algorithm likelihood of one sequence's
+    log-emissions (T, M) over a continuous range (Brent's bounded search on log(step),
+    relative tolerance :data:`STEP_LOG_TOL`). ``bounds``: (lo, hi), default
+    :func:`step_bounds`; ``prior``: the first state's distribution (None: stationary).
+    Returns (step, its log-likelihood, number of likelihood evaluations)."""
+    sm = as_mesh(state_mesh)
+    lo, hi = step_bounds(sm) if bounds is None else bounds
+    if not (0 < lo < hi and np.isfinite(hi)):
+        raise ValueError(f"bounds: expected 0 < lo < hi, got ({lo}, {hi})")
+    cache: dict[float, float] = {}
+
+    def negll(log_s: float) -> float:
+        if log_s not in cache:
+            trans, lp = gaussian_model(sm, np.exp(log_s))
+            cache[log_s] = -sequence_log_likelihood(log_emission, trans, _prior(prior, lp))
+        return cache[log_s]
+
+    res = optimize.minimize_scalar(
+        negll, bounds=(np.log(lo), np.log(hi)), method="bounded", options={"xatol": STEP_LOG_TOL}
+    )
+    # The bounded search never evaluates the ends: check them, so that an optimum at a
+    # bound is found as such.
+    best = min([float(res.x), np.log(lo), np.log(hi)], key=negll)
+    return float(np.exp(best)), -cache[best], len(cache)
+
+
+def _prior(p0, log_stationary):
+    if p0 is None:
+        return log_stationary
+    with np.errstate(divide="ignore"):
+        return np.log(p0)
+
+
+# ------------------------------------------------------------------ the tracker
+
+
+@dataclass
+class AutoTracker:
+    """The state mesh and its dictionary, built once for a mesh, protocol and contrast;
+    :meth:`track` runs ``et.track`` on one sequence. ``et.track`` builds one per call; build
+    one yourself to track many sequences without rebuilding the dictionary."""
+
+    mesh: Mesh
+    state_mesh: Mesh
+    levels: int | None
+    emission: LikelihoodEmission
+    build_seconds: float
+
+    @classmethod
+    def build(cls, mesh, *, protocol=None, contrast="conductive", state_mesh="auto"):
+        t0 = time.perf_counter()
+        m = as_mesh(mesh)
+        prot = as_protocol(protocol, m.n_electrodes)
+        choice("contrast", contrast, ("conductive", "insulating"))
+        if isinstance(state_mesh, str):
+            choice("state_mesh", state_mesh, ("auto",))
+            sm, levels = auto_state_mesh(m)
+        elif state_mesh is None:
+            sm, levels = m, 0
+        else:
+            sm, levels = as_mesh(state_mesh), None
+            if sm.n_electrodes != m.n_electrodes:
+                raise ValueError(
+                    f"state_mesh: expected {m.n_electrodes} electrodes (as mesh), "
+                    f"got {sm.n_electrodes}"
+                )
+        lik = LikelihoodEmission(sm, protocol=prot, contrast=contrast)
+        return cls(m, sm, levels, lik, time.perf_counter() - t0)
+
+    @property
+    def n_meas(self) -> int:
+        return self.emission.protocol.n_meas
+
+    def track(self, y: np.ndarray, *, step="auto", prior=None, return_posterior=False):
+        """One sequence (T, n_meas), already validated."""
+        times = {"state mesh and dictionary": self.build_seconds}
+        t0 = time.perf_counter()
+        le = self.emission.log_emission(y)
+        t1 = time.perf_counter()
+        times["emission"] = t1 - t0
+        p0 = first_state_prior(prior, self.state_mesh.n_elements)
+        bounds = step_bounds(self.state_mesh)
+        if isinstance(step, str):
+            choice("step", step, ("auto",))
+            s, _, n_evals = estimate_step_ml(le, self.state_mesh, bounds=bounds, prior=p0)
+        else:
+            s, n_evals = positive_scalar("step", step), 0
+        t2 = time.perf_counter()
+        times["step search"] = t2 - t1
+        trans, lp = gaussian_model(self.state_mesh, s)
+        mean, spread, ll, post = posterior_moments(
+            le, trans, _prior(p0, lp), self.state_mesh.centroids, return_posterior
+        )
+        times["forward-backward"] = time.perf_counter() - t2
+        info = {
+            "state_mesh_elements": self.state_mesh.n_elements,
+            "state_mesh_levels": self.levels,
+            "step": s,
+            "step_auto": n_evals > 0,
+            "step_bounds": bounds,
+            "step_at_bound": n_evals > 0 and (np.isclose(s, bounds[0]) or np.isclose(s, bounds[1])),
+            "step_evaluations": n_evals,
+            "noise_var": self.emission.noise_var_,
+            "mismatch_var": self.emission.mismatch_var_,
+            "seconds": times,
+        }
+        # The most probable state per frame is the posterior's argmax when kept; otherwise the
+        # state nearest to the mean (no second pass over the marginals).
+        path = (
+            np.argmax(post, axis=1)
+            if post is not None
+            else nearest_state(self.state_mesh.centroids, mean)
+        )
+        return TrackResult(
+            path=path.astype(np.int64),
+            centers=mean,
+            log_likelihood=ll,
+            posterior=post,
+            spread=spread,
+            info=info,
+        )
+
+
+def nearest_state(positions: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The index of the nearest position (M, 2) to each point (T, 2)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(positions).query(points)[1].astype(np.int64)
+
+
+def track(
+    y,
+    mesh,
+    *,
+    protocol=None,
+    contrast: str = "conductive",
+    state_mesh="auto",
+    step="auto",
+    prior=None,
+    return_posterior: bool = False,
+):
+    """Track a target: the recommended tracker, with every choice made from the data.
+
+    The likelihood HMM (:class:`LikelihoodEmission`: noise and model mismatch estimated from
+    the frames) on a state mesh finer than ``mesh``, a Gaussian motion model whose step is
+    the maximum-likelihood step of the frames themselves, and the posterior mean.
+
+    Parameters
+    ----------
+    y : (T, n_meas) difference frames, or (B, T, n_meas) for B sequences.
+    mesh : the model mesh (``et.Mesh``, a pyEIT mesh): geometry and electrodes.
+    protocol : default ``Protocol.opposite_adjacent(L)``.
+    contrast : "conductive" or "insulating" (a target less conductive than the background).
+    state_mesh : "auto" (``mesh.refined(levels)``, :func:`auto_state_mesh`), a mesh with the
+        same electrodes, or None for ``mesh`` itself.
+    step : "auto" (maximum likelihood, :func:`estimate_step_ml`) or a positive number (the
+        per-axis displacement per frame, in the mesh's length unit).
+    prior : the first state's distribution over the state mesh, or a state index; None: the
+        motion model's stationary distribution.
+    return_posterior : keep the (T, M) marginals in ``result.posterior``.
+
+    Returns
+    -------
+    A :class:`TrackResult`: ``centers`` the posterior mean (T, 2), ``spread`` (T,) the
+    posterior standard deviation of the position (root of the covariance's trace),
+    ``path`` the state nearest to the mean (the posterior's argmax with
+    ``return_posterior``), ``log_likelihood``, and ``info``: the choices made (state-mesh
+    elements and levels, step and its bounds, noise and mismatch variances, seconds per
+    stage). For a batch (B, T, n_meas): a list of B results, each sequence with its own
+    step and variances (the state mesh and dictionary are built once).
+    """
+    arr = real_array("y", y)
+    if arr.ndim not in (2, 3):
+        raise ValueError(f"y: expected (T, n_meas) or (B, T, n_meas) frames, got shape {arr.shape}")
+    tracker = AutoTracker.build(mesh, protocol=protocol, contrast=contrast, state_mesh=state_mesh)
+    seqs = arr if arr.ndim == 3 else arr[None]
+    n = tracker.n_meas
+    if seqs.shape[2] != n or seqs.shape[1] == 0:
+        raise ValueError(
+            f"y: expected {n} columns (one per measurement) and at least one frame, "
+            f"got shape {arr.shape}"
+        )
+    kw = dict(step=step, prior=prior, return_posterior=return_posterior)
+    out = [tracker.track(s, **kw) for s in seqs]
+    return out if arr.ndim == 3 else out[0]

@@ -1,0 +1,329 @@
+"""``et.track`` (the recommended tracker) against independent references.
+
+- the posterior mean, spread and log-likelihood: a dense numpy forward-backward in log space
+  (scipy's logsumexp) over a dense Gaussian kernel built from the centroids here;
+- the step search: a fine grid of that dense likelihood;
+- the automatic state mesh: areas, parents and electrodes of ``Mesh.refined`` on a square and
+  on a complete-electrode-model disk, and the documented size rule;
+- the experiment's ``hmm-likelihood`` method and the online tracker: equal to ``et.track``;
+- data the project never saw (another pyEIT forward mesh and seed): ``et.track`` against the
+  best JAC and Kalman filter tuned on the very data they are scored on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from checks import raises_named
+from scipy.special import logsumexp
+
+import eittrack_rs as et
+from eittrack_rs import experiment as ex
+from eittrack_rs.experiment.config import LAM_GRID, NOISE_RATIO_GRID
+from eittrack_rs.experiment.methods import Frames, locate, method_params
+from eittrack_rs.experiment.simulation import neighbour_table, random_walk
+from eittrack_rs.track import auto
+
+# --------------------------------------------------------------------------- references
+
+
+def dense_gaussian(centroids: np.ndarray, step: float, cutoff: float = 3.0):
+    """P[i, j] = P(next = i | now = j) and its stationary distribution, dense."""
+    d2 = ((centroids[:, None, :] - centroids[None, :, :]) ** 2).sum(-1)
+    k = np.exp(-d2 / (2 * step**2)) * (d2 <= (cutoff * step) ** 2)
+    tot = k.sum(axis=0)
+    return k / tot, tot / tot.sum()
+
+
+def dense_forward_backward(le: np.ndarray, p: np.ndarray, prior: np.ndarray):
+    """Posterior marginals (T, M) and log-likelihood by the textbook log-space recursions."""
+    t, m = le.shape
+    with np.errstate(divide="ignore"):
+        lp = np.log(p)
+    la = np.empty((t, m))
+    la[0] = np.log(prior) + le[0]
+    for k in range(1, t):
+        la[k] = logsumexp(lp + la[k - 1][None, :], axis=1) + le[k]
+    lb = np.zeros((t, m))
+    for k in range(t - 2, -1, -1):
+        lb[k] = logsumexp(lp + (le[k + 1] + lb[k + 1])[:, None], axis=0)
+    ll = logsumexp(la[-1])
+    return np.exp(la + lb - ll), ll
+
+
+def dense_log_emission(y: np.ndarray, state_mesh, variance: float) -> np.ndarray:
+    """((u_i . y_t)_+)^2 / (2 v), the directions from the forward model's dictionary."""
+    fwd = et.ForwardModel(state_mesh)
+    d = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.maximum(y @ u.T, 0.0) ** 2 / (2 * variance)
+
+
+def walk_frames(fwd_mesh, snr: float, reps: int, frames: int, seed: int, protocol=None):
+    """The experiment's target (a random walk over the forward mesh's elements, 1000x
+    conductive) with noise at ``snr``: frames (R, T, n) and the true positions (R, T, 2)."""
+    rng = np.random.default_rng(seed)
+    table, deg = neighbour_table(fwd_mesh)
+    paths = random_walk(table, deg, rng.integers(fwd_mesh.n_elements, size=reps),
+                        rng.random((reps, frames - 1)))  # fmt: skip
+    fwd = et.ForwardModel(fwd_mesh, protocol)
+    v = fwd.dictionary(1.0, 1000.0)[paths]
+    v0 = fwd.solve(1.0)
+    std = np.sqrt((v**2).mean(axis=-1, keepdims=True)) / 10 ** (snr / 20)
+    y = v + std * rng.standard_normal(v.shape) - v0
+    return y, fwd_mesh.centroids[paths]
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A 96-element ring disk as the inverse mesh, frames from a 600-element one (60 frames
+    at 40 dB): small enough for the dense references."""
+    fwd_mesh = et.ring_disk_mesh(10)
+    y, truth = walk_frames(fwd_mesh, 40.0, 1, 60, seed=3)
+    return et.ring_disk_mesh(4), y[0], truth[0]
+
+
+# --------------------------------------------------------------------------- posterior
+
+
+def test_posterior_mean_and_spread_equal_dense_logsumexp_forward_backward(small):
+    """Same emission (the variance et.track estimated, fed to an emission built here from
+    the dictionary), a dense kernel and log-space recursions: the same arithmetic in another
+    order, so 1e-9 (relative for the log-likelihood)."""
+    mesh, y, _ = small
+    res = et.track(y, mesh, state_mesh=None, step=0.3, return_posterior=True)
+    var = res.info["noise_var"] + res.info["mismatch_var"]
+    le = dense_log_emission(y, mesh, var)
+    p, pi = dense_gaussian(mesh.centroids, 0.3)
+    post, ll = dense_forward_backward(le, p, pi)
+    c = mesh.centroids
+    mean = post @ c
+    cov_trace = np.array([p_t @ ((c - m_t) ** 2).sum(1) for p_t, m_t in zip(post, mean)])
+    assert np.abs(res.posterior - post).max() < 1e-9
+    assert np.abs(res.centers - mean).max() < 1e-9
+    assert np.abs(res.spread - np.sqrt(cov_trace)).max() < 1e-9
+    assert abs(res.log_likelihood - ll) < 1e-9 * abs(ll)
+    np.testing.assert_array_equal(res.path, np.argmax(post, axis=1))
+    assert res.info["step"] == 0.3 and res.info["step_evaluations"] == 0
+    assert res.info["state_mesh_elements"] == mesh.n_elements
+
+
+def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(small):
+    """The dense log-likelihood on 120 log-spaced steps over the search's bounds: the
+    search's step has a likelihood within 0.5 nats of the grid's best (the truncation at 3
+    steps makes the curve piecewise smooth; 0.5 nats is far below the differences between
+    steps a factor 1.2 apart), and lies within the grid's spacing plus the search's
+    tolerance of the grid's argmax when the curve has one clear peak."""
+    mesh, y, _ = small
+    res = et.track(y, mesh, state_mesh=None)
+    var = res.info["noise_var"] + res.info["mismatch_var"]
+    le = dense_log_emission(y, mesh, var)
+    lo, hi = res.info["step_bounds"]
+    assert (lo, hi) == auto.step_bounds(mesh)
+    grid = np.geomspace(lo, hi, 120)
+    lls = np.array([dense_forward_backward(le, *dense_gaussian(mesh.centroids, s))[1] for s in grid])
+    best = grid[np.argmax(lls)]
+    ll_found = dense_forward_backward(le, *dense_gaussian(mesh.centroids, res.info["step"]))[1]
+    assert ll_found >= lls.max() - 0.5, (res.info["step"], best, ll_found, lls.max())
+    spacing = np.log(grid[1] / grid[0])
+    assert abs(np.log(res.info["step"] / best)) <= spacing + 2 * auto.STEP_LOG_TOL
+    assert lls.max() - lls.min() > 5.0  # the step matters: the test can tell a bad one
+
+
+# --------------------------------------------------------------------------- state mesh
+
+
+def square_mesh(n: int) -> et.Mesh:
+    """The square [-1, 1]^2 in n x n cells (n a multiple of 8), 2 triangles each; 16 point
+    electrodes on the boundary, 4 per side at +-0.25 and +-0.75."""
+    g = np.linspace(-1, 1, n + 1)
+    xx, yy = np.meshgrid(g, g)
+    nodes = np.column_stack([xx.ravel(), yy.ravel()])
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]
+    tri = np.vstack([np.column_stack([a.ravel(), b.ravel(), c.ravel()]),
+                     np.column_stack([a.ravel(), c.ravel(), d.ravel()])])  # fmt: skip
+    k = np.arange(n // 8, n, n // 4)
+    side = [idx[0, k], idx[k, n], idx[n, k[::-1]], idx[k[::-1], 0]]
+    return et.Mesh(nodes, tri, [[int(v)] for v in np.concatenate(side)])
+
+
+def check_refinement(mesh, state, levels):
+    """Children k * 4^L .. of element k cover it: same total area per parent, centroids
+    inside the parent's bounding box, the electrodes kept."""
+    f = 4**levels
+    assert state.n_elements == mesh.n_elements * f
+    parent_area = state.areas.reshape(-1, f).sum(axis=1)
+    np.testing.assert_allclose(parent_area, mesh.areas, rtol=1e-12)
+    box = mesh.nodes[mesh.elements]
+    cc = state.centroids.reshape(-1, f, 2)
+    assert (cc >= box.min(axis=1)[:, None, :] - 1e-12).all()
+    assert (cc <= box.max(axis=1)[:, None, :] + 1e-12).all()
+    assert state.n_electrodes == mesh.n_electrodes
+
+
+def test_auto_levels_rule():
+    """Nearest to TARGET_STATES = 2000 in ratio: 153 -> 2 levels (2448; 612 is further),
+    293 -> 1 (1172), 686 -> 1 (2744), 5046 -> 0, 20 -> 3 (1280, the cap)."""
+    assert [auto.auto_levels(n) for n in (153, 293, 686, 5046, 20)] == [2, 1, 1, 0, 3]
+    with pytest.raises(ValueError, match="mesh"):
+        auto.auto_levels(0)
+
+
+def test_auto_state_mesh_on_a_square_tracks_a_target():
+    """A geometry that is not a disk: the refined square keeps the electrodes and tiles each
+    parent; tracking a target that walks over a finer square (another mesh: no inverse crime)
+    at 40 dB from a coarse 32-element model, the mean error is below a third of a coarse cell
+    (0.5 / 3 in a side of 2) and the spread is a fair error bar (its median within a factor
+    of 3 of the median error)."""
+    mesh = square_mesh(8)
+    state, levels = et.auto_state_mesh(mesh)
+    assert levels == 2  # 128 elements -> 2048
+    check_refinement(mesh, state, levels)
+    y, truth = walk_frames(square_mesh(16), 40.0, 1, 120, seed=5)
+    res = et.track(y[0], mesh)
+    err = np.linalg.norm(res.centers - truth[0], axis=1)
+    assert err.mean() < 0.5 / 3, err.mean()
+    assert res.info["state_mesh_elements"] == state.n_elements
+    ratio = np.median(res.spread) / np.median(err)
+    assert 1 / 3 < ratio < 3, ratio
+
+
+def test_auto_state_mesh_with_cem_electrodes():
+    """CEM electrodes: each refined electrode holds its nodes and the midpoints of its
+    boundary edges, so it covers the same arc (the same chord endpoints)."""
+    mesh = et.disk_mesh(16, h0=0.2, electrode_width=0.1)
+    state, levels = et.auto_state_mesh(mesh)
+    check_refinement(mesh, state, levels)
+    for e_old, e_new in zip(mesh.electrodes, state.electrodes):
+        assert set(e_old) <= set(e_new)
+        assert len(e_new) == (len(e_old) - 1) * 2**levels + 1
+    y, truth = walk_frames(et.disk_mesh(16, h0=0.12, electrode_width=0.1, seed=2), 40.0, 1, 60, 7)
+    res = et.track(y[0], mesh)
+    assert np.linalg.norm(res.centers - truth[0], axis=1).mean() < 0.1
+
+
+# --------------------------------------------------------------------------- API
+
+
+def test_batch_is_a_list_of_single_calls(small):
+    """(B, T, n) frames: one result per sequence, each with its own step and variances,
+    equal to tracking the sequences one by one."""
+    mesh, y, _ = small
+    batch = np.stack([y, y[::-1].copy()])
+    out = et.track(batch, mesh, state_mesh=None)
+    assert isinstance(out, list) and len(out) == 2
+    for res, seq in zip(out, batch):
+        one = et.track(seq, mesh, state_mesh=None)
+        np.testing.assert_array_equal(res.centers, one.centers)
+        assert res.info["step"] == one.info["step"]
+
+
+def test_bad_input_is_named(small):
+    mesh, y, _ = small
+    raises_named(ValueError, "y", et.track, y[:, :10], mesh)
+    raises_named(ValueError, "y", et.track, y[0], mesh)
+    raises_named(ValueError, "y", et.track, y[:0], mesh)
+    bad = y.copy()
+    bad[3, 4] = np.nan
+    raises_named(ValueError, "y", et.track, bad, mesh)
+    raises_named(TypeError, "y", et.track, y.astype(str), mesh)
+    raises_named(ValueError, "state_mesh", et.track, y, mesh, state_mesh="fine")
+    raises_named(
+        ValueError, "state_mesh", et.track, y, mesh, state_mesh=et.ring_disk_mesh(4, 8)
+    )
+    raises_named(ValueError, "step", et.track, y, mesh, step=-0.1)
+    raises_named(ValueError, "step", et.track, y, mesh, step="fast")
+    raises_named(TypeError, "step", et.track, y, mesh, step=True)
+    raises_named(ValueError, "contrast", et.track, y, mesh, contrast="metal")
+    raises_named(ValueError, "prior", et.track, y, mesh, state_mesh=None, prior=10**6)
+    raises_named(ValueError, "bounds", auto.estimate_step_ml, np.zeros((3, 96)), mesh,
+                 bounds=(0.2, 0.1))  # fmt: skip
+
+
+# --------------------------------------------------------------------------- users of it
+
+
+@pytest.fixture(scope="module")
+def experiment_frames():
+    cfg = ex.Config(reps=2, frames=40, snrs=(40.0,), methods=("hmm-likelihood",))
+    setup = ex.build_setup(cfg)
+    paths = ex.simulate_paths(setup, cfg, 0, cfg.reps)
+    y = ex.simulate_frames(setup, paths, 40.0, ex.noise_seeds(0, cfg.reps, 0))
+    return cfg, setup, y
+
+
+def test_experiment_method_is_et_track_with_its_defaults(experiment_frames):
+    """``hmm-likelihood`` in the experiment gives et.track(y_r, inverse mesh)'s centres for
+    every repetition, bit for bit: the same calls."""
+    cfg, setup, y = experiment_frames
+    p = method_params("hmm-likelihood", cfg, setup, 40.0)
+    got = locate("hmm-likelihood", Frames(y, setup), setup, p)
+    for r in range(cfg.reps):
+        np.testing.assert_array_equal(got[r], et.track(y[r], setup.inverse_mesh).centers)
+
+
+def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames):
+    """OnlineTracker(emission="likelihood") calibrated on the frames it then tracks: the same
+    automatic state mesh, step, noise and mismatch as et.track, and with lag >= T its
+    smoothed estimates are et.track's posterior means (another order of the same sums:
+    1e-9)."""
+    cfg, setup, y = experiment_frames
+    seq = y[0]
+    off = et.track(seq, setup.inverse_mesh)
+    tr = et.OnlineTracker(
+        setup.inverse_mesh, emission="likelihood", estimate="posterior_mean", lag=len(seq)
+    ).calibrate(seq)
+    assert tr.state_mesh.n_elements == off.info["state_mesh_elements"]
+    assert tr.step_ == off.info["step"]
+    assert (tr.noise_var, tr.mismatch_var) == (off.info["noise_var"], off.info["mismatch_var"])
+    for yt in seq:
+        tr.update(yt)
+    smooth = np.array([e.center for e in tr.flush()])
+    assert np.abs(smooth - off.centers).max() < 1e-9
+
+
+def test_online_likelihood_needs_calibration_or_numbers(experiment_frames):
+    _, setup, y = experiment_frames
+    with pytest.raises(ValueError, match="calibrate"):
+        et.OnlineTracker(setup.inverse_mesh, emission="likelihood").update(y[0][0])
+    tr = et.OnlineTracker(
+        setup.inverse_mesh,
+        emission="likelihood",
+        state_mesh=None,
+        step=0.1,
+        noise_var=1e-8,
+        mismatch_var=1e-8,
+    )
+    f, _ = tr.update(y[0][0])
+    assert 0 <= f.state < setup.inverse_mesh.n_elements
+    with pytest.raises(ValueError, match="emission"):
+        et.OnlineTracker(setup.inverse_mesh).calibrate(y[0])
+
+
+@pytest.mark.slow
+def test_beats_the_best_tuned_jac_and_kalman_on_unseen_data(pyeit_create):
+    """Data the project never saw: a pyEIT forward mesh of another size and seed (h0 = 0.13,
+    seed 7), the inverse mesh pyEIT's 153-element one; 3 walks x 150 frames at 40 and 20 dB.
+    JAC and the Kalman filter are tuned on the very frames they are scored on (lambda over
+    11 values, q/r over 11: an oracle, so a strict reference); et.track has no knob set. It
+    must beat the better of them at each SNR."""
+    inv = et.Mesh.from_pyeit(pyeit_create(0.212, 0))
+    fwd_mesh = et.Mesh.from_pyeit(pyeit_create(0.13, 7))
+    jac = et.ForwardModel(inv).jacobian(1.0)
+    for snr in (40.0, 20.0):
+        y, truth = walk_frames(fwd_mesh, snr, 3, 150, seed=int(snr))
+
+        def err(centers):
+            return float(np.linalg.norm(centers - truth, axis=-1).mean())
+
+        best_jac = min(
+            err(np.stack([et.track_jac(s, inv, H=et.jac_matrix(jac, lam)).centers for s in y]))
+            for lam in LAM_GRID
+        )
+        best_kf = min(
+            err(np.stack([et.track_kalman(s, inv, J=jac, q=q).centers for s in y]))
+            for q in NOISE_RATIO_GRID
+        )
+        ours = err(np.stack([r.centers for r in et.track(y, inv)]))
+        assert ours < min(best_jac, best_kf), (snr, ours, best_jac, best_kf)
