@@ -121,7 +121,9 @@ def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(sm
     lo, hi = res.info["step_bounds"]
     assert (lo, hi) == auto.step_bounds(mesh)
     grid = np.geomspace(lo, hi, 120)
-    lls = np.array([dense_forward_backward(le, *dense_gaussian(mesh.centroids, s))[1] for s in grid])
+    lls = np.array(
+        [dense_forward_backward(le, *dense_gaussian(mesh.centroids, s))[1] for s in grid]
+    )
     best = grid[np.argmax(lls)]
     ll_found = dense_forward_backward(le, *dense_gaussian(mesh.centroids, res.info["step"]))[1]
     assert ll_found >= lls.max() - 0.5, (res.info["step"], best, ll_found, lls.max())
@@ -229,9 +231,7 @@ def test_bad_input_is_named(small):
     raises_named(ValueError, "y", et.track, bad, mesh)
     raises_named(TypeError, "y", et.track, y.astype(str), mesh)
     raises_named(ValueError, "state_mesh", et.track, y, mesh, state_mesh="fine")
-    raises_named(
-        ValueError, "state_mesh", et.track, y, mesh, state_mesh=et.ring_disk_mesh(4, 8)
-    )
+    raises_named(ValueError, "state_mesh", et.track, y, mesh, state_mesh=et.ring_disk_mesh(4, 8))
     raises_named(ValueError, "step", et.track, y, mesh, step=-0.1)
     raises_named(ValueError, "step", et.track, y, mesh, step="fast")
     raises_named(TypeError, "step", et.track, y, mesh, step=True)
@@ -314,7 +314,7 @@ def test_beats_the_best_tuned_jac_and_kalman_on_unseen_data(pyeit_create):
     for snr in (40.0, 20.0):
         y, truth = walk_frames(fwd_mesh, snr, 3, 150, seed=int(snr))
 
-        def err(centers):
+        def err(centers, truth=truth):
             return float(np.linalg.norm(centers - truth, axis=-1).mean())
 
         best_jac = min(

@@ -2,7 +2,8 @@
 
 Package only: ``et.disk_mesh`` / ``et.Protocol.adjacent`` / ``et.ForwardModel`` as the model,
 ``et.from_eidors_layout`` and ``et.calibrate`` to read the file, ``et.track_jac`` and
-``et.track_hmm`` to track, and the ``eittrack track`` command in a subprocess.
+``et.track_hmm`` and ``et.track`` to track, and the ``eittrack track`` command in a
+subprocess.
 
 The data (``iirc_data_2006.mat``: ``v_reference`` 256 x 1, ``v_rotate`` 256 x 100, complex)
 are looked for in ``../shared/data/eidors/`` next to the repository, else under
@@ -130,6 +131,38 @@ def test_wrong_sign_breaks_the_criteria(y, model):
     for track in (et.track_jac, et.track_hmm):
         m = motion(track(-y, mesh, protocol=protocol, contrast="insulating").centers)
         assert m["monotone"] < 0.9, (track.__name__, m)
+
+
+def circle_fit_rms(centers: np.ndarray) -> float:
+    """The rms radial distance of a (T, 2) track from its least-squares circle (Kasa's
+    algebraic fit: x^2 + y^2 = 2 a x + 2 b y + c, linear in a, b, c)."""
+    a = np.column_stack([2 * centers, np.ones(len(centers))])
+    (cx, cy, c), *_ = np.linalg.lstsq(a, (centers**2).sum(axis=1), rcond=None)
+    r = np.hypot(centers[:, 0] - cx, centers[:, 1] - cy)
+    return float(np.sqrt(np.mean((r - np.sqrt(c + cx**2 + cy**2)) ** 2)))
+
+
+def test_et_track_on_the_tank_with_its_real_electrodes(iirc):
+    """The tank's electrodes as they are (1 cm on a 20 cm tank: complete-electrode-model
+    electrodes 0.1 rad wide), the same model for the calibration (the reference frame in the
+    model's units) and for et.track's state dictionary. Criteria of issue 11: monotone in at
+    least 98% of steps, 2.6 to 3.0 turns. The best-fit-circle rms is 0.040 here, against JAC's
+    0.036 on the same model (docs/real-data.md: an elliptical distortion of about 0.03 that
+    both share, and a frame-to-frame jitter of about 0.02); the bound 0.045 is the measured
+    value with a margin, the paper HMM's 0.045-0.047 on these data."""
+    mesh = et.disk_mesh(L, h0=0.1, electrode_width=0.1)
+    protocol = et.Protocol.adjacent(L)
+    fwd = et.ForwardModel(mesh, protocol)
+    y = et.calibrate(
+        et.from_eidors_layout(iirc["v_rotate"]), et.from_eidors_layout(iirc["v_reference"])[0], fwd
+    )
+    res = et.track(y, mesh, protocol=protocol, contrast="insulating")
+    m = motion(res.centers)
+    assert m["monotone"] >= 0.98, m
+    assert 2.6 <= abs(m["turns"]) <= 3.0, m
+    assert circle_fit_rms(res.centers) <= 0.045
+    assert res.spread.shape == (N_FRAMES,) and np.isfinite(res.spread).all()
+    assert res.info["state_mesh_elements"] > mesh.n_elements
 
 
 # --------------------------------------------------------------------------- the CLI

@@ -150,9 +150,10 @@ def estimate_step_ml(
     res = optimize.minimize_scalar(
         negll, bounds=(np.log(lo), np.log(hi)), method="bounded", options={"xatol": STEP_LOG_TOL}
     )
-    # The bounded search never evaluates the ends: check them, so that an optimum at a
-    # bound is found as such.
-    best = min([float(res.x), np.log(lo), np.log(hi)], key=negll)
+    # The bounded search never evaluates the ends: where it converged next to one, check
+    # it, so that an optimum at a bound is found as such.
+    ends = [e for e in (np.log(lo), np.log(hi)) if abs(float(res.x) - e) < 3 * STEP_LOG_TOL]
+    best = min([float(res.x), *ends], key=negll)
     return float(np.exp(best)), -cache[best], len(cache)
 
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from .. import _core
 from .._validate import choice, frames, positive_scalar, real_array
-from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
 from ..model.mesh import as_mesh
+from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
 from .auto import auto_state_mesh, estimate_step_ml, gaussian_model
 from .hmm import first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
