@@ -246,10 +246,12 @@ def test_bad_input_is_named(small):
 
 @pytest.fixture(scope="module")
 def experiment_frames():
-    cfg = ex.Config(reps=2, frames=40, snrs=(40.0,), methods=("hmm-likelihood",))
+    """The paper's setup, 2 repetitions x 30 frames at 20 dB (the emissions are least sharp
+    there, so today's forward-backward is fastest)."""
+    cfg = ex.Config(reps=2, frames=30, snrs=(20.0,), methods=("hmm-likelihood",))
     setup = ex.build_setup(cfg)
     paths = ex.simulate_paths(setup, cfg, 0, cfg.reps)
-    y = ex.simulate_frames(setup, paths, 40.0, ex.noise_seeds(0, cfg.reps, 0))
+    y = ex.simulate_frames(setup, paths, 20.0, ex.noise_seeds(0, cfg.reps, 0))
     return cfg, setup, y
 
 
@@ -257,7 +259,7 @@ def test_experiment_method_is_et_track_with_its_defaults(experiment_frames):
     """``hmm-likelihood`` in the experiment gives et.track(y_r, inverse mesh)'s centres for
     every repetition, bit for bit: the same calls."""
     cfg, setup, y = experiment_frames
-    p = method_params("hmm-likelihood", cfg, setup, 40.0)
+    p = method_params("hmm-likelihood", cfg, setup, 20.0)
     got = locate("hmm-likelihood", Frames(y, setup), setup, p)
     for r in range(cfg.reps):
         np.testing.assert_array_equal(got[r], et.track(y[r], setup.inverse_mesh).centers)

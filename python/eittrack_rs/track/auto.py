@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
+from scipy.spatial import ConvexHull, cKDTree
 
 from .. import _core
 from .._validate import choice, positive_scalar, real_array
@@ -82,8 +83,6 @@ def element_size(mesh) -> float:
 def domain_diameter(mesh) -> float:
     """The largest distance between two nodes (from the convex hull's vertices)."""
     nodes = as_mesh(mesh).nodes
-    from scipy.spatial import ConvexHull
-
     hull = nodes[ConvexHull(nodes).vertices]
     return float(np.sqrt(((hull[:, None, :] - hull[None, :, :]) ** 2).sum(-1).max()))
 
@@ -144,7 +143,7 @@ def estimate_step_ml(
     def negll(log_s: float) -> float:
         if log_s not in cache:
             trans, lp = gaussian_model(sm, np.exp(log_s))
-            cache[log_s] = -sequence_log_likelihood(log_emission, trans, _prior(prior, lp))
+            cache[log_s] = -sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
         return cache[log_s]
 
     res = optimize.minimize_scalar(
@@ -157,7 +156,8 @@ def estimate_step_ml(
     return float(np.exp(best)), -cache[best], len(cache)
 
 
-def _prior(p0, log_stationary):
+def log_first(p0, log_stationary):
+    """The log of the first state's distribution: ``p0``, or the stationary one."""
     if p0 is None:
         return log_stationary
     with np.errstate(divide="ignore"):
@@ -222,7 +222,7 @@ class AutoTracker:
         times["step search"] = t2 - t1
         trans, lp = gaussian_model(self.state_mesh, s)
         mean, spread, ll, post = posterior_moments(
-            le, trans, _prior(p0, lp), self.state_mesh.centroids, return_posterior
+            le, trans, log_first(p0, lp), self.state_mesh.centroids, return_posterior
         )
         times["forward-backward"] = time.perf_counter() - t2
         info = {
@@ -231,7 +231,7 @@ class AutoTracker:
             "step": s,
             "step_auto": n_evals > 0,
             "step_bounds": bounds,
-            "step_at_bound": n_evals > 0 and (np.isclose(s, bounds[0]) or np.isclose(s, bounds[1])),
+            "step_at_bound": bool(n_evals > 0 and np.isclose(bounds, s).any()),
             "step_evaluations": n_evals,
             "noise_var": self.emission.noise_var_,
             "mismatch_var": self.emission.mismatch_var_,
@@ -256,8 +256,6 @@ class AutoTracker:
 
 def nearest_state(positions: np.ndarray, points: np.ndarray) -> np.ndarray:
     """The index of the nearest position (M, 2) to each point (T, 2)."""
-    from scipy.spatial import cKDTree
-
     return cKDTree(positions).query(points)[1].astype(np.int64)
 
 
