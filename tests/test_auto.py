@@ -329,3 +329,22 @@ def test_beats_the_best_tuned_jac_and_kalman_on_unseen_data(pyeit_create):
         )
         ours = err(np.stack([r.centers for r in et.track(y, inv)]))
         assert ours < min(best_jac, best_kf), (snr, ours, best_jac, best_kf)
+
+
+def test_et_track_is_the_tracker_and_still_the_subpackage():
+    """``et.track`` is the function of the API contract and the ``eittrack_rs.track``
+    subpackage of old code at once: its submodules import by name, and its signature is the
+    tracker's."""
+    import inspect
+    import subprocess
+    import sys
+
+    import eittrack_rs.track.hmm as hmm_module
+
+    assert et.track.hmm is hmm_module
+    assert et.track.track_hmm is et.track_hmm
+    assert list(inspect.signature(et.track).parameters)[:2] == ["y", "mesh"]
+    # In a fresh interpreter, the submodule import before anything else also works.
+    code = "import eittrack_rs.track.online as o, eittrack_rs as et; print(callable(et.track))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"

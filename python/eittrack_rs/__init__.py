@@ -6,6 +6,7 @@ result = et.track(y, mesh)       # y: (T, n_meas) difference voltages
 result.centers, result.spread    # the posterior mean and its error bar
 """
 
+from . import track  # the subpackage, callable as et.track(y, mesh): the recommended tracker
 from ._core import DEFAULT_CONTACT_IMPEDANCE, EitError, SingularSystemError, __version__
 from .io import calibrate, from_eidors_layout
 from .model import ForwardModel, Mesh, Protocol, disk_mesh, jac_matrix, ring_disk_mesh
@@ -21,7 +22,6 @@ from .track import (
     estimate_step_ml,
     forward_backward,
     forward_filter,
-    track,
     track_hmm,
     track_jac,
     track_kalman,

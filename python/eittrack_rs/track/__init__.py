@@ -1,5 +1,14 @@
 """The trackers and their parts: JAC, the Kalman filter, the HMM primitives, the paper's and
-the likelihood emissions, and online tracking."""
+the likelihood emissions, and online tracking.
+
+The package is also callable: ``et.track(y, mesh, ...)`` is :func:`eittrack_rs.track.auto.track`
+(the recommended tracker), while ``eittrack_rs.track.hmm`` and the other submodules stay
+importable under their names.
+"""
+
+import inspect as _inspect
+import sys as _sys
+import types as _types
 
 from .auto import AutoTracker, auto_state_mesh, estimate_step_ml, track
 from .hmm import forward_backward, forward_filter, transition_matrix, viterbi
@@ -29,3 +38,15 @@ __all__ = [
     "transition_matrix",
     "viterbi",
 ]
+
+
+class _CallableModule(_types.ModuleType):
+    """The ``eittrack_rs.track`` package, callable as ``track(y, mesh, ...)``: one name is
+    both the subpackage and the recommended tracker, so that neither breaks."""
+
+    def __call__(self, *args, **kwargs):
+        return track(*args, **kwargs)
+
+
+_sys.modules[__name__].__class__ = _CallableModule
+__signature__ = _inspect.signature(track)
