@@ -66,10 +66,13 @@ def evaluate(
 
 def warm(cfg: Config) -> float:
     """What a worker builds before its first task: the setup and, for the likelihood methods,
-    their emission on the state mesh. Returns the seconds it took."""
+    their emission on the state mesh (``et.track``'s automatic one for ``hmm-likelihood``).
+    Returns the seconds it took."""
     t0 = time.perf_counter()
     setup, _ = worker_setup(cfg)
-    if any(m in LIKELIHOOD_METHODS for m in cfg.methods):
+    if "hmm-likelihood" in cfg.methods:
+        setup.auto_tracker()
+    if "hmm-likelihood-viterbi" in cfg.methods:
         setup.likelihood(cfg)
     return time.perf_counter() - t0
 

@@ -84,9 +84,9 @@ def mean_errors(paths: np.ndarray, centers: np.ndarray, setup: Setup) -> np.ndar
 
 def method_params(method: str, cfg: Config, setup: Setup, snr: float) -> dict:
     """The parameters a method uses at an SNR when nothing is tuned."""
-    p = default_params(cfg)
     if method == "hmm-likelihood":
-        p.update(cfg=cfg)
-    elif method in LIKELIHOOD_METHODS:
+        return {"cfg": cfg}  # et.track's defaults: nothing of the paper's parameters
+    p = default_params(cfg)
+    if method in LIKELIHOOD_METHODS:
         p.update(cfg=cfg, step=setup.step(cfg, snr))
     return p
