@@ -5,6 +5,7 @@
 mod dictionary;
 mod element;
 mod jacobian;
+pub mod multi;
 #[cfg(test)]
 mod tests;
 

@@ -6,6 +6,7 @@
 
 mod filters;
 mod model;
+mod multi;
 mod sequences;
 mod simulated;
 
@@ -110,6 +111,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyMesh>()?;
     m.add_class::<model::PyProtocol>()?;
     m.add_class::<model::PyForwardModel>()?;
+    m.add_class::<multi::PyJointModel>()?;
     m.add_class::<sequences::PyTransition>()?;
     m.add_class::<filters::PyKalmanFilter>()?;
     m.add_class::<filters::PyOnlineHmm>()?;

@@ -1,0 +1,160 @@
+"""The K-target observation model and its likelihood (derivation in docs/multi-target.md).
+
+A frame with targets on the state-mesh elements S = {i_1..i_K} is
+
+    y_t = sum_k a_k c_k(S) + e_t,   a_k >= 0,   e_t ~ N(0, v_t I),
+
+with c_k(S) target k's share of the FEM voltages of all K together (``_core.JointModel``, a
+rank-2K Woodbury update: the shares sum exactly to v(S) - v0), K = 0 allowed. The variance
+has a noise part and a model-mismatch part that grows with the signal,
+
+    v_t = sigma^2 + rho^2 |s_t|^2 / n,   s_t = sum_k a_k c_k(S),
+
+because the mismatch (state mesh != surface, target != element) is a fraction of each
+target's response: a frame with no target has none, one with three has more. sigma^2 is the
+Marchenko-Pastur estimate of ``likelihood.noise_variance``; rho^2 the pooled relative
+residual of the current fit, both from the data only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import nnls
+
+from .. import _core
+from ..model.forward import ForwardModel
+from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
+
+#: Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
+MIN_RESIDUAL_NORM2 = 1e-6
+#: Two targets closer than this (disk radii) are one: the states around another track's are
+#: closed to it, so that no second track fits the first's model mismatch.
+MIN_SEPARATION = 0.15
+
+
+class JointLikelihood:
+    """The K-target likelihood on ``state_mesh``: the single-element directions (to scan all
+    states for one more target) and the joint model (to fit a set exactly)."""
+
+    def __init__(self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0):
+        self.emission = LikelihoodEmission(
+            state_mesh, protocol=protocol, contrast=contrast, sigma0=sigma0
+        )
+        self.state_mesh = self.emission.state_mesh
+        self.protocol = self.emission.protocol
+        self.directions = self.emission.directions_
+        m = self.state_mesh.n_elements
+        fwd = ForwardModel(self.state_mesh, self.protocol)
+        self.joint = _core.JointModel(fwd, np.full(m, float(sigma0)))
+        ratio = TARGET_CONTRAST if contrast == "conductive" else 1.0 / TARGET_CONTRAST
+        self.target = float(sigma0) * ratio
+        self.centroids = self.state_mesh.centroids
+        self.n_meas = self.protocol.n_meas
+        self.n_states = m
+        d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
+        #: (M, M) states closer than MIN_SEPARATION: two targets there would be one.
+        self.near = d2 < MIN_SEPARATION**2
+
+    def fit(self, y: np.ndarray, states: np.ndarray):
+        """Non-negative least-squares amplitudes of the joint model of ``states`` (T, K),
+        -1 = no target, for frames ``y`` (T, n). Returns (signal (T, n), basis (T, K, n)):
+        the fitted voltages and an orthonormal basis of each frame's contributions."""
+        t, k = states.shape
+        n = y.shape[1]
+        signal = np.zeros((t, n))
+        basis = np.zeros((t, k, n))
+        if k == 0 or (states < 0).all():
+            return signal, basis
+        c = self.joint.contributions_batch(np.ascontiguousarray(states, dtype=np.int64), self.target)
+        for ti in range(t):
+            live = np.flatnonzero(states[ti] >= 0)
+            if live.size == 0:
+                continue
+            a, _ = nnls(c[ti, live].T, y[ti])
+            signal[ti] = a @ c[ti, live]
+            basis[ti, : live.size] = _orthonormal(c[ti, live])
+        return signal, basis
+
+    def noise(self, y: np.ndarray) -> float:
+        return noise_variance(y)
+
+    def greedy_fit(self, y: np.ndarray, k: int) -> np.ndarray:
+        """(T, n) the fit of ``k`` targets per frame, added one at a time (each the state that
+        explains most of the residual, at least ``MIN_SEPARATION`` from the others) and
+        refitted jointly. With k = max_targets it holds every target there is, and the
+        mismatch is measured on its residual (lower, by what the spare targets absorb, than
+        the truth: the composite weight below keeps those from counting)."""
+        t = y.shape[0]
+        states = np.full((t, k), -1, dtype=np.int64)
+        signal, basis = np.zeros_like(y), np.zeros((t, 0, y.shape[1]))
+        for j in range(k):
+            present, _ = self.one_more(y, signal, basis, 1.0, 0.0, float(self.n_meas))
+            for o in states[:, :j].T:
+                present[self.near[o]] = -np.inf
+            states[:, j] = present.argmax(axis=1)
+            signal, basis = self.fit(y, states[:, : j + 1])
+        return signal
+
+    def mismatch(self, y: np.ndarray, signal: np.ndarray, sigma2: float) -> tuple[float, float]:
+        """(rho^2, n_m) from the residual of a fit ``signal`` (T, n) of frames ``y``.
+
+        rho^2 is the mean over the frames with a signal of the excess residual
+        (|r_t|^2 - n sigma^2) / |s_t|^2. n_m, the mismatch's effective number of independent
+        channels, is the participation ratio (sum lambda)^2 / sum lambda^2 of the residual
+        covariance (each frame scaled by its signal) less the noise floor: a target's
+        mismatch is a smooth pattern in a few directions, not n independent errors
+        (n_m = n when there is none to measure)."""
+        s2 = np.einsum("ij,ij->i", signal, signal)
+        on = np.flatnonzero(s2 > self.n_meas * sigma2)
+        if on.size < 2:
+            return 0.0, float(self.n_meas)
+        r = y[on] - signal[on]
+        ratio = (np.einsum("ij,ij->i", r, r) - self.n_meas * sigma2) / s2[on]
+        rho2 = max(float(ratio.mean()), 0.0)
+        rb = r / np.sqrt(s2[on])[:, None]
+        noise = sigma2 * float((1.0 / s2[on]).sum())
+        lam = np.maximum(np.linalg.eigvalsh(rb.T @ rb) - noise, 0.0)
+        if lam.sum() <= 0:
+            return rho2, float(self.n_meas)
+        return rho2, float(np.clip(lam.sum() ** 2 / (lam**2).sum(), 1.0, self.n_meas))
+
+    def log_lik(self, resid2, signal2, sigma2: float, rho2: float, dof: float):
+        """log N(residual; 0, v I), v = sigma^2 + mu, mu = rho^2 |s|^2 / n (without 2 pi),
+        tempered by the frame's share of independent information
+        w = (sigma^2 + mu) / (sigma^2 + mu n / n_m): a composite likelihood that counts the
+        mismatch's n channels as the n_m they are worth (1 when there is no mismatch)."""
+        mu = rho2 * signal2 / self.n_meas
+        v = sigma2 + mu
+        w = v / (sigma2 + mu * (self.n_meas / dof))
+        return w * (-resid2 / (2.0 * v) - 0.5 * self.n_meas * np.log(v))
+
+    def one_more(self, y, signal, basis, sigma2: float, rho2: float, dof: float):
+        """(T, M) log-likelihood of each state as one more target beside the fitted others,
+        and (T,) that of the others alone. The new target's amplitude is profiled on its
+        direction off the others' span (first order in its interaction with them)."""
+        r = y - signal
+        r2 = np.einsum("ij,ij->i", r, r)
+        s2 = np.einsum("ij,ij->i", signal, signal)
+        proj = r @ self.directions.T
+        t, k, n = basis.shape
+        if k:
+            qu = (basis.reshape(t * k, n) @ self.directions.T).reshape(t, k, -1)
+            denom = np.maximum(1.0 - np.einsum("tkm,tkm->tm", qu, qu), MIN_RESIDUAL_NORM2)
+            proj -= np.einsum("tkm,tk->tm", qu, np.einsum("tkn,tn->tk", basis, r))
+        else:
+            denom = 1.0
+        gain = np.maximum(proj, 0.0) ** 2 / denom
+        gain = np.minimum(gain, r2[:, None])
+        present = self.log_lik(r2[:, None] - gain, s2[:, None] + gain, sigma2, rho2, dof)
+        return present, self.log_lik(r2, s2, sigma2, rho2, dof)
+
+
+def _orthonormal(c: np.ndarray) -> np.ndarray:
+    """Gram-Schmidt on the rows of ``c`` (K, n); a row in the span of the others is zero."""
+    q = np.zeros_like(c)
+    for i, row in enumerate(c):
+        v = row - q[:i].T @ (q[:i] @ row)
+        nv = np.linalg.norm(v)
+        if nv > 1e-12 * max(np.linalg.norm(row), 1e-300):
+            q[i] = v / nv
+    return q
