@@ -20,17 +20,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.optimize import linear_sum_assignment
 
 from .. import _core
 from .._validate import choice, frames
 from ..model.mesh import as_mesh
 from .hmm import core_transition
-from .likelihood import estimate_step
 from .multi_model import JointLikelihood
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
 BIRTH, DEATH = 0.01, 0.005
-MAX_SWEEPS = 5
+MAX_SWEEPS = 6
+#: The walk's step before the tracks refine it, and its range (disk radii per frame).
+INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
+#: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
+#: that cannot follow its target dies and is reborn (a new identity), so not too short.
+CUTOFF = 4.0
+#: The longest gap (frames) over which a track's identity is carried on.
+STITCH_GAP = 10
+#: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
+#: (the walk is fast enough that the position is re-estimated every frame).
+PENALTY = 1.5
 
 
 @dataclass
@@ -72,10 +82,23 @@ def auto_state_mesh(mesh):
 
 
 def auto_step(y: np.ndarray, model: JointLikelihood) -> float:
-    """The motion-model step for ``step="auto"``: maximum likelihood over the candidate
-    steps under the single-target likelihood (``estimate_step``; the single-target
-    search of ``track/auto.py`` can replace it)."""
-    return estimate_step(y, model.state_mesh, emission=model.emission)[0]
+    """The first motion-model step for ``step="auto"``, which :func:`decode` then refines
+    from the tracks (``track/auto.py``'s single-target step search can replace this start;
+    a single-target likelihood on frames with several targets would prefer steps long
+    enough to jump between them, so it is not used here)."""
+    return INITIAL_STEP
+
+
+def path_step(states: np.ndarray, centroids: np.ndarray, fallback: float) -> float:
+    """The maximum-likelihood per-axis step of a Gaussian walk given the tracks (K, T):
+    s^2 = mean |c(t+1) - c(t)|^2 / 2 over the consecutive frames a track is present in
+    (hard EM: the Viterbi paths stand in for the posterior). ``fallback`` if none."""
+    a, b = states[:, :-1], states[:, 1:]
+    on = (a >= 0) & (b >= 0)
+    if not on.any():
+        return fallback
+    d2 = ((centroids[a[on]] - centroids[b[on]]) ** 2).sum(-1)
+    return float(np.clip(np.sqrt(d2.mean() / 2.0), MIN_STEP, MAX_STEP))
 
 
 def birth_death_transition(step_transition, birth: float, death: float):
@@ -105,15 +128,21 @@ def decode(
     *,
     birth: float = BIRTH,
     death: float = DEATH,
+    refine_step: bool = False,
 ):
-    """Track slots' states (K, T), -1 absent, and (sigma^2, rho^2) by block coordinate
-    ascent over the tracks (module docstring)."""
+    """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m and the step, by block
+    coordinate ascent over the tracks (module docstring); with ``refine_step`` the step is
+    re-estimated from the tracks after each sweep (:func:`path_step`)."""
     t = y.shape[0]
-    trans, log_prior = birth_death_transition(
-        _core.Transition.gaussian(model.state_mesh, float(step), 3.0), birth, death
-    )
+
+    def chain(s):
+        return birth_death_transition(
+            _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
+        )
+
+    trans, log_prior = chain(step)
     near = model.near
-    penalty = 0.5 * np.log(model.n_meas)
+    penalty = PENALTY * np.log(model.n_meas)
     sigma2 = model.noise(y)
     rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
     states = np.full((max_targets, t), -1, dtype=np.int64)
@@ -136,34 +165,82 @@ def decode(
             if not np.array_equal(new, states[j]):
                 states[j] = new
                 changed = True
+        # The mismatch of the tracks (held to the motion model) is larger than that of the
+        # unconstrained per-frame fit the sweeps started from: judge the next sweep by it.
+        signal, _ = model.fit(y, states.T)
+        rho2_new, dof_new = model.mismatch(y, signal, sigma2)
+        if not np.isclose(rho2_new, rho2, rtol=0.1):
+            changed = True
+        rho2, dof = rho2_new, dof_new
+        if refine_step:
+            new_step = path_step(states, model.centroids, step)
+            if not np.isclose(new_step, step, rtol=0.1):
+                step, changed = new_step, True
+                trans, log_prior = chain(step)
         if not changed:
             break
-    return states, sigma2, rho2, dof
+    return states, sigma2, rho2, dof, step
 
 
-def result_from_states(states: np.ndarray, centroids: np.ndarray, **info) -> MultiTrackResult:
-    """Counts, positions and identities from track slots' states (K, T): each contiguous
-    stretch of a slot's presence is one identity (a death ends it; a later birth in the same
-    slot is a new target)."""
+def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.ndarray:
+    """(K, T) identity per slot and frame (-1 absent). A slot's stretch of presence is one
+    identity; a stretch born at frame t continues an identity that ended (in any slot) at
+    most ``STITCH_GAP`` frames before, within ``reach`` sqrt(gap): under the prior a short
+    gap is far likelier a missed detection or a hand-over between slots (which the
+    coordinate ascent cannot undo) than a death and a birth nearby. Pairs are matched by
+    the Hungarian method."""
     k, t = states.shape
     ident = np.full((k, t), -1, dtype=np.int64)
+    ended: dict = {}  # identity -> (last frame, element)
     nxt = 0
-    for j in range(k):
-        for ti in range(t):
-            if states[j, ti] < 0:
-                continue
-            if ti == 0 or states[j, ti - 1] < 0:
+    for ti in range(t):
+        prev = states[:, ti - 1] if ti else np.full(k, -1)
+        cur = states[:, ti]
+        for j in np.flatnonzero((cur >= 0) & (prev >= 0)):
+            ident[j, ti] = ident[j, ti - 1]
+        for j in np.flatnonzero((cur < 0) & (prev >= 0)):
+            ended[int(ident[j, ti - 1])] = (ti - 1, int(prev[j]))
+        ended = {i: v for i, v in ended.items() if ti - v[0] <= STITCH_GAP}
+        born = np.flatnonzero((cur >= 0) & (prev < 0))
+        if born.size and ended:
+            ids = list(ended)
+            gap = np.array([ti - ended[i][0] for i in ids])
+            last = centroids[[ended[i][1] for i in ids]]
+            d = np.linalg.norm(centroids[cur[born]][:, None] - last[None], axis=-1)
+            d = d / np.sqrt(gap)[None]
+            for a, b in zip(*linear_sum_assignment(d)):
+                if d[a, b] <= reach:
+                    ident[born[a], ti] = ids[b]
+                    del ended[ids[b]]
+        for j in born:
+            if ident[j, ti] < 0:
+                ident[j, ti] = nxt
                 nxt += 1
-            ident[j, ti] = nxt - 1
+    return ident
+
+
+def result_from_states(
+    states: np.ndarray, centroids: np.ndarray, step: float, **info
+) -> MultiTrackResult:
+    """Counts, positions and identities (:func:`identities`) from track slots' states (K, T)."""
+    t = states.shape[1]
+    ident = identities(states, centroids, CUTOFF * step)
     on = states >= 0
     centers = [centroids[states[on[:, ti], ti]] for ti in range(t)]
     labels = [ident[on[:, ti], ti] for ti in range(t)]
     tracks = {}
-    for lab in range(nxt):
+    for lab in np.unique(ident[ident >= 0]):
         j, fr = np.nonzero(ident == lab)
-        tracks[lab] = (fr, centroids[states[j, fr]])
+        order = np.argsort(fr)
+        tracks[int(lab)] = (fr[order], centroids[states[j[order], fr[order]]])
     return MultiTrackResult(
-        counts=on.sum(axis=0), centers=centers, labels=labels, tracks=tracks, states=states, **info
+        counts=on.sum(axis=0),
+        centers=centers,
+        labels=labels,
+        tracks=tracks,
+        states=states,
+        step=step,
+        **info,
     )
 
 
@@ -191,7 +268,8 @@ def track_multi(
         sm = auto_state_mesh(mesh) if isinstance(state_mesh, str) and state_mesh == "auto" else state_mesh
         model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
     yv = frames("y", y, model.n_meas)
-    if isinstance(step, str):
+    refine = isinstance(step, str)
+    if refine:
         choice("step", step, ("auto",))
         s = auto_step(yv, model)
     else:
@@ -201,7 +279,9 @@ def track_multi(
     for name, p in (("birth", birth), ("death", death)):
         if not 0.0 < p < 1.0:
             raise ValueError(f"{name}: expected a probability in (0, 1), got {p!r}")
-    states, sigma2, rho2, dof = decode(yv, model, s, k, birth=birth, death=death)
+    states, sigma2, rho2, dof, s = decode(
+        yv, model, s, k, birth=birth, death=death, refine_step=refine
+    )
     return result_from_states(
-        states, model.centroids, step=s, noise_var=sigma2, mismatch_ratio=rho2, mismatch_dof=dof
+        states, model.centroids, s, noise_var=sigma2, mismatch_ratio=rho2, mismatch_dof=dof
     )

@@ -29,7 +29,7 @@ from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
 MIN_RESIDUAL_NORM2 = 1e-6
 #: Two targets closer than this (disk radii) are one: the states around another track's are
 #: closed to it, so that no second track fits the first's model mismatch.
-MIN_SEPARATION = 0.15
+MIN_SEPARATION = 0.25
 
 
 class JointLikelihood:
