@@ -12,7 +12,9 @@ from .model import ForwardModel, Mesh, Protocol, disk_mesh, jac_matrix, ring_dis
 from .track import (
     KalmanFilter,
     LikelihoodEmission,
+    MultiTrackResult,
     OnlineEstimate,
+    OnlineMultiTracker,
     OnlineTracker,
     TrackResult,
     estimate_step,
@@ -21,6 +23,7 @@ from .track import (
     track_hmm,
     track_jac,
     track_kalman,
+    track_multi,
     transition_matrix,
     viterbi,
 )
@@ -31,8 +34,10 @@ __all__ = [
     "ForwardModel",
     "KalmanFilter",
     "LikelihoodEmission",
+    "MultiTrackResult",
     "Mesh",
     "OnlineEstimate",
+    "OnlineMultiTracker",
     "OnlineTracker",
     "Protocol",
     "SingularSystemError",
@@ -49,6 +54,7 @@ __all__ = [
     "track_hmm",
     "track_jac",
     "track_kalman",
+    "track_multi",
     "transition_matrix",
     "viterbi",
 ]

@@ -97,6 +97,13 @@ def add_experiment_parser(sub) -> None:
     )
     e.add_argument("--force", action="store_true", help="replace an existing non-empty --out whole")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.add_argument(
+        "--scenario",
+        choices=("single", "multi"),
+        default="single",
+        help="single: the paper's one target (default); multi: up to 3 targets that come and "
+        "go, tracked by track_multi against two baselines (GOSPA, count, identity switches)",
+    )
 
 
 def cmd_experiment(args) -> int:
@@ -117,11 +124,28 @@ def cmd_experiment(args) -> int:
         tune_reps=min(args.tune_reps, 5) if args.quick else args.tune_reps,
     )
     check_replaceable(args.out, args.force)
+    if args.scenario == "multi":
+        return _multi(cfg, args)
     t0 = time.perf_counter()
     res = run(cfg, progress=not args.no_progress)
     res.timings["total run"] = time.perf_counter() - t0
     with staged_output(args.out, args.force) as stage:
         paths = report.write_all(res, stage)
+        with open(os.path.join(stage, "summary.md")) as fh:
+            summary = fh.read()
+    print(summary)
+    print("wrote " + ", ".join(os.path.basename(p) for p in paths) + f" to {args.out}")
+    return 0
+
+
+def _multi(cfg: Config, args) -> int:
+    from ..experiment.multi import run_multi, sample_trajectory
+    from ..experiment.multi_report import write_multi
+
+    setup, rows = run_multi(cfg, progress=not args.no_progress)
+    sample = sample_trajectory(setup, len(cfg.snrs) // 2)
+    with staged_output(args.out, args.force) as stage:
+        paths = write_multi(cfg, rows, sample, stage)
         with open(os.path.join(stage, "summary.md")) as fh:
             summary = fh.read()
     print(summary)

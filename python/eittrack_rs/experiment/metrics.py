@@ -69,7 +69,7 @@ def sequence_metrics(truth_pos, truth_ids, est_pos, est_labels) -> SequenceMetri
     g = [gospa(x, y) for x, y in zip(truth_pos, est_pos)]
     last: dict = {}
     switches, life = 0, 0
-    for fr, (gf, ids, labs) in enumerate(zip(g, truth_ids, est_labels)):
+    for _fr, (gf, ids, labs) in enumerate(zip(g, truth_ids, est_labels)):
         life += len(ids)
         for i, j in gf.pairs:
             tid, lab = int(ids[i]), int(labs[j])

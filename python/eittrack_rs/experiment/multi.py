@@ -154,3 +154,12 @@ def run_multi(cfg: Config, *, methods=MULTI_METHODS, separations=SEPARATIONS, pr
     for k, m, d in tqdm(cells, disable=not progress, desc="multi", unit="cell"):
         rows += run_cell(setup, k, m, range(cfg.reps), pair_d=d)
     return setup, rows
+
+
+def sample_trajectory(setup: MultiSetup, snr_index: int, rep: int = 0):
+    """(truth positions, truth ids, track_multi result, title) of one repetition."""
+    cfg = setup.cfg
+    sc, y = sequence(setup, cfg.seed, rep, snr_index)
+    pos, ids = sc.truth(setup.forward_mesh.centroids)
+    r = track_multi(y, None, max_targets=MAX_TARGETS, model=setup.model)
+    return pos, ids, r, f"repetition {rep} at {cfg.snrs[snr_index]:g} dB"

@@ -58,14 +58,20 @@ def matching_pursuit(y: np.ndarray, model, max_targets: int):
     keep = np.zeros(t, dtype=np.int64)
     for j in range(max_targets):
         present, _ = model.one_more(y, signal, basis, sigma2, rho2, dof)
-        for o in states[:, :j].T:
-            present[model.near[o]] = -np.inf
+        present[model.blocked(states[:, :j])] = -np.inf
         states[:, j] = present.argmax(axis=1)
         signal, basis = model.fit(y, states[:, : j + 1])
         r = y - signal
-        ll = model.log_lik(
-            np.einsum("ij,ij->i", r, r), np.einsum("ij,ij->i", signal, signal), sigma2, rho2, dof
-        ) - (j + 1) * pen
+        ll = (
+            model.log_lik(
+                np.einsum("ij,ij->i", r, r),
+                np.einsum("ij,ij->i", signal, signal),
+                sigma2,
+                rho2,
+                dof,
+            )
+            - (j + 1) * pen
+        )
         better = ll > best
         best = np.where(better, ll, best)
         keep = np.where(better, j + 1, keep)

@@ -6,12 +6,16 @@ from .hmm_tracker import track_hmm
 from .jac import track_jac
 from .kalman import KalmanFilter, track_kalman
 from .likelihood import LikelihoodEmission, estimate_step
+from .multi import MultiTrackResult, track_multi
+from .multi_online import OnlineMultiTracker
 from .online import OnlineEstimate, OnlineTracker
 from .result import TrackResult
 
 __all__ = [
     "KalmanFilter",
     "LikelihoodEmission",
+    "MultiTrackResult",
+    "OnlineMultiTracker",
     "OnlineEstimate",
     "OnlineTracker",
     "TrackResult",
@@ -21,6 +25,7 @@ __all__ = [
     "track_hmm",
     "track_jac",
     "track_kalman",
+    "track_multi",
     "transition_matrix",
     "viterbi",
 ]

@@ -141,7 +141,6 @@ def decode(
         )
 
     trans, log_prior = chain(step)
-    near = model.near
     penalty = PENALTY * np.log(model.n_meas)
     sigma2 = model.noise(y)
     rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
@@ -155,11 +154,7 @@ def decode(
             le = np.empty((t, model.n_states + 1))
             le[:, 0] = absent
             le[:, 1:] = present - penalty
-            blocked = np.zeros((t, model.n_states), dtype=bool)
-            for o in others.T:
-                live = o >= 0
-                blocked[live] |= near[o[live]]
-            le[:, 1:][blocked] = -np.inf
+            le[:, 1:][model.blocked(others)] = -np.inf
             path, _ = _core.viterbi(le, trans, log_prior)
             new = path - 1
             if not np.array_equal(new, states[j]):
@@ -167,8 +162,7 @@ def decode(
                 changed = True
         # The mismatch of the tracks (held to the motion model) is larger than that of the
         # unconstrained per-frame fit the sweeps started from: judge the next sweep by it.
-        signal, _ = model.fit(y, states.T)
-        rho2_new, dof_new = model.mismatch(y, signal, sigma2)
+        rho2_new, dof_new = model.mismatch(y, model.fit(y, states.T)[0], sigma2)
         if not np.isclose(rho2_new, rho2, rtol=0.1):
             changed = True
         rho2, dof = rho2_new, dof_new
@@ -265,7 +259,11 @@ def track_multi(
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))
     if model is None:
-        sm = auto_state_mesh(mesh) if isinstance(state_mesh, str) and state_mesh == "auto" else state_mesh
+        sm = (
+            auto_state_mesh(mesh)
+            if isinstance(state_mesh, str) and state_mesh == "auto"
+            else state_mesh
+        )
         model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
     yv = frames("y", y, model.n_meas)
     refine = isinstance(step, str)

@@ -65,7 +65,9 @@ class JointLikelihood:
         basis = np.zeros((t, k, n))
         if k == 0 or (states < 0).all():
             return signal, basis
-        c = self.joint.contributions_batch(np.ascontiguousarray(states, dtype=np.int64), self.target)
+        c = self.joint.contributions_batch(
+            np.ascontiguousarray(states, dtype=np.int64), self.target
+        )
         for ti in range(t):
             live = np.flatnonzero(states[ti] >= 0)
             if live.size == 0:
@@ -89,11 +91,18 @@ class JointLikelihood:
         signal, basis = np.zeros_like(y), np.zeros((t, 0, y.shape[1]))
         for j in range(k):
             present, _ = self.one_more(y, signal, basis, 1.0, 0.0, float(self.n_meas))
-            for o in states[:, :j].T:
-                present[self.near[o]] = -np.inf
+            present[self.blocked(states[:, :j])] = -np.inf
             states[:, j] = present.argmax(axis=1)
             signal, basis = self.fit(y, states[:, : j + 1])
         return signal
+
+    def blocked(self, states: np.ndarray) -> np.ndarray:
+        """(T, M) the states closer than MIN_SEPARATION to a target of ``states`` (T, K)."""
+        out = np.zeros((states.shape[0], self.n_states), dtype=bool)
+        for o in states.T:
+            live = o >= 0
+            out[live] |= self.near[o[live]]
+        return out
 
     def mismatch(self, y: np.ndarray, signal: np.ndarray, sigma2: float) -> tuple[float, float]:
         """(rho^2, n_m) from the residual of a fit ``signal`` (T, n) of frames ``y``.
@@ -110,7 +119,7 @@ class JointLikelihood:
             return 0.0, float(self.n_meas)
         r = y[on] - signal[on]
         ratio = (np.einsum("ij,ij->i", r, r) - self.n_meas * sigma2) / s2[on]
-        rho2 = max(float(ratio.mean()), 0.0)
+        rho2 = max(float(np.median(ratio)), 0.0)
         rb = r / np.sqrt(s2[on])[:, None]
         noise = sigma2 * float((1.0 / s2[on]).sum())
         lam = np.maximum(np.linalg.eigvalsh(rb.T @ rb) - noise, 0.0)

@@ -1,0 +1,155 @@
+"""Several targets online, one frame at a time, with a fixed lag (docs/multi-target.md).
+
+Each track slot keeps the forward message of its (M + 1)-state birth/death HMM. A new frame
+updates the slots in turn, each with the joint likelihood given the others' current most
+probable states (the sweep of :func:`track_multi.decode`, one frame deep); the estimate of
+frame t - lag is each slot's Viterbi path over the window t - lag .. t, started from the
+filtered message before the window.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from .. import _core
+from .._validate import choice, frames
+from .hmm import _to_scipy
+from .multi import (
+    BIRTH,
+    CUTOFF,
+    DEATH,
+    INITIAL_STEP,
+    PENALTY,
+    auto_state_mesh,
+    birth_death_transition,
+    check_max_targets,
+    track_multi,
+)
+from .multi_model import JointLikelihood
+
+
+class OnlineMultiTracker:
+    """``update(y_t)`` returns None for the first ``lag`` frames, then
+    ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
+    fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof`` (and ``step``), or
+    call :meth:`calibrate` on recorded frames (it runs :func:`track_multi` on them). A slot's
+    stretch of presence is one identity."""
+
+    def __init__(
+        self,
+        mesh,
+        *,
+        max_targets=3,
+        lag: int = 5,
+        protocol=None,
+        contrast: str = "conductive",
+        state_mesh="auto",
+        step: float = INITIAL_STEP,
+        birth: float = BIRTH,
+        death: float = DEATH,
+        noise_var: float | None = None,
+        mismatch_ratio: float = 0.0,
+        mismatch_dof: float | None = None,
+        model: JointLikelihood | None = None,
+    ):
+        self.max_targets = check_max_targets(max_targets)
+        if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
+            raise ValueError(f"lag: expected a non-negative integer, got {lag!r}")
+        self.lag = int(lag)
+        choice("contrast", contrast, ("conductive", "insulating"))
+        if model is None:
+            sm = auto_state_mesh(mesh) if isinstance(state_mesh, str) else state_mesh
+            model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
+        self.model = model
+        self.birth, self.death = birth, death
+        self.noise_var, self.mismatch_ratio = noise_var, float(mismatch_ratio)
+        self.mismatch_dof = float(mismatch_dof or model.n_meas)
+        self.set_step(step)
+        self.reset()
+
+    def set_step(self, step: float) -> None:
+        s = float(step)
+        if not np.isfinite(s) or s <= 0:
+            raise ValueError(f"step: expected a positive number, got {step!r}")
+        self.step = s
+        trans, self._log_prior = birth_death_transition(
+            _core.Transition.gaussian(self.model.state_mesh, s, CUTOFF), self.birth, self.death
+        )
+        self._trans = trans
+        self._p = _to_scipy(trans).tocsr()
+
+    def calibrate(self, y) -> None:
+        """Noise, mismatch and step from recorded frames (``track_multi`` on them)."""
+        r = track_multi(y, None, max_targets=self.max_targets, model=self.model)
+        self.noise_var, self.mismatch_ratio = r.noise_var, r.mismatch_ratio
+        self.mismatch_dof = r.mismatch_dof
+        self.set_step(r.step)
+
+    def reset(self) -> None:
+        k = self.max_targets
+        self._t = 0
+        self._alpha = [None] * k  # filtered log-messages (M + 1,)
+        self._state = np.full(k, -1, dtype=np.int64)
+        self._window = deque()  # per frame: (alphas before it, emissions (K, M + 1))
+        self._last = np.full(k, -1, dtype=np.int64)
+        self._ident = np.full(k, -1, dtype=np.int64)
+        self._next = 0
+
+    def _predict(self, alpha):
+        if alpha is None:
+            return self._log_prior
+        a = np.exp(alpha - alpha.max())
+        with np.errstate(divide="ignore"):
+            return np.log(self._p @ a) + alpha.max()
+
+    def update(self, y_t):
+        if self.noise_var is None:
+            raise ValueError("noise_var: unknown; pass it or call calibrate(y) first")
+        m = self.model
+        y = frames("y_t", np.atleast_2d(y_t), m.n_meas)
+        if y.shape[0] != 1:
+            raise ValueError(f"y_t: expected one frame, got {y.shape[0]}")
+        before = list(self._alpha)
+        emis = np.empty((self.max_targets, m.n_states + 1))
+        pen = PENALTY * np.log(m.n_meas)
+        for j in range(self.max_targets):
+            others = np.delete(self._state, j)[None, :]
+            signal, basis = m.fit(y, others)
+            present, absent = m.one_more(
+                y, signal, basis, self.noise_var, self.mismatch_ratio, self.mismatch_dof
+            )
+            e = np.empty(m.n_states + 1)
+            e[0] = absent[0]
+            e[1:] = present[0] - pen
+            for o in others[0][others[0] >= 0]:
+                e[1:][m.near[o]] = -np.inf
+            emis[j] = e
+            alpha = self._predict(self._alpha[j]) + e
+            alpha -= alpha.max()
+            self._alpha[j] = alpha
+            self._state[j] = int(alpha.argmax()) - 1
+        self._window.append((before, emis))
+        self._t += 1
+        if len(self._window) <= self.lag:
+            return None
+        start, _ = self._window[0]
+        le = np.stack([w[1] for w in self._window], axis=1)  # (K, L + 1, M + 1)
+        out = np.empty(self.max_targets, dtype=np.int64)
+        for j in range(self.max_targets):
+            prior = self._predict(start[j])
+            prior = np.where(np.isfinite(prior), prior, -1e300)
+            path, _ = _core.viterbi(le[j], self._trans, prior)
+            out[j] = path[0] - 1
+        self._window.popleft()
+        return self._emit(self._t - 1 - self.lag, out)
+
+    def _emit(self, frame: int, states: np.ndarray):
+        for j, s in enumerate(states):
+            if s >= 0 and self._last[j] < 0:
+                self._ident[j] = self._next
+                self._next += 1
+        self._last = states
+        on = states >= 0
+        return frame, self.model.centroids[states[on]], self._ident[on].copy()

@@ -1,0 +1,114 @@
+"""The K-target forward model (``_core.JointModel``, a rank-2K Woodbury update) and GOSPA."""
+
+import itertools
+
+import numpy as np
+import pytest
+from checks import raises_named, rel
+
+import eittrack_rs as et
+from eittrack_rs import _core
+from eittrack_rs.experiment.metrics import gospa, sequence_metrics
+
+
+@pytest.fixture(scope="module")
+def fwd():
+    return et.ForwardModel(et.disk_mesh(16, h0=0.15, seed=0))
+
+
+@pytest.mark.parametrize("target", [1000.0, 1e-3, 7.5])
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_joint_voltages_match_direct_solves(fwd, k, target):
+    """The K targets' shares sum to the voltages of a direct FEM solve with those K elements
+    set (``ForwardModel.solve``), an independent path (fresh assembly and factorisation).
+    Both are exact up to rounding: 1e-10 relative leaves room for the conditioning of the
+    2K x 2K system at a contrast of 1000."""
+    e = fwd.mesh.n_elements
+    jm = _core.JointModel(fwd, np.ones(e))
+    v0 = fwd.solve(1.0)
+    rng = np.random.default_rng(k)
+    for _ in range(3):
+        s = rng.choice(e, size=k, replace=False)
+        c = jm.contributions(list(s), target)
+        sigma = np.ones(e)
+        sigma[s] = target
+        assert c.shape == (k, fwd.n_meas)
+        assert rel(c.sum(axis=0), fwd.solve(sigma) - v0) < 1e-10
+
+
+def test_batch_matches_single_sets_with_padding(fwd):
+    """contributions_batch with -1 padding gives each set's rows in its slots, zero rows in
+    empty ones (against contributions of each set on its own)."""
+    jm = _core.JointModel(fwd, np.ones(fwd.mesh.n_elements))
+    sets = np.array([[5, -1, 40], [-1, -1, -1], [7, 100, 200]], dtype=np.int64)
+    out = jm.contributions_batch(sets, 1000.0)
+    assert out.shape == (3, 3, fwd.n_meas)
+    np.testing.assert_array_equal(out[1], 0.0)
+    np.testing.assert_array_equal(out[0, 1], 0.0)
+    np.testing.assert_allclose(out[0, [0, 2]], jm.contributions([5, 40], 1000.0), rtol=0, atol=0)
+    np.testing.assert_allclose(out[2], jm.contributions([7, 100, 200], 1000.0), rtol=0, atol=0)
+
+
+def test_sum_of_single_responses_is_not_enough(fwd):
+    """Why the joint model: two well-separated 1000 S/m elements interact by far more than
+    the noise at 100 dB (std = rms(v) 1e-5 per channel), so a sum of one-target responses
+    would be a model error at the SNRs used."""
+    e = fwd.mesh.n_elements
+    d = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)
+    c = fwd.mesh.centroids
+    a = int(np.argmin(((c - [0.4, 0.0]) ** 2).sum(1)))
+    b = int(np.argmin(((c - [-0.4, 0.0]) ** 2).sum(1)))
+    sigma = np.ones(e)
+    sigma[[a, b]] = 1000.0
+    joint = fwd.solve(sigma) - fwd.solve(1.0)
+    noise = np.sqrt(np.mean(fwd.solve(sigma) ** 2)) * 1e-5
+    assert np.sqrt(np.mean((d[a] + d[b] - joint) ** 2)) > 10 * noise
+
+
+def test_joint_model_bad_input_is_named(fwd):
+    jm = _core.JointModel(fwd, np.ones(fwd.mesh.n_elements))
+    raises_named(ValueError, "set", jm.contributions, [3, 3], 1000.0)
+    raises_named(ValueError, "set", jm.contributions, [fwd.mesh.n_elements], 1000.0)
+    raises_named(ValueError, "target", jm.contributions_batch, np.zeros((1, 1), np.int64), -1.0)
+    raises_named(ValueError, "background", _core.JointModel, fwd, np.ones(3))
+
+
+def _gospa_brute(x, y, c=0.3, p=2.0):
+    """GOSPA^p by enumerating every partial assignment of truth to estimates (the
+    definition, with pairs only at d < c)."""
+    best = np.inf
+    n, m = len(x), len(y)
+    for k in range(min(n, m) + 1):
+        for xs in itertools.combinations(range(n), k):
+            for ys in itertools.permutations(range(m), k):
+                d = [np.linalg.norm(x[i] - y[j]) for i, j in zip(xs, ys)]
+                if any(v >= c for v in d):
+                    continue
+                best = min(best, sum(v**p for v in d) + c**p / 2 * (n + m - 2 * k))
+    return best
+
+
+def test_gospa_matches_brute_force():
+    """The Hungarian-based GOSPA equals the brute-force minimum over all assignments on small
+    random sets (0..4 points each, spread so that some pairs fall beyond c), to rounding;
+    its parts add up to GOSPA^p."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        x = rng.uniform(-0.5, 0.5, (rng.integers(0, 5), 2))
+        y = rng.uniform(-0.5, 0.5, (rng.integers(0, 5), 2))
+        g = gospa(x, y)
+        assert g.total**2 == pytest.approx(_gospa_brute(x, y), rel=1e-12, abs=1e-15)
+        assert g.localisation + g.missed + g.false == pytest.approx(g.total**2, rel=1e-12)
+
+
+def test_identity_switches_are_counted():
+    """A truth track whose estimate label changes once (frames 2 -> 3) is one switch; a
+    second track with a constant label is none; 10 track-frames in all."""
+    pos = [np.array([[0.0, 0.0], [0.5, 0.5]])] * 5
+    ids = [np.array([0, 1])] * 5
+    est = [np.array([[0.01, 0.0], [0.5, 0.51]])] * 5
+    labels = [np.array([7, 9])] * 3 + [np.array([8, 9])] * 2
+    m = sequence_metrics(pos, ids, est, labels)
+    assert m.switches == 1
+    assert m.switches_per_100 == pytest.approx(100 / 10)
+    assert m.count_right == 1.0

@@ -1,0 +1,102 @@
+"""The multi-target scenario as specified, and ``et.track_multi`` on it."""
+
+import numpy as np
+import pytest
+from checks import raises_named
+
+import eittrack_rs as et
+from eittrack_rs.experiment.config import Config
+from eittrack_rs.experiment.multi import build_multi_setup, sequence
+from eittrack_rs.experiment.multi_scenario import simulate_multi, simulate_pair
+from eittrack_rs.experiment.simulation import neighbour_table
+
+
+@pytest.fixture(scope="module")
+def mesh():
+    return et.disk_mesh(16, h0=0.15, seed=0)
+
+
+def test_scenario_births_deaths_and_separation(mesh):
+    """Over 40 000 frames: never more than 3 targets; no two in the same or adjacent
+    elements; a surviving target moves to an adjacent element or stays (when every
+    neighbour is blocked); births per frame while fewer than 3 are present and deaths per
+    target-frame match 0.01 and 0.005 within 4 binomial standard errors."""
+    table, deg = neighbour_table(mesh)
+    adj = [set(table[e, : deg[e]]) for e in range(len(deg))]
+    sc = simulate_multi(table, deg, 40_000, np.random.default_rng(5))
+    el, ids = sc.elements, sc.ids
+    births = deaths = open_frames = lives = 0
+    for t in range(len(el)):
+        live = el[t][el[t] >= 0]
+        assert len(live) <= 3
+        for a in live:
+            for b in live:
+                if a != b:
+                    assert b not in adj[a]
+        assert len(set(live)) == len(live)
+        if t == 0:
+            continue
+        prev = {i: e for i, e in zip(ids[t - 1], el[t - 1]) if i >= 0}
+        cur = {i: e for i, e in zip(ids[t], el[t]) if i >= 0}
+        lives += len(prev)
+        deaths += sum(i not in cur for i in prev)
+        new = [i for i in cur if i not in prev]
+        assert len(new) <= 1
+        # A birth is drawn after the deaths, while fewer than 3 remain.
+        if len(prev) - sum(i not in cur for i in prev) < 3:
+            open_frames += 1
+            births += len(new)
+        for i in cur:
+            if i in prev:
+                assert cur[i] in adj[prev[i]] or cur[i] == prev[i]
+    for count, n, p in ((births, open_frames, 0.01), (deaths, lives, 0.005)):
+        assert abs(count / n - p) < 4 * np.sqrt(p * (1 - p) / n)
+
+
+@pytest.mark.parametrize("d", [0.3, 0.6])
+def test_pair_scenario_holds_the_separation(mesh, d):
+    """Two targets, always present, whose centroids are d apart to within an element's size
+    (each is the element nearest its point; the forward mesh's elements are < 0.25 across)."""
+    table, deg = neighbour_table(mesh)
+    sc = simulate_pair(mesh, table, deg, 300, d, np.random.default_rng(1))
+    c = mesh.centroids
+    sep = np.linalg.norm(c[sc.elements[:, 0]] - c[sc.elements[:, 1]], axis=1)
+    assert (sc.elements >= 0).all()
+    assert np.abs(sep - d).max() < 0.25
+
+
+def test_track_multi_bad_input_is_named(mesh):
+    y = np.zeros((10, 192))
+    for bad in (0, 1.5, True, "3"):
+        raises_named(ValueError, "max_targets", et.track_multi, y, mesh, max_targets=bad)
+    raises_named(ValueError, "y", et.track_multi, np.zeros((10, 191)), mesh)
+    raises_named(ValueError, "step", et.track_multi, y + 1e-6, mesh, step=-1.0)
+
+
+@pytest.fixture(scope="module")
+def small_setup():
+    cfg = Config(reps=1, frames=150, snrs=(60.0,), state_h0=0.12)
+    return build_multi_setup(cfg)
+
+
+@pytest.mark.slow
+def test_track_multi_counts_targets_and_noise(small_setup):
+    """On a simulated sequence at 60 dB the count is right in most frames and the estimates
+    are close (GOSPA well below that of reporting nothing, c / sqrt(2) per missed target);
+    on pure noise it reports no target in at least 95% of frames (the issue's bar)."""
+    from eittrack_rs.experiment.metrics import sequence_metrics
+
+    s = small_setup
+    sc, y = sequence(s, 3, 0, 0)
+    r = et.track_multi(y, None, model=s.model)
+    pos, ids = sc.truth(s.forward_mesh.centroids)
+    m = sequence_metrics(pos, ids, r.centers, r.labels)
+    nothing = sequence_metrics(pos, ids, [np.zeros((0, 2))] * len(pos), [np.zeros(0)] * len(pos))
+    assert m.count_right > 0.7
+    assert m.gospa < 0.5 * nothing.gospa
+    assert len(r.centers) == len(y) and all(len(c) == k for c, k in zip(r.centers, r.counts))
+    for _lab, (fr, p) in r.tracks.items():
+        assert (np.diff(fr) > 0).all() and p.shape == (len(fr), 2)
+    noise = np.random.default_rng(0).standard_normal(y.shape) * 1e-5
+    r0 = et.track_multi(noise, None, model=s.model)
+    assert (r0.counts == 0).mean() >= 0.95
