@@ -27,6 +27,8 @@ from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
 
 #: Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
 MIN_RESIDUAL_NORM2 = 1e-6
+#: The quantile of the frames' relative residuals taken as rho^2 (docs/multi-target.md).
+MISMATCH_QUANTILE = 0.5
 #: Two targets closer than this (disk radii) are one: the states around another track's are
 #: closed to it, so that no second track fits the first's model mismatch.
 MIN_SEPARATION = 0.25
@@ -119,7 +121,7 @@ class JointLikelihood:
             return 0.0, float(self.n_meas)
         r = y[on] - signal[on]
         ratio = (np.einsum("ij,ij->i", r, r) - self.n_meas * sigma2) / s2[on]
-        rho2 = max(float(np.median(ratio)), 0.0)
+        rho2 = max(float(np.quantile(ratio, MISMATCH_QUANTILE)), 0.0)
         rb = r / np.sqrt(s2[on])[:, None]
         noise = sigma2 * float((1.0 / s2[on]).sum())
         lam = np.maximum(np.linalg.eigvalsh(rb.T @ rb) - noise, 0.0)

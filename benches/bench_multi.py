@@ -1,0 +1,50 @@
+"""Multi-target benchmark: ``et.track_multi`` on one 500-frame sequence of the multi scenario
+(rep 0 at 40 dB, up to 3 targets) against the single-target likelihood HMM on the same
+frames and state mesh (``track_hmm(emission="likelihood")``, the step given, so that only
+the decoding is timed: the stand-in for ``et.track`` until that is merged), and
+``et.OnlineMultiTracker`` (lag 5) frames per second. Wall and process (CPU) time; BLAS pinned
+to one thread so that the figures are one core's.
+
+    OPENBLAS_NUM_THREADS=1 /work/venv/bin/python benches/bench_multi.py
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import eittrack_rs as et  # noqa: E402
+from eittrack_rs.experiment.config import Config  # noqa: E402
+from eittrack_rs.experiment.multi import build_multi_setup, sequence  # noqa: E402
+
+
+def timed(f):
+    w, c = time.perf_counter(), time.process_time()
+    out = f()
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def main() -> None:
+    cfg = Config(reps=1, frames=500, snrs=(40.0,))
+    s = build_multi_setup(cfg)
+    _, y = sequence(s, 0, 0, 0)
+    sm = s.model.state_mesh
+    r, wm, cm = timed(lambda: et.track_multi(y, None, model=s.model))
+    _, ws, cs = timed(
+        lambda: et.track_hmm(y, sm, emission="likelihood", state_mesh=sm, step=r.step)
+    )
+    print(f"track_multi: {wm:.2f} s wall, {cm:.2f} s CPU; counts {sorted(set(r.counts))}")
+    print(f"track_hmm likelihood (single target): {ws:.2f} s wall, {cs:.2f} s CPU")
+    print(f"ratio (CPU): {cm / cs:.1f}x")
+    ot = et.OnlineMultiTracker(None, model=s.model, lag=5)
+    ot.noise_var, ot.mismatch_ratio, ot.mismatch_dof = r.noise_var, r.mismatch_ratio, r.mismatch_dof
+    ot.set_step(r.step)
+    _, wo, co = timed(lambda: [ot.update(f) for f in y])
+    print(f"OnlineMultiTracker: {len(y) / wo:.0f} frames/s wall, {len(y) / co:.0f} frames/s CPU")
+
+
+if __name__ == "__main__":
+    main()
