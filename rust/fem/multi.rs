@@ -46,7 +46,9 @@ impl ForwardModel {
         if n > MAX_JOINT_NODES {
             return Err(Error::arg(
                 "mesh",
-                format!("the joint model keeps a dense K^-1: at most {MAX_JOINT_NODES} nodes, got {n}"),
+                format!(
+                    "the joint model keeps a dense K^-1: at most {MAX_JOINT_NODES} nodes, got {n}"
+                ),
             ));
         }
         let f = self.fields(background)?;
@@ -186,7 +188,12 @@ impl JointModel {
 
     /// Contributions of many sets at once: `sets` (B x kmax, row-major) with `usize::MAX`
     /// padding; (B x kmax x n_meas), zero rows for the padding.
-    pub fn contributions_batch(&self, sets: &[usize], kmax: usize, target: f64) -> Result<Vec<f64>> {
+    pub fn contributions_batch(
+        &self,
+        sets: &[usize],
+        kmax: usize,
+        target: f64,
+    ) -> Result<Vec<f64>> {
         ensure_finite("target", &[target])?;
         if target <= 0.0 {
             return Err(Error::arg(

@@ -22,7 +22,11 @@ fn indices(arg: &str, v: &[i64], e: usize) -> PyResult<Vec<usize>> {
             } else if (x as u64) < e as u64 {
                 Ok(x as usize)
             } else {
-                Err(Error::arg(arg, format!("element index {x} out of range for {e} elements")).into())
+                Err(Error::arg(
+                    arg,
+                    format!("element index {x} out of range for {e} elements"),
+                )
+                .into())
             }
         })
         .collect()
