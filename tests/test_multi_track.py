@@ -101,3 +101,21 @@ def test_track_multi_counts_targets_and_noise(small_setup):
     noise = np.random.default_rng(0).standard_normal(y.shape) * 1e-5
     r0 = et.track_multi(noise, None, model=s.model)
     assert (r0.counts == 0).mean() >= 0.95
+
+
+def test_online_multi_bad_input_and_lag(small_setup):
+    """The online tracker names bad input, needs its variances before the first frame, and
+    with lag L returns nothing for L frames, then frame t - L (its count within max_targets)."""
+    m = small_setup.model
+    raises_named(ValueError, "lag", et.OnlineMultiTracker, None, model=m, lag=-1)
+    raises_named(ValueError, "max_targets", et.OnlineMultiTracker, None, model=m, max_targets=0)
+    ot = et.OnlineMultiTracker(None, model=m, lag=2)
+    raises_named(ValueError, "noise_var", ot.update, np.zeros(192))
+    ot.noise_var = 1e-10
+    raises_named(ValueError, "y_t", ot.update, np.zeros(191))
+    _, y = sequence(small_setup, 4, 0, 0)
+    outs = [ot.update(f) for f in y[:6]]
+    assert outs[:2] == [None, None]
+    for t, o in enumerate(outs[2:]):
+        frame, centers, labels = o
+        assert frame == t and centers.shape == (len(labels), 2) and len(labels) <= 3

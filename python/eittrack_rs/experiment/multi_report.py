@@ -130,7 +130,8 @@ def write_multi(cfg, rows, sample, out: str) -> list:
     paths.append(p)
     if sample is not None:
         p = os.path.join(out, "trajectory.png")
-        trajectory(*sample, p)
+        pos, ids, result, title = sample
+        trajectory(pos, ids, result, p, title)
         paths.append(p)
     p = os.path.join(out, "config.json")
     with open(p, "w") as fh:
