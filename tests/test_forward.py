@@ -282,8 +282,8 @@ def test_bad_target(model_293, target):
 
 
 def test_contact_impedance_refused_for_point_electrodes(pyeit_mesh_153):
-    """Reference: the documented rule (``ForwardModel`` docstring): giving ``contact_impedance`` for a mesh with only point
-    electrodes raises ValueError."""
+    """Reference: the documented rule (``ForwardModel`` docstring): giving
+    ``contact_impedance`` for a mesh with only point electrodes raises ValueError."""
     for z in (0.01, np.full(16, 0.01)):
         raises_named(ValueError, "contact_impedance", et.ForwardModel, pyeit_mesh_153, None, z)
 

@@ -132,6 +132,13 @@ def add_experiment_parser(sub) -> None:
         "the results do not depend on it",
     )
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.add_argument(
+        "--scenario",
+        choices=("single", "multi"),
+        default="single",
+        help="single: the paper's one target (default); multi: up to 3 targets that come and "
+        "go, tracked by track_multi against two baselines (GOSPA, count, identity switches)",
+    )
 
 
 def cmd_experiment(args) -> int:
@@ -151,6 +158,8 @@ def cmd_experiment(args) -> int:
         tune_reps=min(args.tune_reps, 5) if args.quick else args.tune_reps,
     )
     check_replaceable(args.out, args.force)
+    if args.scenario == "multi":
+        return _multi(cfg, args)
     store = _store(args, cfg)
     try:
         res = _run(args, cfg, store)
@@ -208,3 +217,23 @@ def _run(args, cfg: Config, store):
         res.timings["dask cluster start"] = t1 - t0
     res.timings["total run"] = time.perf_counter() - t0
     return res
+
+
+def _multi(cfg: Config, args) -> int:
+    from ..experiment.multi import run_multi, sample_trajectory
+    from ..experiment.multi_report import write_multi
+
+    if args.workers or args.scheduler or args.resume or args.chunk_size:
+        raise ValueError(
+            "--scenario multi: runs in-process only so far (no --workers, --scheduler, "
+            "--resume or --chunk-size)"
+        )
+    setup, rows = run_multi(cfg, progress=not args.no_progress)
+    sample = sample_trajectory(setup, len(cfg.snrs) // 2)
+    with staged_output(args.out, args.force) as stage:
+        paths = write_multi(cfg, rows, sample, stage)
+        with open(os.path.join(stage, "summary.md")) as fh:
+            summary = fh.read()
+    print(summary)
+    print("wrote " + ", ".join(os.path.basename(p) for p in paths) + f" to {args.out}")
+    return 0

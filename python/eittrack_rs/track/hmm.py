@@ -1,7 +1,7 @@
 """Hidden Markov model primitives: the neighbour transition, Viterbi and forward-backward.
 
-Convention (the package's, see the README): ``P[i, j] = P(next = i | now = j)``, so columns sum to 1. hmmlearn
-and most textbooks store the transpose (row-stochastic ``transmat_[j, i]``).
+Convention (the package's, see the README): ``P[i, j] = P(next = i | now = j)``, so columns
+sum to 1. hmmlearn and most textbooks store the transpose (row-stochastic ``transmat_[j, i]``).
 """
 
 from __future__ import annotations

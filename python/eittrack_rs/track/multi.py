@@ -1,0 +1,285 @@
+"""Several targets at once: per-track HMMs with an "absent" state, coupled through the joint
+likelihood (the method and its equations: docs/multi-target.md).
+
+Track j (j < max_targets) is an HMM on M + 1 states, 0 = absent and 1 + i = a target in
+state element i, whose birth/death prior is the chain
+
+    P(absent -> i) = b pi_i,  P(absent -> absent) = 1 - b,
+    P(i -> absent) = d,       P(i -> i') = (1 - d) P_step(i' | i).
+
+Its emission at frame t is the joint log-likelihood of the frame with the other tracks at
+their current states, plus this one (at i, amplitude profiled, minus a BIC-type penalty of
+(1/2) log n for that amplitude) or not (absent). Block coordinate ascent: each track's Viterbi
+path in turn, given the others', until no path changes: every step raises the joint
+posterior, each costs one HMM on M + 1 states, never (M + 1)^K.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linear_sum_assignment
+
+from .. import _core
+from .._validate import choice, frames
+from ..model.mesh import as_mesh
+from .hmm import core_transition
+from .multi_model import JointLikelihood
+
+#: Default birth and death probabilities per frame and track (the prior of the chain above).
+BIRTH, DEATH = 0.01, 0.005
+MAX_SWEEPS = 6
+#: The walk's step before the tracks refine it, and its range (disk radii per frame).
+INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
+#: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
+#: that cannot follow its target dies and is reborn (a new identity), so not too short.
+CUTOFF = 4.0
+#: The longest gap (frames) over which a track's identity is carried on.
+STITCH_GAP = 10
+#: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
+#: (the walk is fast enough that the position is re-estimated every frame).
+PENALTY = 1.5
+
+
+@dataclass
+class MultiTrackResult:
+    """Tracks of an unknown, changing number of targets.
+
+    counts : (T,) int, the number of targets per frame (0 allowed).
+    centers : list of T arrays (k_t, 2), their positions.
+    labels : list of T int arrays (k_t,), a track identity that stays with a target.
+    tracks : {identity: (frames (n,) int, positions (n, 2))}.
+    states : (K, T) int, each track slot's state-mesh element per frame, -1 when absent.
+    step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, rho^2, n_m.
+    """
+
+    counts: np.ndarray
+    centers: list
+    labels: list
+    tracks: dict
+    states: np.ndarray
+    step: float = 0.0
+    noise_var: float = 0.0
+    mismatch_ratio: float = 0.0
+    mismatch_dof: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def check_max_targets(max_targets) -> int:
+    if isinstance(max_targets, bool) or not isinstance(max_targets, (int, np.integer)):
+        raise ValueError(f"max_targets: expected a positive integer, got {max_targets!r}")
+    if max_targets < 1:
+        raise ValueError(f"max_targets: expected a positive integer, got {max_targets}")
+    return int(max_targets)
+
+
+def auto_state_mesh(mesh):
+    """The state mesh for ``state_mesh="auto"``: the given mesh refined once (as
+    ``track/auto.py`` chooses it for one target; point this at it when both are merged)."""
+    return as_mesh(mesh).refined(1)
+
+
+def auto_step(y: np.ndarray, model: JointLikelihood) -> float:
+    """The first motion-model step for ``step="auto"``, which :func:`decode` then refines
+    from the tracks (``track/auto.py``'s single-target step search can replace this start;
+    a single-target likelihood on frames with several targets would prefer steps long
+    enough to jump between them, so it is not used here)."""
+    return INITIAL_STEP
+
+
+def path_step(states: np.ndarray, centroids: np.ndarray, fallback: float) -> float:
+    """The maximum-likelihood per-axis step of a Gaussian walk given the tracks (K, T):
+    s^2 = mean |c(t+1) - c(t)|^2 / 2 over the consecutive frames a track is present in
+    (hard EM: the Viterbi paths stand in for the posterior). ``fallback`` if none."""
+    a, b = states[:, :-1], states[:, 1:]
+    on = (a >= 0) & (b >= 0)
+    if not on.any():
+        return fallback
+    d2 = ((centroids[a[on]] - centroids[b[on]]) ** 2).sum(-1)
+    return float(np.clip(np.sqrt(d2.mean() / 2.0), MIN_STEP, MAX_STEP))
+
+
+def birth_death_transition(step_transition, birth: float, death: float):
+    """The (M + 1)-state chain above from a column-stochastic transition; returns it as a
+    ``_core.Transition`` and its stationary log-distribution."""
+    ptr, idx, data = step_transition.csc()
+    m = step_transition.n_states
+    p = sp.csc_matrix((data, idx, ptr), shape=(m, m))
+    pi = np.asarray(step_transition.stationary())
+    aug = sp.bmat(
+        [
+            [sp.csc_matrix([[1.0 - birth]]), sp.csc_matrix(np.full((1, m), death))],
+            [sp.csc_matrix(birth * pi[:, None]), (1.0 - death) * p],
+        ],
+        format="csc",
+    )
+    on = birth / (birth + death)
+    log_prior = np.log(np.concatenate([[1.0 - on], on * pi]))
+    return core_transition(aug), log_prior
+
+
+def decode(
+    y: np.ndarray,
+    model: JointLikelihood,
+    step: float,
+    max_targets: int,
+    *,
+    birth: float = BIRTH,
+    death: float = DEATH,
+    refine_step: bool = False,
+):
+    """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m and the step, by block
+    coordinate ascent over the tracks (module docstring); with ``refine_step`` the step is
+    re-estimated from the tracks after each sweep (:func:`path_step`)."""
+    t = y.shape[0]
+
+    def chain(s):
+        return birth_death_transition(
+            _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
+        )
+
+    trans, log_prior = chain(step)
+    penalty = PENALTY * np.log(model.n_meas)
+    sigma2 = model.noise(y)
+    rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
+    states = np.full((max_targets, t), -1, dtype=np.int64)
+    for _ in range(MAX_SWEEPS):
+        changed = False
+        for j in range(max_targets):
+            others = np.delete(states, j, axis=0).T
+            signal, basis = model.fit(y, others)
+            present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
+            le = np.empty((t, model.n_states + 1))
+            le[:, 0] = absent
+            le[:, 1:] = present - penalty
+            le[:, 1:][model.blocked(others)] = -np.inf
+            path, _ = _core.viterbi(le, trans, log_prior)
+            new = path - 1
+            if not np.array_equal(new, states[j]):
+                states[j] = new
+                changed = True
+        # The mismatch of the tracks (held to the motion model) is larger than that of the
+        # unconstrained per-frame fit the sweeps started from: judge the next sweep by it.
+        rho2_new, dof_new = model.mismatch(y, model.fit(y, states.T)[0], sigma2)
+        if not np.isclose(rho2_new, rho2, rtol=0.1):
+            changed = True
+        rho2, dof = rho2_new, dof_new
+        if refine_step:
+            new_step = path_step(states, model.centroids, step)
+            if not np.isclose(new_step, step, rtol=0.1):
+                step, changed = new_step, True
+                trans, log_prior = chain(step)
+        if not changed:
+            break
+    return states, sigma2, rho2, dof, step
+
+
+def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.ndarray:
+    """(K, T) identity per slot and frame (-1 absent). A slot's stretch of presence is one
+    identity; a stretch born at frame t continues an identity that ended (in any slot) at
+    most ``STITCH_GAP`` frames before, within ``reach`` sqrt(gap): under the prior a short
+    gap is far likelier a missed detection or a hand-over between slots (which the
+    coordinate ascent cannot undo) than a death and a birth nearby. Pairs are matched by
+    the Hungarian method."""
+    k, t = states.shape
+    ident = np.full((k, t), -1, dtype=np.int64)
+    ended: dict = {}  # identity -> (last frame, element)
+    nxt = 0
+    for ti in range(t):
+        prev = states[:, ti - 1] if ti else np.full(k, -1)
+        cur = states[:, ti]
+        for j in np.flatnonzero((cur >= 0) & (prev >= 0)):
+            ident[j, ti] = ident[j, ti - 1]
+        for j in np.flatnonzero((cur < 0) & (prev >= 0)):
+            ended[int(ident[j, ti - 1])] = (ti - 1, int(prev[j]))
+        ended = {i: v for i, v in ended.items() if ti - v[0] <= STITCH_GAP}
+        born = np.flatnonzero((cur >= 0) & (prev < 0))
+        if born.size and ended:
+            ids = list(ended)
+            gap = np.array([ti - ended[i][0] for i in ids])
+            last = centroids[[ended[i][1] for i in ids]]
+            d = np.linalg.norm(centroids[cur[born]][:, None] - last[None], axis=-1)
+            d = d / np.sqrt(gap)[None]
+            for a, b in zip(*linear_sum_assignment(d)):
+                if d[a, b] <= reach:
+                    ident[born[a], ti] = ids[b]
+                    del ended[ids[b]]
+        for j in born:
+            if ident[j, ti] < 0:
+                ident[j, ti] = nxt
+                nxt += 1
+    return ident
+
+
+def result_from_states(
+    states: np.ndarray, centroids: np.ndarray, step: float, **info
+) -> MultiTrackResult:
+    """Counts, positions and identities (:func:`identities`) from track slots' states (K, T)."""
+    t = states.shape[1]
+    ident = identities(states, centroids, CUTOFF * step)
+    on = states >= 0
+    centers = [centroids[states[on[:, ti], ti]] for ti in range(t)]
+    labels = [ident[on[:, ti], ti] for ti in range(t)]
+    tracks = {}
+    for lab in np.unique(ident[ident >= 0]):
+        j, fr = np.nonzero(ident == lab)
+        order = np.argsort(fr)
+        tracks[int(lab)] = (fr[order], centroids[states[j[order], fr[order]]])
+    return MultiTrackResult(
+        counts=on.sum(axis=0),
+        centers=centers,
+        labels=labels,
+        tracks=tracks,
+        states=states,
+        step=step,
+        **info,
+    )
+
+
+def track_multi(
+    y,
+    mesh,
+    *,
+    max_targets=3,
+    protocol=None,
+    contrast="conductive",
+    state_mesh="auto",
+    step="auto",
+    birth: float = BIRTH,
+    death: float = DEATH,
+    model: JointLikelihood | None = None,
+) -> MultiTrackResult:
+    """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
+    (T, n_meas). ``state_mesh``: "auto" (``auto_state_mesh(mesh)``) or a mesh; ``step``:
+    "auto" (maximum likelihood) or the motion model's per-axis step in disk radii.
+    ``model``: a prebuilt :class:`JointLikelihood` (reused across calls; its state mesh,
+    protocol and contrast then apply)."""
+    k = check_max_targets(max_targets)
+    choice("contrast", contrast, ("conductive", "insulating"))
+    if model is None:
+        sm = (
+            auto_state_mesh(mesh)
+            if isinstance(state_mesh, str) and state_mesh == "auto"
+            else state_mesh
+        )
+        model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
+    yv = frames("y", y, model.n_meas)
+    refine = isinstance(step, str)
+    if refine:
+        choice("step", step, ("auto",))
+        s = auto_step(yv, model)
+    else:
+        s = float(step)
+        if not np.isfinite(s) or s <= 0:
+            raise ValueError(f"step: expected 'auto' or a positive number, got {step!r}")
+    for name, p in (("birth", birth), ("death", death)):
+        if not 0.0 < p < 1.0:
+            raise ValueError(f"{name}: expected a probability in (0, 1), got {p!r}")
+    states, sigma2, rho2, dof, s = decode(
+        yv, model, s, k, birth=birth, death=death, refine_step=refine
+    )
+    return result_from_states(
+        states, model.centroids, s, noise_var=sigma2, mismatch_ratio=rho2, mismatch_dof=dof
+    )
