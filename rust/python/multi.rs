@@ -2,7 +2,7 @@
 
 use super::model::PyForwardModel;
 use super::{slice1, to_array2};
-use crate::error::Error;
+use crate::error::{checked_count, ensure_finite, ensure_fits, Error};
 use crate::fem::multi::JointModel;
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
@@ -40,7 +40,7 @@ impl PyJointModel {
         forward: PyRef<'_, PyForwardModel>,
         background: PyReadonlyArray1<'_, f64>,
     ) -> PyResult<Self> {
-        let b = slice1(&background);
+        let b = slice1(&background, "background")?;
         let fwd = &forward.inner;
         let inner = py.detach(|| fwd.joint_model(&b))?;
         Ok(PyJointModel { inner })
@@ -63,6 +63,7 @@ impl PyJointModel {
         set: Vec<i64>,
         target: f64,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        ensure_finite("target", &[target])?;
         let s = indices("set", &set, self.inner.n_elements())?;
         if s.contains(&usize::MAX) {
             return Err(Error::arg("set", "element indices must be >= 0").into());
@@ -78,7 +79,13 @@ impl PyJointModel {
         sets: PyReadonlyArray2<'py, i64>,
         target: f64,
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
+        ensure_finite("target", &[target])?;
         let (b, k) = sets.as_array().dim();
+        ensure_fits(
+            "sets",
+            checked_count("sets", &[b, k, self.inner.n_meas()])?,
+            8,
+        )?;
         let flat: Vec<i64> = sets.as_array().iter().copied().collect();
         let s = indices("sets", &flat, self.inner.n_elements())?;
         let n = self.inner.n_meas();
