@@ -72,39 +72,112 @@ fn log_frame_kernel(row: &[f64], out: &mut [f64], log_pi: &[f64], floor: f64, si
     }
 }
 
-/// The profiled Gaussian log-likelihood (up to a per-frame constant) of a target in each
-/// state: with unit-norm dictionary columns d_i and y = a d_i + noise, a >= 0, maximising
-/// over a leaves log p(y | i) = ((d_i . y)_+)^2 / (2 var) + const(y).
-/// `y` is (T x n), `d` is (M x n) with unit rows; returns (T x M) row-major.
-pub fn profiled_log_likelihood(
-    y: faer::MatRef<'_, f64>,
-    d: faer::MatRef<'_, f64>,
-    var: f64,
-    par: faer::Par,
-) -> Result<Vec<f64>> {
-    if !(var.is_finite() && var > 0.0) {
-        return Err(Error::arg(
-            "variance",
-            format!("expected a positive variance, got {var}"),
-        ));
+/// The profiled Gaussian log-likelihood of one state, up to a per-frame constant: with a
+/// unit-norm dictionary row d_i, x = d_i . y and y = a d_i + noise, a >= 0, maximising over
+/// a leaves log p(y | i) = ((d_i . y)_+)^2 / (2 var) + const(y) (docs/likelihood.md). The
+/// one implementation of the formula: offline tables and online frames both call it.
+#[inline(always)]
+pub fn profiled(x: f64, inv_two_var: f64) -> f64 {
+    let p = x.max(0.0);
+    p * p * inv_two_var
+}
+
+pub(crate) fn check_variance(arg: &str, var: f64) -> Result<()> {
+    if var.is_finite() && var > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::arg(
+            arg,
+            format!("expected a positive finite variance, got {var}"),
+        ))
     }
+}
+
+/// S = y d^T (T x M) for frames `y` (T x n) and unit dictionary rows `d` (M x n).
+fn projections(y: faer::MatRef<'_, f64>, d: faer::MatRef<'_, f64>, par: faer::Par) -> Result<faer::Mat<f64>> {
     if y.ncols() != d.ncols() {
         return Err(Error::arg(
             "y",
             format!("expected {} columns, got {}", d.ncols(), y.ncols()),
         ));
     }
-    let (t, m) = (y.nrows(), d.nrows());
-    let mut s = faer::Mat::<f64>::zeros(t, m);
+    let mut s = faer::Mat::<f64>::zeros(y.nrows(), d.nrows());
     faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Replace, y, d.transpose(), 1.0, par);
     crate::simd::clear_upper_everywhere();
-    let inv = 0.5 / var;
-    let mut out = Vec::with_capacity(t * m);
-    for r in 0..t {
-        out.extend((0..m).map(|c| {
-            let p = s[(r, c)].max(0.0);
-            p * p * inv
-        }));
+    Ok(s)
+}
+
+/// [`profiled`] for every frame of `y` (T x n) and row of `d` (M x n): (T x M) row-major.
+pub fn profiled_log_likelihood(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    var: f64,
+    par: faer::Par,
+) -> Result<Vec<f64>> {
+    check_variance("variance", var)?;
+    let s = projections(y, d, par)?;
+    Ok(table(&s, 0.5 / var))
+}
+
+fn table(s: &faer::Mat<f64>, inv_two_var: f64) -> Vec<f64> {
+    let mut out = Vec::with_capacity(s.nrows() * s.ncols());
+    for r in 0..s.nrows() {
+        out.extend((0..s.ncols()).map(|c| profiled(s[(r, c)], inv_two_var)));
     }
-    Ok(out)
+    out
+}
+
+/// The likelihood emission of a sequence with its variance v = noise + mismatch: the
+/// mismatch, unless given, is the best-fit residual per channel that the noise does not
+/// explain, max(mean_t (|y_t|^2 - max_i ((d_i . y_t)_+)^2) / n - noise, 0)
+/// (docs/likelihood.md). Returns the (T x M) log-emissions and the mismatch variance.
+pub fn profiled_emission(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    noise: f64,
+    mismatch: Option<f64>,
+    par: faer::Par,
+) -> Result<(Vec<f64>, f64)> {
+    if !(noise.is_finite() && noise >= 0.0) {
+        return Err(Error::arg(
+            "noise_var",
+            format!("expected a finite variance >= 0, got {noise}"),
+        ));
+    }
+    if let Some(v) = mismatch {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(Error::arg(
+                "mismatch_var",
+                format!("expected a finite variance >= 0, got {v}"),
+            ));
+        }
+    }
+    let (t, n) = (y.nrows(), y.ncols());
+    if t == 0 || n == 0 {
+        return Err(Error::arg(
+            "y",
+            format!("expected at least one frame of measurements, got shape ({t}, {n})"),
+        ));
+    }
+    let s = projections(y, d, par)?;
+    let mismatch = match mismatch {
+        Some(v) => v,
+        None => {
+            let resid: f64 = (0..t)
+                .map(|r| {
+                    let best = (0..s.ncols()).map(|c| profiled(s[(r, c)], 1.0)).fold(0.0, f64::max);
+                    (0..n).map(|k| y[(r, k)] * y[(r, k)]).sum::<f64>() - best
+                })
+                .sum();
+            (resid / (t * n) as f64 - noise).max(0.0)
+        }
+    };
+    let var = noise + mismatch;
+    if !(var > 0.0 && var.is_finite()) {
+        return Err(Error::arg(
+            "y",
+            "the frames carry no signal and no noise (all identical): no variance to use",
+        ));
+    }
+    Ok((table(&s, 0.5 / var), mismatch))
 }

@@ -1,10 +1,13 @@
 //! The hidden Markov model over mesh elements: sparse transitions, decoding (Viterbi, one
-//! sequence or several in lockstep), forward-backward marginals, the emissions, and online
+//! sequence or several in lockstep), forward-backward marginals (log space, and scaled
+//! linear space with a log-space fallback), the emissions, and online
 //! (fixed-lag) tracking.
 
 pub mod emission;
 pub mod forward_backward;
+pub mod gaussian;
 pub mod online;
+pub mod scaled;
 pub mod transition;
 pub mod viterbi;
 pub mod viterbi_lanes;

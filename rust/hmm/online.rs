@@ -1,11 +1,20 @@
 //! Online HMM tracking: the filtered estimate of each new frame and the fixed-lag smoothed
-//! estimate of the frame `lag` steps back, without re-decoding the history.
+//! estimate of the frame `lag` steps back, without re-decoding the history. The window of
+//! the last lag + 1 frames is kept in scaled linear space (`hmm::scaled`'s steps): a frame
+//! costs one emission, one forward product and `lag` backward products, whatever the number
+//! of frames already tracked.
 
 use crate::error::{ensure_finite, Error, Result};
-use crate::hmm::emission;
-use crate::hmm::forward_backward::{backward_message, check_log_prior, forward_step, normalise};
+use crate::hmm::emission::{self, check_floor, check_variance};
+use crate::hmm::forward_backward::check_log_prior;
+use crate::hmm::scaled::{absorb, combine, first_frame, mean_and_spread, retreat, scaled_emission};
 use crate::hmm::transition::Transition;
+use crate::hmm::viterbi::check_log_table;
 use std::collections::VecDeque;
+
+/// The longest window accepted: beyond it the buffers (3 M values a frame) would outgrow
+/// any machine long before the lag is reached.
+pub const MAX_LAG: usize = 1_000_000;
 
 /// How a frame becomes log-emissions: the rows of `weights` (M x n) applied to y, then
 /// either the paper's normalised positive part (`Paper`) or the profiled Gaussian
@@ -21,12 +30,24 @@ pub enum EmissionModel {
     },
 }
 
-/// A state estimate: the most probable state and the posterior mean position.
+/// A state estimate: the most probable state, the posterior mean position and its spread
+/// (sqrt of the trace of the position's posterior covariance).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {
     pub frame: usize,
     pub state: usize,
     pub mean: [f64; 2],
+    pub spread: f64,
+}
+
+/// One frame of the window: its filtered distribution (summing to 1), its emission scaled
+/// to a maximum of 1 with that shift, and its log-emission (for steps redone in log space).
+#[derive(Debug, Clone)]
+pub struct Slot {
+    pub alpha: Vec<f64>,
+    pub e: Vec<f64>,
+    pub top: f64,
+    pub log_em: Vec<f64>,
 }
 
 pub struct OnlineHmm {
@@ -34,57 +55,74 @@ pub struct OnlineHmm {
     weights: Vec<f64>,
     n_meas: usize,
     model: EmissionModel,
-    positions: Vec<[f64; 2]>,
+    /// (M x 2) row-major.
+    positions: Vec<f64>,
     lag: usize,
     log_prior: Vec<f64>,
-    /// Filtered log-marginals of the last lag + 1 frames, oldest first.
-    alphas: VecDeque<Vec<f64>>,
-    /// Log-emissions of the same frames.
-    emissions: VecDeque<Vec<f64>>,
+    /// The last lag + 1 frames, oldest first.
+    window: VecDeque<Slot>,
     frame: usize,
     log_likelihood: f64,
-    scratch: Vec<f64>,
+    /// Scratch: projections / prediction, and two backward messages.
+    work: Vec<f64>,
+    beta: Vec<f64>,
+    next: Vec<f64>,
 }
 
 impl OnlineHmm {
+    /// `positions` is (M x 2) row-major: the states' centres.
     pub fn new(
         trans: Transition,
         weights: Vec<f64>,
         model: EmissionModel,
-        positions: Vec<[f64; 2]>,
+        positions: Vec<f64>,
         lag: usize,
         log_prior: Vec<f64>,
     ) -> Result<Self> {
         let m = trans.n_states();
-        if positions.len() != m {
+        if positions.len() != 2 * m {
             return Err(Error::arg(
                 "positions",
-                format!("expected {m} state positions"),
+                format!(
+                    "expected {m} x 2 state positions, got {} values",
+                    positions.len()
+                ),
             ));
         }
+        ensure_finite("positions", &positions)?;
         if weights.is_empty() || weights.len() % m != 0 {
-            return Err(Error::arg("weights", format!("expected {m} rows")));
+            return Err(Error::arg(
+                "weights",
+                format!("expected {m} rows of at least one value, got {} values", weights.len()),
+            ));
         }
         ensure_finite("weights", &weights)?;
-        check_log_prior(&log_prior, m)?;
-        if let EmissionModel::Paper { log_pi, floor, .. } = &model {
-            if log_pi.len() != m {
-                return Err(Error::arg("log_pi", format!("expected {m} entries")));
-            }
-            if !(*floor > 0.0 && *floor < 1.0) {
-                return Err(Error::arg(
-                    "floor",
-                    format!("expected 0 < floor < 1, got {floor}"),
-                ));
-            }
+        if lag > MAX_LAG {
+            return Err(Error::arg(
+                "lag",
+                format!("expected a lag of at most {MAX_LAG} frames, got {lag}"),
+            ));
         }
-        if let EmissionModel::Likelihood { variance } = model {
-            if !(variance.is_finite() && variance > 0.0) {
-                return Err(Error::arg(
-                    "variance",
-                    format!("expected > 0, got {variance}"),
-                ));
+        check_log_prior(&log_prior, m)?;
+        match &model {
+            EmissionModel::Paper {
+                log_pi,
+                floor,
+                sign,
+            } => {
+                if log_pi.len() != m {
+                    return Err(Error::arg(
+                        "log_pi",
+                        format!("expected {m} entries, got {}", log_pi.len()),
+                    ));
+                }
+                check_log_table("log_pi", log_pi, m)?;
+                check_floor(*floor)?;
+                if !(*sign == 1.0 || *sign == -1.0) {
+                    return Err(Error::arg("sign", format!("expected +1 or -1, got {sign}")));
+                }
             }
+            EmissionModel::Likelihood { variance } => check_variance("variance", *variance)?,
         }
         let n_meas = weights.len() / m;
         Ok(OnlineHmm {
@@ -95,11 +133,12 @@ impl OnlineHmm {
             positions,
             lag,
             log_prior,
-            alphas: VecDeque::with_capacity(lag + 1),
-            emissions: VecDeque::with_capacity(lag + 1),
+            window: VecDeque::with_capacity((lag + 1).min(1024)),
             frame: 0,
             log_likelihood: 0.0,
-            scratch: vec![0.0; 2 * m],
+            work: vec![0.0; m],
+            beta: vec![0.0; m],
+            next: vec![0.0; m],
         })
     }
 
@@ -112,6 +151,9 @@ impl OnlineHmm {
     pub fn log_likelihood(&self) -> f64 {
         self.log_likelihood
     }
+    pub fn lag(&self) -> usize {
+        self.lag
+    }
 
     /// Starts over; `log_prior` replaces the first frame's prior when given.
     pub fn reset(&mut self, log_prior: Option<Vec<f64>>) -> Result<()> {
@@ -119,52 +161,46 @@ impl OnlineHmm {
             check_log_prior(&p, self.trans.n_states())?;
             self.log_prior = p;
         }
-        self.alphas.clear();
-        self.emissions.clear();
+        self.window.clear();
         self.frame = 0;
         self.log_likelihood = 0.0;
         Ok(())
     }
 
-    fn log_emission(&self, y: &[f64]) -> Result<Vec<f64>> {
-        let x: Vec<f64> = self
-            .weights
-            .chunks(self.n_meas)
-            .map(|w| w.iter().zip(y).map(|(a, b)| a * b).sum())
-            .collect();
+    /// The frame's log-emissions into `slot.log_em` (projections in `self.work`).
+    fn log_emission(&mut self, y: &[f64], log_em: &mut [f64]) -> Result<()> {
+        project(&self.weights, y, &mut self.work);
         match &self.model {
             EmissionModel::Paper {
                 log_pi,
                 floor,
                 sign,
-            } => {
-                let mut out = vec![0.0; x.len()];
-                emission::paper_log_emission(&x, &mut out, x.len(), log_pi, *floor, *sign)?;
-                Ok(out)
+            } => emission::log_frame(&self.work, log_em, log_pi, *floor, *sign),
+            EmissionModel::Likelihood { variance } => {
+                let inv = 0.5 / variance;
+                for (o, &x) in log_em.iter_mut().zip(&self.work) {
+                    *o = emission::profiled(x, inv);
+                }
             }
-            EmissionModel::Likelihood { variance } => Ok(x
-                .iter()
-                .map(|v| {
-                    let p = v.max(0.0);
-                    p * p * 0.5 / variance
-                })
-                .collect()),
         }
+        Ok(())
     }
 
-    fn estimate(&self, frame: usize, log_p: &[f64]) -> Estimate {
+    fn estimate(&self, frame: usize, p: &[f64]) -> Estimate {
         let (mut state, mut best) = (0, f64::NEG_INFINITY);
-        let mut mean = [0.0; 2];
-        for (i, (&l, pos)) in log_p.iter().zip(&self.positions).enumerate() {
-            if l > best {
-                best = l;
+        for (i, &v) in p.iter().enumerate() {
+            if v > best {
+                best = v;
                 state = i;
             }
-            let p = l.exp();
-            mean[0] += p * pos[0];
-            mean[1] += p * pos[1];
         }
-        Estimate { frame, state, mean }
+        let (mean, spread) = mean_and_spread(p, &self.positions);
+        Estimate {
+            frame,
+            state,
+            mean,
+            spread,
+        }
     }
 
     /// Adds frame y_t; returns the filtered estimate of frame t and, once t >= lag, the
@@ -177,65 +213,107 @@ impl OnlineHmm {
             ));
         }
         ensure_finite("y", y)?;
-        let em = self.log_emission(y)?;
-        let mut alpha = match self.alphas.back() {
-            Some(prev) => prev.clone(),
-            None => self.log_prior.clone(),
-        };
-        let ll = if self.frame == 0 {
-            for (a, &e) in alpha.iter_mut().zip(&em) {
-                *a += e;
-            }
-            normalise(&mut alpha)?
+        let m = self.trans.n_states();
+        // The oldest frame's buffers are reused once the window is full.
+        let mut slot = if self.window.len() > self.lag {
+            self.window.pop_front().ok_or_else(|| Error::arg("lag", "empty window"))?
         } else {
-            forward_step(&self.trans, &mut alpha, &em, &mut self.scratch)?
+            Slot {
+                alpha: vec![0.0; m],
+                e: vec![0.0; m],
+                top: 0.0,
+                log_em: vec![0.0; m],
+            }
+        };
+        self.log_emission(y, &mut slot.log_em)?;
+        slot.top = scaled_emission(&slot.log_em, &mut slot.e)?;
+        let ll = match self.window.back() {
+            None => first_frame(&self.log_prior, &slot.log_em, &mut slot.alpha)?,
+            Some(prev) => {
+                self.trans.propagate(&prev.alpha, &mut self.work);
+                // Online there is no going back: a step that offline would send the
+                // sequence to log space keeps its own log-space result.
+                absorb(&self.work, &slot.e, slot.top, &slot.log_em, &mut slot.alpha)?.0
+            }
         };
         self.log_likelihood += ll;
-        let filtered = self.estimate(self.frame, &alpha);
-        self.alphas.push_back(alpha);
-        self.emissions.push_back(em);
-        if self.alphas.len() > self.lag + 1 {
-            self.alphas.pop_front();
-            self.emissions.pop_front();
-        }
+        let filtered = self.estimate(self.frame, &slot.alpha);
+        self.window.push_back(slot);
         self.frame += 1;
-        let smoothed = if self.alphas.len() == self.lag + 1 {
-            Some(self.smoothed(0))
+        let smoothed = if self.window.len() == self.lag + 1 {
+            let mut out = None;
+            self.smooth_window(0, false, |e| out = Some(e));
+            out
         } else {
             None
         };
         Ok((filtered, smoothed))
     }
 
-    /// The smoothed estimate of the k-th oldest frame in the window, given every frame seen.
-    fn smoothed(&self, k: usize) -> Estimate {
-        let m = self.trans.n_states();
-        let later: Vec<f64> = self
-            .emissions
-            .iter()
-            .skip(k + 1)
-            .flatten()
-            .copied()
-            .collect();
-        let mut g = self.alphas[k].clone();
-        if !later.is_empty() {
-            let beta = backward_message(&later, &self.trans);
-            for (gi, b) in g.iter_mut().zip(beta) {
-                *gi += b;
+    /// Smoothed estimates, given every frame seen, of the window's frames from the newest
+    /// back to the `from`-th oldest (`all`) or of that one only, by one backward pass;
+    /// newest first.
+    fn smooth_window(&mut self, from: usize, all: bool, mut emit: impl FnMut(Estimate)) {
+        let n = self.window.len();
+        let first = self.frame - n;
+        let mut beta = std::mem::take(&mut self.beta);
+        let mut next = std::mem::take(&mut self.next);
+        let mut g = std::mem::take(&mut self.work);
+        beta.fill(1.0);
+        for k in (from..n).rev() {
+            if k + 1 < n {
+                std::mem::swap(&mut beta, &mut next);
+                let s = &self.window[k + 1];
+                // A step past trust still gives the best available message.
+                retreat(&self.trans, &next, &s.e, s.top, &s.log_em, &mut g, &mut beta);
             }
+            if !all && k != from {
+                continue;
+            }
+            let alpha = &self.window[k].alpha;
+            g.copy_from_slice(alpha);
+            if combine(&mut g, &beta).is_none() {
+                g.copy_from_slice(alpha);
+            }
+            emit(self.estimate(first + k, &g));
         }
-        // The window's alpha was normalised, so normalisation cannot fail here.
-        let _ = normalise(&mut g[..m]);
-        let first = self.frame - self.alphas.len();
-        self.estimate(first + k, &g)
+        self.beta = beta;
+        self.next = next;
+        self.work = g;
     }
 
     /// Smoothed estimates of the frames still in the window (those not yet returned as
     /// smoothed), oldest first: at the end of a sequence, or with lag >= T.
-    pub fn flush(&self) -> Vec<Estimate> {
-        let skip = usize::from(self.alphas.len() == self.lag + 1);
-        (skip..self.alphas.len())
-            .map(|k| self.smoothed(k))
-            .collect()
+    pub fn flush(&mut self) -> Vec<Estimate> {
+        let skip = usize::from(self.window.len() == self.lag + 1);
+        let mut out = Vec::with_capacity(self.window.len());
+        self.smooth_window(skip, true, |e| out.push(e));
+        out.reverse();
+        out
+    }
+}
+
+crate::simd::multiversion! {
+    /// out_i = w_i . y for the rows w_i of `weights`, eight independent sums per row.
+    fn project(weights: &[f64], y: &[f64], out: &mut [f64]) => project_kernel
+}
+
+#[inline(always)]
+fn project_kernel(weights: &[f64], y: &[f64], out: &mut [f64]) {
+    for (o, w) in out.iter_mut().zip(weights.chunks_exact(y.len())) {
+        let mut acc = [0.0; 8];
+        let (wc, yc) = (w.chunks_exact(8), y.chunks_exact(8));
+        let tail: f64 = wc
+            .remainder()
+            .iter()
+            .zip(yc.remainder())
+            .map(|(a, b)| a * b)
+            .sum();
+        for (a, b) in wc.zip(yc) {
+            for k in 0..8 {
+                acc[k] += a[k] * b[k];
+            }
+        }
+        *o = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail;
     }
 }

@@ -1,6 +1,7 @@
 //! Sparse column-stochastic transition matrices: P[i, j] = P(next = i | now = j).
 
 use crate::error::{Error, Result};
+use crate::hmm::gaussian::GaussianKernel;
 use crate::mesh::Mesh;
 
 /// Column sums must equal 1 within this tolerance.
@@ -19,9 +20,10 @@ pub struct Transition {
     row_idx: Vec<usize>,
     row_log: Vec<f64>,
     row_val: Vec<f64>,
-    /// For matrices built from symmetric weights w(i, j) normalised per column: the column
-    /// totals, to which the stationary distribution is proportional (detailed balance).
-    weight_totals: Option<Vec<f64>>,
+    /// The stationary distribution when it is known in closed form: for matrices built from
+    /// symmetric weights w(i, j) normalised per column it is proportional to the column
+    /// totals (detailed balance).
+    closed_form: Option<Vec<f64>>,
 }
 
 impl Transition {
@@ -110,7 +112,7 @@ impl Transition {
         let col_log = col_val.iter().map(|p| p.ln()).collect();
         Transition {
             col_log,
-            weight_totals: None,
+            closed_form: None,
             n,
             col_ptr,
             col_idx,
@@ -126,47 +128,49 @@ impl Transition {
     /// d_j neighbours (sharing an edge or a node) with probability 1 / (d_j + 1).
     pub fn neighbour(mesh: &Mesh) -> Self {
         let adj = mesh.adjacency();
-        Self::from_neighbour_lists(&adj, |_, _| 1.0)
+        Self::from_symmetric_weights(adj.len(), |j, col| {
+            col.push((j, 1.0));
+            col.extend(adj[j].iter().filter(|&&i| i != j).map(|&i| (i, 1.0)));
+        })
     }
 
     /// A motion model in physical units: P(i | j) proportional to
     /// exp(-|c_i - c_j|^2 / (2 step^2)) for centroid distances up to `cutoff * step`.
     pub fn gaussian(mesh: &Mesh, step: f64, cutoff: f64) -> Result<Self> {
-        if !(step.is_finite() && step > 0.0) {
+        if !(step.is_finite() && step > 0.0 && cutoff.is_finite() && cutoff > 0.0) {
             return Err(Error::arg(
                 "step",
-                format!("expected a positive length, got {step}"),
+                format!("expected a positive step and cutoff, got {step} and {cutoff}"),
             ));
         }
-        let c = mesh.centroids();
-        let radius = cutoff * step;
-        let near = within_radius(&c, radius);
-        Ok(Self::from_neighbour_lists(&near, |i, j| {
-            let d2 = (c[i][0] - c[j][0]).powi(2) + (c[i][1] - c[j][1]).powi(2);
-            (-d2 / (2.0 * step * step)).exp()
-        }))
+        GaussianKernel::new(mesh, cutoff * step)?.transition(step, cutoff)
     }
 
-    /// Columns from neighbour lists (self included automatically) and weights w(i, j).
-    fn from_neighbour_lists(nb: &[Vec<usize>], w: impl Fn(usize, usize) -> f64) -> Self {
-        let n = nb.len();
+    /// Columns from symmetric weights w(i, j) > 0: `column(j, out)` pushes column j's
+    /// (i, w(i, j)), itself included, each state once; each column is then normalised.
+    /// Detailed balance gives the stationary distribution: pi_j proportional to column j's
+    /// total.
+    pub(crate) fn from_symmetric_weights(
+        n: usize,
+        column: impl Fn(usize, &mut Vec<(usize, f64)>),
+    ) -> Self {
         let mut indptr = vec![0];
         let (mut indices, mut data) = (Vec::new(), Vec::new());
         let mut totals = Vec::with_capacity(n);
-        for (j, list) in nb.iter().enumerate() {
-            let mut col: Vec<usize> = list.iter().copied().filter(|&i| i != j).collect();
-            col.push(j);
-            col.sort_unstable();
-            let weights: Vec<f64> = col.iter().map(|&i| w(i, j)).collect();
-            let total: f64 = weights.iter().sum();
+        let mut col = Vec::new();
+        for j in 0..n {
+            col.clear();
+            column(j, &mut col);
+            col.sort_unstable_by_key(|&(i, _)| i);
+            let total: f64 = col.iter().map(|&(_, w)| w).sum();
             totals.push(total);
-            indices.extend_from_slice(&col);
-            data.extend(weights.iter().map(|x| x / total));
+            indices.extend(col.iter().map(|&(i, _)| i));
+            data.extend(col.iter().map(|&(_, w)| w / total));
             indptr.push(indices.len());
         }
-        // Columns are normalised and positive by construction (the self weight is 1).
         let mut t = Self::build(n, indptr, indices, data);
-        t.weight_totals = Some(totals);
+        let s: f64 = totals.iter().sum();
+        t.closed_form = Some(totals.into_iter().map(|x| x / s).collect());
         t
     }
 
@@ -206,11 +210,19 @@ impl Transition {
             .unwrap_or(0)
     }
 
-    /// next = P p.
+    /// next = P p: next_i = sum_j P(i | j) p_j.
     pub fn propagate(&self, p: &[f64], next: &mut [f64]) {
         for (i, o) in next.iter_mut().enumerate() {
-            let (src, val) = self.incoming_prob(i);
-            *o = src.iter().zip(val).map(|(&j, &v)| v * p[j]).sum();
+            let r = self.row_ptr[i]..self.row_ptr[i + 1];
+            *o = sparse_dot(&self.row_idx[r.clone()], &self.row_val[r], p);
+        }
+    }
+
+    /// next = P^T u: next_j = sum_i P(i | j) u_i (the backward message).
+    pub fn propagate_back(&self, u: &[f64], next: &mut [f64]) {
+        for (j, o) in next.iter_mut().enumerate() {
+            let r = self.col_ptr[j]..self.col_ptr[j + 1];
+            *o = sparse_dot(&self.col_idx[r.clone()], &self.col_val[r], u);
         }
     }
 
@@ -219,11 +231,58 @@ impl Transition {
     /// pi_j = (d_j + 1) / sum_k (d_k + 1)); otherwise by power iteration on the lazy chain
     /// (P + I) / 2, which has the same fixed point and converges for any irreducible P.
     pub fn stationary(&self) -> Result<Vec<f64>> {
-        if let Some(w) = &self.weight_totals {
-            let s: f64 = w.iter().sum();
-            return Ok(w.iter().map(|x| x / s).collect());
+        if let Some(pi) = &self.closed_form {
+            return Ok(pi.clone());
+        }
+        if let Some(pi) = self.detailed_balance() {
+            return Ok(pi);
         }
         self.power_iteration()
+    }
+
+    /// The stationary distribution of a reversible, irreducible chain (one given as CSC
+    /// whose weights were symmetric): pi_i / pi_j = P(i | j) / P(j | i) along a spanning
+    /// tree, then detailed balance pi_j P(i | j) = pi_i P(j | i) checked on every pair.
+    /// None when the chain is not reversible or not irreducible.
+    fn detailed_balance(&self) -> Option<Vec<f64>> {
+        let n = self.n;
+        // P(j | i) for the pair (i, j): row j's sources are ascending.
+        let back = |i: usize, j: usize| -> Option<f64> {
+            let (src, val) = self.incoming_prob(j);
+            src.binary_search(&i).ok().map(|k| val[k])
+        };
+        let mut pi = vec![0.0; n];
+        let mut queue = std::collections::VecDeque::new();
+        if n > 0 {
+            pi[0] = 1.0;
+            queue.push_back(0);
+        }
+        while let Some(j) = queue.pop_front() {
+            let (dst, val) = self.outgoing(j);
+            for (&i, &p) in dst.iter().zip(val) {
+                if pi[i] == 0.0 {
+                    pi[i] = pi[j] * p / back(i, j)?;
+                    queue.push_back(i);
+                }
+            }
+        }
+        let total: f64 = pi.iter().sum();
+        if !(total.is_finite() && pi.iter().all(|&x| x > 0.0)) {
+            return None;
+        }
+        for p in pi.iter_mut() {
+            *p /= total;
+        }
+        for j in 0..n {
+            let (dst, val) = self.outgoing(j);
+            for (&i, &p) in dst.iter().zip(val) {
+                let (a, b) = (pi[j] * p, pi[i] * back(i, j)?);
+                if (a - b).abs() > 1e-12 * a.max(b) {
+                    return None;
+                }
+            }
+        }
+        Some(pi)
     }
 
     /// The stationary distribution by power iteration, whatever the matrix.
@@ -252,46 +311,26 @@ impl Transition {
     }
 }
 
-/// The paper's closed form for the neighbour rule: pi_j = (d_j + 1) / sum_k (d_k + 1).
-pub fn neighbour_stationary(mesh: &Mesh) -> Vec<f64> {
-    let adj = mesh.adjacency();
-    let total: usize = adj.iter().map(|a| a.len() + 1).sum();
-    adj.iter()
-        .map(|a| (a.len() + 1) as f64 / total as f64)
-        .collect()
+/// sum_k val_k x[idx_k] with four independent sums: the gathers overlap instead of waiting
+/// on one chain of additions (the recursions' inner loop).
+#[inline]
+fn sparse_dot(idx: &[usize], val: &[f64], x: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ic, vc) = (idx.chunks_exact(4), val.chunks_exact(4));
+    let (ir, vr) = (ic.remainder(), vc.remainder());
+    for (i, v) in ic.zip(vc) {
+        for k in 0..4 {
+            acc[k] += v[k] * x[i[k]];
+        }
+    }
+    let tail: f64 = ir.iter().zip(vr).map(|(&i, &v)| v * x[i]).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
-/// For each point, the indices of the points within `radius` (itself included), by a
-/// uniform grid of cell size `radius`.
-fn within_radius(c: &[[f64; 2]], radius: f64) -> Vec<Vec<usize>> {
-    use std::collections::HashMap;
-    let cell = |p: [f64; 2]| {
-        (
-            (p[0] / radius).floor() as i64,
-            (p[1] / radius).floor() as i64,
-        )
-    };
-    let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-    for (i, &p) in c.iter().enumerate() {
-        grid.entry(cell(p)).or_default().push(i);
-    }
-    c.iter()
-        .map(|&p| {
-            let (cx, cy) = cell(p);
-            let mut out = Vec::new();
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    if let Some(v) = grid.get(&(cx + dx, cy + dy)) {
-                        out.extend(v.iter().copied().filter(|&k| {
-                            (c[k][0] - p[0]).powi(2) + (c[k][1] - p[1]).powi(2) <= radius * radius
-                        }));
-                    }
-                }
-            }
-            out.sort_unstable();
-            out
-        })
-        .collect()
+/// The paper's closed form for the neighbour rule: pi_j = (d_j + 1) / sum_k (d_k + 1).
+pub fn neighbour_stationary(mesh: &Mesh) -> Vec<f64> {
+    // The neighbour rule's weights are symmetric: its closed form is always there.
+    Transition::neighbour(mesh).closed_form.unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -324,6 +363,34 @@ mod tests {
         let (a, b) = (p.stationary().unwrap(), p.power_iteration().unwrap());
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+        }
+    }
+
+    /// The same matrix given as bare CSC (no weights known): detailed balance recovers the
+    /// stationary distribution that the power iteration finds; a non-reversible chain
+    /// (a cycle) goes to the power iteration and still gets the right answer.
+    #[test]
+    fn detailed_balance_from_bare_columns() {
+        let m = ring_disk(5, 16).unwrap();
+        let g = Transition::gaussian(&m, 0.2, 3.0).unwrap();
+        let (p, i, d) = g.csc();
+        let bare = Transition::from_csc(g.n_states(), p, i, d).unwrap();
+        let a = bare.detailed_balance().unwrap();
+        let b = g.power_iteration().unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+        }
+        // 0 -> 1 -> 2 -> 0 with a lazy self-loop: stationary uniform, not reversible.
+        let cyc = Transition::from_csc(
+            3,
+            &[0, 2, 4, 6],
+            &[0, 1, 1, 2, 0, 2],
+            &[0.5, 0.5, 0.5, 0.5, 0.5, 0.5],
+        )
+        .unwrap();
+        assert!(cyc.detailed_balance().is_none());
+        for x in cyc.stationary().unwrap() {
+            assert!((x - 1.0 / 3.0).abs() < 1e-12);
         }
     }
 

@@ -98,8 +98,11 @@ pub struct PyOnlineHmm {
     inner: crate::hmm::online::OnlineHmm,
 }
 
-pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> (usize, usize, (f64, f64)) {
-    (e.frame, e.state, (e.mean[0], e.mean[1]))
+/// (frame, state, (mean x, mean y), spread).
+pub type EstimateTuple = (usize, usize, (f64, f64), f64);
+
+pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> EstimateTuple {
+    (e.frame, e.state, (e.mean[0], e.mean[1]), e.spread)
 }
 
 #[pymethods]
@@ -143,37 +146,34 @@ impl PyOnlineHmm {
                 ))
             }
         };
-        let pos: Vec<[f64; 2]> = positions
-            .as_array()
-            .rows()
-            .into_iter()
-            .map(|r| [r[0], r.get(1).copied().unwrap_or(0.0)])
-            .collect();
+        let (m, cols) = positions.as_array().dim();
+        if cols != 2 {
+            return Err(shape_err(
+                "positions",
+                format!("expected shape ({m}, 2), got ({m}, {cols})"),
+            ));
+        }
         let inner = crate::hmm::online::OnlineHmm::new(
             transition.inner.clone(),
             slice2(&weights).into_owned(),
             model,
-            pos,
+            slice2(&positions).into_owned(),
             lag,
             slice1(&log_prior).into_owned(),
         )?;
         Ok(PyOnlineHmm { inner })
     }
 
-    /// Returns ((frame, state, mean), smoothed or None).
-    #[allow(clippy::type_complexity)]
+    /// Returns ((frame, state, mean, spread), smoothed or None).
     fn update(
         &mut self,
         y: PyReadonlyArray1<'_, f64>,
-    ) -> PyResult<(
-        (usize, usize, (f64, f64)),
-        Option<(usize, usize, (f64, f64))>,
-    )> {
+    ) -> PyResult<(EstimateTuple, Option<EstimateTuple>)> {
         let (f, s) = self.inner.update(&slice1(&y))?;
         Ok((estimate_tuple(f), s.map(estimate_tuple)))
     }
 
-    fn flush(&self) -> Vec<(usize, usize, (f64, f64))> {
+    fn flush(&mut self) -> Vec<EstimateTuple> {
         self.inner.flush().into_iter().map(estimate_tuple).collect()
     }
 

@@ -10,7 +10,7 @@ mod sequences;
 mod simulated;
 
 use crate::error::Error;
-use crate::hmm::{emission, forward_backward as hmm, transition};
+use crate::hmm::{emission, forward_backward as hmm, gaussian, scaled, transition};
 use crate::{fem, kalman, mesh, protocol, reconstruct};
 use faer::{MatRef, Par};
 use numpy::ndarray::{Array1, Array2, Array3};
@@ -111,6 +111,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyProtocol>()?;
     m.add_class::<model::PyForwardModel>()?;
     m.add_class::<sequences::PyTransition>()?;
+    m.add_class::<sequences::PyGaussianKernel>()?;
     m.add_class::<filters::PyKalmanFilter>()?;
     m.add_class::<filters::PyOnlineHmm>()?;
     m.add_function(wrap_pyfunction!(model::ring_disk, m)?)?;
@@ -121,6 +122,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sequences::forward_backward, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::forward_step, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::posterior_mean_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::posterior_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::log_likelihood_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::profiled_emission, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(filters::neighbour_state_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::profiled_log_likelihood, m)?)?;

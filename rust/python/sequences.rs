@@ -73,6 +73,42 @@ impl PyTransition {
     }
 }
 
+/// The Gaussian motion model's geometry within a largest radius, built once: transitions
+/// for any step with `cutoff * step <= radius` without a new neighbour search.
+#[pyclass(name = "GaussianKernel", module = "eittrack_rs._core", frozen)]
+pub struct PyGaussianKernel {
+    inner: gaussian::GaussianKernel,
+}
+
+#[pymethods]
+impl PyGaussianKernel {
+    #[new]
+    fn new(py: Python<'_>, mesh: PyRef<'_, PyMesh>, radius: f64) -> PyResult<Self> {
+        let m = &mesh.inner;
+        Ok(PyGaussianKernel {
+            inner: py.detach(|| gaussian::GaussianKernel::new(m, radius))?,
+        })
+    }
+
+    #[getter]
+    fn n_states(&self) -> usize {
+        self.inner.n_states()
+    }
+
+    #[getter]
+    fn radius(&self) -> f64 {
+        self.inner.radius()
+    }
+
+    /// `Transition.gaussian(mesh, step, cutoff)`, from the stored geometry.
+    #[pyo3(signature = (step, cutoff=3.0))]
+    fn transition(&self, py: Python<'_>, step: f64, cutoff: f64) -> PyResult<PyTransition> {
+        Ok(PyTransition {
+            inner: py.detach(|| self.inner.transition(step, cutoff))?,
+        })
+    }
+}
+
 /// The paper's closed-form stationary distribution of the neighbour rule.
 #[pyfunction]
 pub fn neighbour_stationary<'py>(
@@ -143,7 +179,14 @@ pub fn forward_backward<'py>(
     let le = slice2(&log_emission);
     let lp = slice1(&log_prior);
     let tr = &transition.inner;
-    let (post, ll) = py.detach(|| hmm::marginals(&le, tr, &lp, smooth))?;
+    let (post, ll) = py.detach(|| -> Result<_, Error> {
+        if smooth {
+            let p = scaled::posterior(&le, tr, &lp, &vec![0.0; 2 * m], true)?;
+            Ok((p.marginals.unwrap_or_default(), p.log_likelihood))
+        } else {
+            scaled::filtered(&le, tr, &lp)
+        }
+    })?;
     Ok((to_array2(py, post, t, m)?, ll))
 }
 
@@ -157,41 +200,90 @@ pub fn posterior_mean_batch<'py>(
     log_prior: PyReadonlyArray1<'py, f64>,
     positions: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<(Bound<'py, PyArray3<f64>>, Bound<'py, PyArray1<f64>>)> {
-    use rayon::prelude::*;
+    let (means, _, lls, _) = posterior_batch(py, log_emission, transition, log_prior, positions, false)?;
+    Ok((means, lls))
+}
+
+fn check_positions(positions: &PyReadonlyArray2<'_, f64>, m: usize) -> PyResult<()> {
+    let got = positions.as_array().dim();
+    if got != (m, 2) {
+        return Err(shape_err(
+            "positions",
+            format!("expected shape ({m}, 2), got {got:?}"),
+        ));
+    }
+    Ok(())
+}
+
+/// The smoothed posterior of B sequences sharing one transition and prior, in parallel:
+/// log_emission (B, T, M), positions (M, 2) -> (means (B, T, 2), spread (B, T),
+/// log-likelihoods (B,), marginals (B, T, M) when `marginals` else None). Scaled linear
+/// space, log space only for a sequence that would underflow.
+#[pyfunction]
+#[pyo3(signature = (log_emission, transition, log_prior, positions, marginals=false))]
+pub fn posterior_batch<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray3<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+    positions: PyReadonlyArray2<'py, f64>,
+    marginals: bool,
+) -> PyResult<(
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Option<Bound<'py, PyArray3<f64>>>,
+)> {
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
-    if positions.as_array().dim() != (m, 2) {
-        return Err(shape_err("positions", format!("expected shape ({m}, 2)")));
-    }
+    check_positions(&positions, m)?;
     let le = c_slice(&log_emission);
     let lp = slice1(&log_prior);
     let pos = slice2(&positions);
     let tr = &transition.inner;
-    let mut out = vec![0.0; b * t * 2];
-    let mut lls = vec![0.0; b];
-    py.detach(|| -> Result<(), Error> {
-        if b == 0 || t == 0 {
-            return Ok(());
+    let posts = py.detach(|| scaled::posterior_batch(&le, b, tr, &lp, &pos, marginals))?;
+    let mut means = Vec::with_capacity(b * t * 2);
+    let mut spread = Vec::with_capacity(b * t);
+    let mut lls = Vec::with_capacity(b);
+    let mut marg = Vec::with_capacity(if marginals { b * t * m } else { 0 });
+    for p in posts {
+        means.extend_from_slice(&p.means);
+        spread.extend_from_slice(&p.spread);
+        lls.push(p.log_likelihood);
+        if let Some(g) = p.marginals {
+            marg.extend_from_slice(&g);
         }
-        out.par_chunks_mut(t * 2)
-            .zip(lls.par_iter_mut())
-            .zip(le.par_chunks(t * m))
-            .try_for_each(|((o, ll), l)| {
-                let (post, v) = hmm::marginals(l, tr, &lp, true)?;
-                *ll = v;
-                for (row, c) in post.chunks(m).zip(o.chunks_mut(2)) {
-                    c[0] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[0]).sum();
-                    c[1] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[1]).sum();
-                }
-                Ok(())
-            })
-    })?;
-    Ok((
-        Array3::from_shape_vec((b, t, 2), out)
+    }
+    let shape3 = |v: Vec<f64>, k: usize| -> PyResult<Bound<'py, PyArray3<f64>>> {
+        Ok(Array3::from_shape_vec((b, t, k), v)
             .map_err(|e| shape_err("output", e.to_string()))?
-            .into_pyarray(py),
+            .into_pyarray(py))
+    };
+    let marg = if marginals { Some(shape3(marg, m)?) } else { None };
+    Ok((
+        shape3(means, 2)?,
+        to_array2(py, spread, b, t)?,
         PyArray1::from_vec(py, lls),
+        marg,
     ))
+}
+
+/// The forward log-likelihood log p(y_1..T) of each of B sequences (B, T, M) -> (B,), in
+/// parallel and in O(M) memory per sequence: the motion-step search's kernel.
+#[pyfunction]
+pub fn log_likelihood_batch<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray3<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (b, _, m) = log_emission.as_array().dim();
+    check_states("log_emission", m, transition.inner.n_states())?;
+    let le = c_slice(&log_emission);
+    let lp = slice1(&log_prior);
+    let tr = &transition.inner;
+    let lls = py.detach(|| scaled::log_likelihood_batch(&le, b, tr, &lp))?;
+    Ok(PyArray1::from_vec(py, lls))
 }
 
 /// One forward step in place on `log_p` (the filtered log-distribution); returns
@@ -254,6 +346,33 @@ pub fn profiled_log_likelihood<'py>(
         )
     })?;
     to_array2(py, out, t, m)
+}
+
+/// The likelihood emission of frames `y` (T, n) against unit dictionary rows `d` (M, n):
+/// (log-emissions (T, M), mismatch variance), with v = noise_var + mismatch_var and the
+/// mismatch estimated from the frames' best-fit residual unless given (docs/likelihood.md).
+#[pyfunction]
+#[pyo3(signature = (y, d, noise_var, mismatch_var=None))]
+pub fn profiled_emission<'py>(
+    py: Python<'py>,
+    y: PyReadonlyArray2<'py, f64>,
+    d: PyReadonlyArray2<'py, f64>,
+    noise_var: f64,
+    mismatch_var: Option<f64>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+    let (t, n) = y.as_array().dim();
+    let (m, nd) = d.as_array().dim();
+    let (yv, dv) = (slice2(&y), slice2(&d));
+    let (out, mismatch) = py.detach(|| {
+        emission::profiled_emission(
+            mat_ref(&yv, t, n),
+            mat_ref(&dv, m, nd),
+            noise_var,
+            mismatch_var,
+            Par::rayon(0),
+        )
+    })?;
+    Ok((to_array2(py, out, t, m)?, mismatch))
 }
 
 /// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.

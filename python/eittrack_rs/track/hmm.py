@@ -120,8 +120,10 @@ def viterbi(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float
 def forward_backward(log_emission, transition, log_prior=None) -> tuple[np.ndarray, float]:
     """Posterior marginals p(state_t | y_1..T) (T, M) and the sequence log-likelihood.
 
-    Scaled in log space step by step, so that it stays finite however peaked the emissions
-    (e.g. at 100 dB SNR). Same conventions as :func:`viterbi`.
+    Scaled linear-space recursions, a step redone in log space where it would underflow
+    and the whole sequence where linear space cannot vouch for it, so that it stays exact
+    and finite however peaked the emissions (e.g. at 100 dB SNR). Same conventions as
+    :func:`viterbi`.
     """
     le = _log_table(log_emission)
     t = core_transition(transition, le.shape[1])

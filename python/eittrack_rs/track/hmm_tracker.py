@@ -9,7 +9,7 @@ from .._validate import choice, frames, positive_scalar
 from ..model.mesh import as_mesh
 from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
 from . import gmm as _gmm
-from .hmm import core_transition, first_state_prior, transition_matrix
+from .hmm import core_transition, first_state_prior
 from .likelihood import LikelihoodEmission
 from .paper_emission import DEFAULT_FLOOR, paper_log_emission
 from .result import TrackResult, contrast_sign
@@ -23,7 +23,10 @@ def state_model(mesh, state_mesh, step, transition):
     an explicit ``transition`` says otherwise)."""
     sm = as_mesh(mesh if state_mesh is None else state_mesh)
     if transition is None:
-        transition = transition_matrix(sm, step)
+        # The Rust transition as built: it keeps its closed-form stationary distribution.
+        if step is None:
+            return sm, _core.Transition.neighbour(sm)
+        return sm, _core.Transition.gaussian(sm, float(step), 3.0)
     return sm, core_transition(transition, sm.n_elements)
 
 

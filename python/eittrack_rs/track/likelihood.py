@@ -106,38 +106,29 @@ class LikelihoodEmission:
             raise ValueError("state_mesh: an element has no effect on any measurement")
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
 
-    def scores(self, y2d: np.ndarray) -> np.ndarray:
-        """((u_i . y_t)_+)^2 for frames (K, n_meas): (K, M), one matrix product."""
-        return _core.profiled_log_likelihood(y2d, self.directions_, 0.5)
-
-    def variances(self, y: np.ndarray, scores: np.ndarray | None = None) -> tuple[float, float]:
-        """(noise, mismatch) per-channel variances for frames ``y`` (T, n_meas)."""
+    def emission(self, y: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """(log-emissions (T, M), noise, mismatch) for frames ``y`` (T, n_meas), C-contiguous:
+        the noise from the spectrum unless fixed, the rest in Rust (one matrix product)."""
         noise = self.noise_var if self.noise_var is not None else noise_variance(y)
-        if self.mismatch_var is not None:
-            return float(noise), float(self.mismatch_var)
-        s = self.scores(y) if scores is None else scores
-        resid = (np.einsum("ij,ij->i", y, y) - s.max(axis=1)).mean() / y.shape[1]
-        return float(noise), float(max(resid - noise, 0.0))
+        le, mismatch = _core.profiled_emission(y, self.directions_, float(noise), self.mismatch_var)
+        return le, float(noise), float(mismatch)
+
+    def variances(self, y: np.ndarray) -> tuple[float, float]:
+        """(noise, mismatch) per-channel variances for frames ``y`` (T, n_meas)."""
+        _, noise, mismatch = self.emission(frames("y", y, self.protocol.n_meas))
+        return noise, mismatch
 
     def log_emission(self, y) -> np.ndarray:
         """(T, M) log-emissions, up to a per-frame constant; sets ``noise_var_`` and
         ``mismatch_var_``."""
-        yv = frames("y", y, self.protocol.n_meas)
-        s = self.scores(yv)
-        self.noise_var_, self.mismatch_var_ = self.variances(yv, s)
-        var = self.noise_var_ + self.mismatch_var_
-        if not var > 0:
-            raise ValueError("y: the frames carry no signal and no noise (all identical)")
-        return s / (2.0 * var)
+        le, self.noise_var_, self.mismatch_var_ = self.emission(
+            frames("y", y, self.protocol.n_meas)
+        )
+        return le
 
     def log_emission_batch(self, y: np.ndarray) -> np.ndarray:
         """(B, T, M) for B sequences (B, T, n_meas), each with its own variances."""
-        b, t, n = y.shape
-        s = self.scores(np.ascontiguousarray(y.reshape(-1, n))).reshape(b, t, -1)
-        for k in range(b):
-            noise, mismatch = self.variances(y[k], s[k])
-            s[k] /= 2.0 * (noise + mismatch)
-        return s
+        return np.stack([self.emission(np.ascontiguousarray(seq))[0] for seq in y])
 
 
 #: Candidate motion-model steps (per-axis std of a frame's displacement, disk radius = 1).
@@ -160,12 +151,13 @@ def estimate_step(
     lik = emission or LikelihoodEmission(sm, protocol=protocol, contrast=contrast)
     arr = np.asarray(y, dtype=np.float64)
     seqs = arr[None] if arr.ndim == 2 else arr
-    les = [lik.log_emission(seq) for seq in seqs]
+    les = np.stack([lik.log_emission(seq) for seq in seqs])
+    steps = [float(s) for s in candidates]
+    # One neighbour search for every candidate: the geometry within the largest cutoff.
+    kernel = _core.GaussianKernel(sm, 3.0 * max(steps))
     scores = {}
-    for s in candidates:
-        t = _core.Transition.gaussian(sm, float(s), 3.0)
+    for s in steps:
+        t = kernel.transition(s, 3.0)
         lp = np.log(t.stationary())
-        scores[float(s)] = float(
-            sum(_core.forward_backward(le, t, lp, smooth=False)[1] for le in les)
-        )
+        scores[s] = float(_core.log_likelihood_batch(les, t, lp).sum())
     return max(scores, key=scores.get), scores

@@ -18,12 +18,15 @@ from .result import contrast_sign
 
 @dataclass
 class OnlineEstimate:
-    """The estimate of one frame: its index, the most probable state, and the centre (the
-    state's centroid, or the posterior mean with ``estimate="posterior_mean"``)."""
+    """The estimate of one frame: its index, the most probable state, the centre (the
+    state's centroid, or the posterior mean with ``estimate="posterior_mean"``) and the
+    spread (the position's posterior standard deviation: sqrt of the trace of its
+    covariance)."""
 
     frame: int
     state: int
     center: np.ndarray
+    spread: float = float("nan")
 
 
 class OnlineTracker:
@@ -71,6 +74,8 @@ class OnlineTracker:
         if emission == "paper" and state_mesh is not None:
             raise ValueError("state_mesh: the paper's emission lives on the reconstruction mesh")
         self.state_mesh, self._trans = state_model(self.mesh, state_mesh, step, transition)
+        self._mean = self.estimate == "posterior_mean"
+        self._centroids = self.state_mesh.centroids
         self.noise_var, self.mismatch_var = noise_var, mismatch_var
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
@@ -117,13 +122,9 @@ class OnlineTracker:
         return self
 
     def _wrap(self, e) -> OnlineEstimate:
-        frame, state, mean = e
-        center = (
-            np.array(mean)
-            if self.estimate == "posterior_mean"
-            else self.state_mesh.centroids[state]
-        )
-        return OnlineEstimate(frame, state, center)
+        frame, state, mean, spread = e
+        center = np.array(mean) if self._mean else self._centroids[state]
+        return OnlineEstimate(frame, state, center, spread)
 
     def update(self, y_t):
         """Adds one frame (n_meas,); returns (filtered, smoothed or None)."""
@@ -132,10 +133,12 @@ class OnlineTracker:
                 "noise_var: the likelihood emission needs noise_var and mismatch_var, "
                 "or calibrate()"
             )
-        y = real_array("y_t", y_t, ndim=1)
-        if y.shape != (self.protocol.n_meas,):
-            raise ValueError(f"y_t: expected shape ({self.protocol.n_meas},), got {y.shape}")
-        f, s = self._core.update(y)
+        if not (type(y_t) is np.ndarray and y_t.dtype == np.float64 and y_t.ndim == 1):
+            y_t = real_array("y_t", y_t, ndim=1)
+        if y_t.shape != (self.protocol.n_meas,):
+            raise ValueError(f"y_t: expected shape ({self.protocol.n_meas},), got {y_t.shape}")
+        # The kernel refuses NaN and infinities by name ("y").
+        f, s = self._core.update(y_t)
         return self._wrap(f), (None if s is None else self._wrap(s))
 
     def flush(self) -> list:

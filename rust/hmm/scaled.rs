@@ -1,0 +1,438 @@
+//! Forward-backward in scaled linear space: each forward step is one sparse product and one
+//! exponential per state, normalised to sum 1 (the log-likelihood is the sum of the log
+//! scales), and the backward messages are normalised to a maximum of 1. No logarithm per
+//! transition entry, no log-sum-exp.
+//!
+//! Exactness. Linear space drops values below 1e-308 of a frame's largest. A step keeps its
+//! linear result when its scaled mass is at least `TINY` (then everything dropped weighs
+//! under 1e-100 of it); otherwise that step is redone in log space from the same linear
+//! vectors (one logarithm per state, still exact). Only when the mass a frame keeps lies more
+//! than `MAX_SHIFT` (in log units) below its best emission could states lost to underflow
+//! earlier have mattered; then, or when the forward and backward messages barely overlap,
+//! the whole sequence is redone by the log-space recursions of `forward_backward`, which
+//! carry every reachable state at any magnitude. With the likelihood emission's mismatch
+//! variance this does not happen on real data; it keeps teleporting targets at extreme
+//! sharpness as well handled as before.
+
+use crate::error::Result;
+use crate::hmm::forward_backward::{self as logspace, check_log_prior};
+use crate::hmm::transition::Transition;
+use crate::hmm::viterbi::{check_log_table, infeasible};
+use rayon::prelude::*;
+
+/// A step whose scaled mass falls below this is redone in log space.
+const TINY: f64 = 1e-200;
+/// exp(-600) * 1e-308 * (any number of states) is far below double precision.
+const MAX_SHIFT: f64 = 600.0;
+
+/// Per frame, the posterior mean position and spread, and the sequence log-likelihood.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Posterior {
+    /// (T x 2) row-major.
+    pub means: Vec<f64>,
+    /// sqrt(E|c - mean|^2) = sqrt of the trace of the position's posterior covariance (T).
+    pub spread: Vec<f64>,
+    pub log_likelihood: f64,
+    /// (T x M) posterior marginals, when asked for.
+    pub marginals: Option<Vec<f64>>,
+}
+
+/// e_i = exp(le_i - max le) into `e`; returns max le (an error when every entry is -inf).
+pub(crate) fn scaled_emission(log_em: &[f64], e: &mut [f64]) -> Result<f64> {
+    let top = log_em.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if top == f64::NEG_INFINITY {
+        return Err(infeasible());
+    }
+    for (o, &l) in e.iter_mut().zip(log_em) {
+        *o = (l - top).exp();
+    }
+    Ok(top)
+}
+
+/// The log vector `v` in place as a distribution summing to 1; returns (log normaliser,
+/// max v).
+fn from_log(v: &mut [f64]) -> Result<(f64, f64)> {
+    let top = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if top == f64::NEG_INFINITY {
+        return Err(infeasible());
+    }
+    let mut s = 0.0;
+    for x in v.iter_mut() {
+        *x = (*x - top).exp();
+        s += *x;
+    }
+    for x in v.iter_mut() {
+        *x /= s;
+    }
+    Ok((top + s.ln(), top))
+}
+
+/// The first frame: alpha = prior * emission, normalised, in log space (the prior may hold
+/// values that exp would underflow). Returns log p(y_0).
+pub(crate) fn first_frame(log_prior: &[f64], log_em: &[f64], alpha: &mut [f64]) -> Result<f64> {
+    for ((a, &p), &l) in alpha.iter_mut().zip(log_prior).zip(log_em) {
+        *a = p + l;
+    }
+    Ok(from_log(alpha)?.0)
+}
+
+/// One forward step from the prediction `pred` = P alpha_(t-1) and the frame's scaled
+/// emission `e` (with its shift `top` and log-emission `log_em`): alpha_t into `alpha`,
+/// normalised. Returns (log p(y_t | y_<t), exact), `exact` false when states lost to
+/// underflow earlier could have mattered (see the module's note).
+pub(crate) fn absorb(
+    pred: &[f64],
+    e: &[f64],
+    top: f64,
+    log_em: &[f64],
+    alpha: &mut [f64],
+) -> Result<(f64, bool)> {
+    let mut c = 0.0;
+    for ((a, &p), &x) in alpha.iter_mut().zip(pred).zip(e) {
+        *a = p * x;
+        c += *a;
+    }
+    if c >= TINY {
+        let inv = 1.0 / c;
+        for a in alpha.iter_mut() {
+            *a *= inv;
+        }
+        return Ok((top + c.ln(), true));
+    }
+    for ((a, &p), &l) in alpha.iter_mut().zip(pred).zip(log_em) {
+        *a = p.ln() + l;
+    }
+    let (ll, kept) = from_log(alpha)?;
+    Ok((ll, top - kept <= MAX_SHIFT))
+}
+
+/// One backward step: beta_t (normalised to a maximum of 1) into `beta` from beta_(t+1)
+/// (`next`) and frame t+1's scaled emission `e`, shift `top` and log-emission `log_em`;
+/// `u` is scratch. Returns false when the result cannot be trusted (as [`absorb`]).
+pub(crate) fn retreat(
+    trans: &Transition,
+    next: &[f64],
+    e: &[f64],
+    top: f64,
+    log_em: &[f64],
+    u: &mut [f64],
+    beta: &mut [f64],
+) -> bool {
+    let mut mu = 0.0f64;
+    for ((o, &b), &x) in u.iter_mut().zip(next).zip(e) {
+        *o = b * x;
+        mu = mu.max(*o);
+    }
+    let mut exact = true;
+    if mu < TINY {
+        for ((o, &b), &l) in u.iter_mut().zip(next).zip(log_em) {
+            *o = b.ln() + l;
+        }
+        let kept = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        exact = top - kept <= MAX_SHIFT;
+        for o in u.iter_mut() {
+            *o = (*o - kept).exp();
+        }
+    }
+    trans.propagate_back(u, beta);
+    let mb = beta.iter().copied().fold(0.0, f64::max);
+    if !(mb > 0.0 && mb.is_finite()) {
+        return false;
+    }
+    let inv = 1.0 / mb;
+    for b in beta.iter_mut() {
+        *b *= inv;
+    }
+    exact
+}
+
+/// gamma = alpha * beta normalised, in place in `alpha`; None when the two barely overlap
+/// (the posterior would rest on values linear space may have dropped).
+pub(crate) fn combine(alpha: &mut [f64], beta: &[f64]) -> Option<()> {
+    let mut s = 0.0;
+    for (a, &b) in alpha.iter_mut().zip(beta) {
+        *a *= b;
+        s += *a;
+    }
+    if !(s >= TINY) {
+        return None;
+    }
+    let inv = 1.0 / s;
+    for a in alpha.iter_mut() {
+        *a *= inv;
+    }
+    Some(())
+}
+
+/// The mean of `positions` (M x 2) under the distribution `p`, and sqrt(E|c - mean|^2).
+pub fn mean_and_spread(p: &[f64], positions: &[f64]) -> ([f64; 2], f64) {
+    let mut m = [0.0; 2];
+    for (&w, c) in p.iter().zip(positions.chunks_exact(2)) {
+        m[0] += w * c[0];
+        m[1] += w * c[1];
+    }
+    // Second pass about the mean: no cancellation when the spread is small.
+    let var: f64 = p
+        .iter()
+        .zip(positions.chunks_exact(2))
+        .map(|(&w, c)| w * ((c[0] - m[0]).powi(2) + (c[1] - m[1]).powi(2)))
+        .sum();
+    (m, var.max(0.0).sqrt())
+}
+
+fn check(log_emission: &[f64], trans: &Transition, log_prior: &[f64]) -> Result<usize> {
+    let m = trans.n_states();
+    let t = check_log_table("log_emission", log_emission, m)?;
+    check_log_prior(log_prior, m)?;
+    Ok(t)
+}
+
+/// Reusable per-sequence buffers of M values.
+struct Scratch {
+    pred: Vec<f64>,
+    e: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(m: usize) -> Self {
+        Scratch {
+            pred: vec![0.0; m],
+            e: vec![0.0; m],
+        }
+    }
+}
+
+/// Filtered marginals alpha_t (T x M) into `alpha` by the scaled recursion; None when the
+/// sequence needs log space.
+fn scaled_forward(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+    alpha: &mut [f64],
+    keep_all: bool,
+) -> Result<Option<f64>> {
+    let m = trans.n_states();
+    let mut s = Scratch::new(m);
+    let mut rows = log_emission.chunks_exact(m);
+    let first = rows.next().ok_or_else(infeasible)?;
+    let mut ll = first_frame(log_prior, first, &mut alpha[..m])?;
+    for (t, le) in rows.enumerate() {
+        let top = scaled_emission(le, &mut s.e)?;
+        // Without `keep_all` one row is overwritten in place, after its prediction.
+        let (prev, cur) = if keep_all { (t * m, (t + 1) * m) } else { (0, 0) };
+        trans.propagate(&alpha[prev..prev + m], &mut s.pred);
+        let (l, exact) = absorb(&s.pred, &s.e, top, le, &mut alpha[cur..cur + m])?;
+        if !exact {
+            return Ok(None);
+        }
+        ll += l;
+    }
+    Ok(Some(ll))
+}
+
+/// The sequence log-likelihood log p(y_1..T) by the forward recursion alone, in O(M)
+/// memory.
+pub fn log_likelihood(log_emission: &[f64], trans: &Transition, log_prior: &[f64]) -> Result<f64> {
+    check(log_emission, trans, log_prior)?;
+    let mut alpha = vec![0.0; trans.n_states()];
+    match scaled_forward(log_emission, trans, log_prior, &mut alpha, false)? {
+        Some(ll) => Ok(ll),
+        None => Ok(logspace::forward(log_emission, trans, log_prior)?.1),
+    }
+}
+
+/// Filtered marginals p(q_t | y_<=t) (T x M, probabilities) and the log-likelihood.
+pub fn filtered(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+) -> Result<(Vec<f64>, f64)> {
+    check(log_emission, trans, log_prior)?;
+    let mut alpha = vec![0.0; log_emission.len()];
+    match scaled_forward(log_emission, trans, log_prior, &mut alpha, true)? {
+        Some(ll) => Ok((alpha, ll)),
+        None => logspace::marginals(log_emission, trans, log_prior, false),
+    }
+}
+
+/// Smoothed posterior of one sequence: means, spreads, log-likelihood and, when
+/// `marginals`, the (T x M) marginals. `positions` is (M x 2) row-major.
+pub fn posterior(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+    positions: &[f64],
+    marginals: bool,
+) -> Result<Posterior> {
+    let m = trans.n_states();
+    let t_len = check(log_emission, trans, log_prior)?;
+    if positions.len() != 2 * m {
+        return Err(crate::error::Error::arg(
+            "positions",
+            format!("expected {m} x 2 state positions, got {} values", positions.len()),
+        ));
+    }
+    let mut post = vec![0.0; log_emission.len()];
+    let ll = match scaled_forward(log_emission, trans, log_prior, &mut post, true)? {
+        Some(ll) if scaled_backward(log_emission, trans, &mut post) => ll,
+        _ => {
+            let (p, ll) = logspace::marginals(log_emission, trans, log_prior, true)?;
+            post = p;
+            ll
+        }
+    };
+    let mut means = Vec::with_capacity(2 * t_len);
+    let mut spread = Vec::with_capacity(t_len);
+    for row in post.chunks_exact(m) {
+        let (c, s) = mean_and_spread(row, positions);
+        means.extend_from_slice(&c);
+        spread.push(s);
+    }
+    Ok(Posterior {
+        means,
+        spread,
+        log_likelihood: ll,
+        marginals: marginals.then_some(post),
+    })
+}
+
+/// Turns the filtered marginals in `post` into smoothed ones; false when the sequence
+/// needs log space.
+fn scaled_backward(log_emission: &[f64], trans: &Transition, post: &mut [f64]) -> bool {
+    let m = trans.n_states();
+    let t_len = post.len() / m;
+    let mut s = Scratch::new(m);
+    let (mut beta, mut next) = (vec![1.0; m], vec![0.0; m]);
+    for t in (0..t_len.saturating_sub(1)).rev() {
+        let le = &log_emission[(t + 1) * m..(t + 2) * m];
+        std::mem::swap(&mut beta, &mut next);
+        let Ok(top) = scaled_emission(le, &mut s.e) else {
+            return false;
+        };
+        if !retreat(trans, &next, &s.e, top, le, &mut s.pred, &mut beta) {
+            return false;
+        }
+        if combine(&mut post[t * m..(t + 1) * m], &beta).is_none() {
+            return false;
+        }
+    }
+    true
+}
+
+/// [`posterior`] for B sequences (B x T x M) sharing one transition and prior, in
+/// parallel.
+pub fn posterior_batch(
+    log_emission: &[f64],
+    b: usize,
+    trans: &Transition,
+    log_prior: &[f64],
+    positions: &[f64],
+    marginals: bool,
+) -> Result<Vec<Posterior>> {
+    if b == 0 {
+        return Ok(Vec::new());
+    }
+    let per = log_emission.len() / b;
+    if per * b != log_emission.len() {
+        return Err(crate::error::Error::arg(
+            "log_emission",
+            "expected B sequences of equal length",
+        ));
+    }
+    log_emission
+        .par_chunks(per.max(1))
+        .map(|le| posterior(le, trans, log_prior, positions, marginals))
+        .collect()
+}
+
+/// The summed log-likelihood of B sequences (B x T x M), each by the forward recursion, in
+/// parallel.
+pub fn log_likelihood_batch(
+    log_emission: &[f64],
+    b: usize,
+    trans: &Transition,
+    log_prior: &[f64],
+) -> Result<Vec<f64>> {
+    if b == 0 {
+        return Ok(Vec::new());
+    }
+    let per = log_emission.len() / b;
+    if per * b != log_emission.len() {
+        return Err(crate::error::Error::arg(
+            "log_emission",
+            "expected B sequences of equal length",
+        ));
+    }
+    log_emission
+        .par_chunks(per.max(1))
+        .map(|le| log_likelihood(le, trans, log_prior))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hmm::gaussian::GaussianKernel;
+    use crate::mesh::ring_disk;
+
+    /// Sharp emissions around a moving point, and a jump that revives a far region: the
+    /// scaled recursions against the log-space ones (the implementation they replace).
+    fn case(sharp: f64, jump: bool) -> (Transition, Vec<f64>, Vec<f64>, Vec<f64>) {
+        let mesh = ring_disk(6, 16).unwrap();
+        let c = mesh.centroids();
+        let k = GaussianKernel::new(&mesh, 0.5).unwrap();
+        let trans = k.transition(0.12, 3.0).unwrap();
+        let m = c.len();
+        let lp: Vec<f64> = trans.stationary().unwrap().iter().map(|p| p.ln()).collect();
+        let mut le = Vec::new();
+        for t in 0..60 {
+            let a = 0.05 * t as f64;
+            let r = if jump && t >= 30 { -0.5 } else { 0.5 };
+            let target = [r * a.cos(), r * a.sin()];
+            le.extend(c.iter().map(|p| {
+                -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))
+            }));
+        }
+        let pos: Vec<f64> = c.iter().flat_map(|p| [p[0], p[1]]).collect();
+        assert_eq!(pos.len(), 2 * m);
+        (trans, le, lp, pos)
+    }
+
+    #[test]
+    fn scaled_equals_log_space() {
+        for (sharp, jump) in [(5.0, false), (300.0, false), (300.0, true)] {
+            let (trans, le, lp, pos) = case(sharp, jump);
+            let m = trans.n_states();
+            let (reference, ll) = logspace::marginals(&le, &trans, &lp, true).unwrap();
+            let p = posterior(&le, &trans, &lp, &pos, true).unwrap();
+            assert!((p.log_likelihood - ll).abs() < 1e-8 * ll.abs().max(1.0));
+            let got = p.marginals.unwrap();
+            for (a, b) in got.iter().zip(&reference) {
+                assert!((a - b).abs() < 1e-10, "{a} vs {b}");
+            }
+            for (t, row) in reference.chunks(m).enumerate() {
+                let (c, s) = mean_and_spread(row, &pos);
+                assert!((c[0] - p.means[2 * t]).abs() < 1e-10);
+                assert!((s - p.spread[t]).abs() < 1e-10);
+            }
+            let f = filtered(&le, &trans, &lp).unwrap();
+            let g = logspace::marginals(&le, &trans, &lp, false).unwrap();
+            assert!((f.1 - g.1).abs() < 1e-8 * g.1.abs().max(1.0));
+            for (a, b) in f.0.iter().zip(&g.0) {
+                assert!((a - b).abs() < 1e-10);
+            }
+            assert!((log_likelihood(&le, &trans, &lp).unwrap() - ll).abs() < 1e-8 * ll.abs());
+        }
+    }
+
+    /// A far jump at a sharpness no double can carry in linear space: the sequence goes to
+    /// log space and gives exactly its answer.
+    #[test]
+    fn hopeless_underflow_falls_back_to_log_space() {
+        let (trans, le, lp, pos) = case(1e5, true);
+        let (reference, ll) = logspace::marginals(&le, &trans, &lp, true).unwrap();
+        let p = posterior(&le, &trans, &lp, &pos, true).unwrap();
+        assert_eq!(p.log_likelihood, ll);
+        assert_eq!(p.marginals.unwrap(), reference);
+    }
+}
