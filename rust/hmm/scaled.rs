@@ -3,16 +3,17 @@
 //! scales), and the backward messages are normalised to a maximum of 1. No logarithm per
 //! transition entry, no log-sum-exp.
 //!
-//! Exactness. Linear space drops values below 1e-308 of a frame's largest. A step keeps its
-//! linear result when its scaled mass is at least `TINY` (then everything dropped weighs
-//! under 1e-100 of it); otherwise that step is redone in log space from the same linear
-//! vectors (one logarithm per state, still exact). Only when the mass a frame keeps lies more
-//! than `MAX_SHIFT` (in log units) below its best emission could states lost to underflow
+//! Exactness. Linear space drops values below 1e-308 of a frame's largest, and the sparse
+//! products leave out those below `transition::NEGLIGIBLE` (1e-60) of it. A step keeps its
+//! linear result when its scaled mass is at least `TINY` (then everything left out weighs
+//! under 1e-17 of it for up to 1e13 states); otherwise that step is redone in log space from
+//! the same linear vectors (one logarithm per state). Only when the mass a frame keeps lies
+//! more than `MAX_SHIFT` (in log units) below its best emission could states left out
 //! earlier have mattered; then, or when the forward and backward messages barely overlap,
 //! the whole sequence is redone by the log-space recursions of `forward_backward`, which
-//! carry every reachable state at any magnitude. With the likelihood emission's mismatch
-//! variance this does not happen on real data; it keeps teleporting targets at extreme
-//! sharpness as well handled as before.
+//! carry every reachable state at any magnitude. On the likelihood emissions of simulated
+//! data this does not happen; it keeps teleporting targets at extreme sharpness as well
+//! handled as before.
 
 use crate::error::Result;
 use crate::hmm::forward_backward::{self as logspace, check_log_prior};
@@ -20,10 +21,11 @@ use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{check_log_table, infeasible};
 use rayon::prelude::*;
 
-/// A step whose scaled mass falls below this is redone in log space.
-const TINY: f64 = 1e-200;
-/// exp(-600) * 1e-308 * (any number of states) is far below double precision.
-const MAX_SHIFT: f64 = 600.0;
+/// A step whose scaled mass falls below this is redone in log space: 1e13 states times
+/// `NEGLIGIBLE` (1e-60) is 1e-17 of it.
+const TINY: f64 = 1e-30;
+/// exp(60) * 1e-60 * 1e8 states is below 1e-17.
+const MAX_SHIFT: f64 = 60.0;
 
 /// Per frame, the posterior mean position and spread, and the sequence log-likelihood.
 #[derive(Debug, Clone, PartialEq)]

@@ -212,18 +212,22 @@ impl Transition {
 
     /// next = P p: next_i = sum_j P(i | j) p_j.
     pub fn propagate(&self, p: &[f64], next: &mut [f64]) {
-        for (i, o) in next.iter_mut().enumerate() {
-            let r = self.row_ptr[i]..self.row_ptr[i + 1];
-            *o = sparse_dot(&self.row_idx[r.clone()], &self.row_val[r], p);
-        }
+        product(
+            (&self.row_ptr, &self.row_idx, &self.row_val),
+            (&self.col_ptr, &self.col_idx, &self.col_val),
+            p,
+            next,
+        );
     }
 
     /// next = P^T u: next_j = sum_i P(i | j) u_i (the backward message).
     pub fn propagate_back(&self, u: &[f64], next: &mut [f64]) {
-        for (j, o) in next.iter_mut().enumerate() {
-            let r = self.col_ptr[j]..self.col_ptr[j + 1];
-            *o = sparse_dot(&self.col_idx[r.clone()], &self.col_val[r], u);
-        }
+        product(
+            (&self.col_ptr, &self.col_idx, &self.col_val),
+            (&self.row_ptr, &self.row_idx, &self.row_val),
+            u,
+            next,
+        );
     }
 
     /// The stationary distribution: in closed form for the built-in rules (their weights are
@@ -308,6 +312,40 @@ impl Transition {
             "the stationary distribution did not converge (is the chain reducible?); \
              give log_prior explicitly",
         ))
+    }
+}
+
+/// A sparse matrix as (pointers, indices, values), by rows or by columns.
+type Compressed<'a> = (&'a [usize], &'a [usize], &'a [f64]);
+
+/// Entries of a non-negative vector below this fraction of its largest are left out of
+/// [`Transition::propagate`] and [`Transition::propagate_back`], as underflow leaves out
+/// those below 1e-308 of it (`hmm::scaled` guards against both the same way).
+pub const NEGLIGIBLE: f64 = 1e-60;
+
+/// out = A x for a non-negative x, from A's rows (`rows`) or, when most of x is negligible,
+/// from its columns (`cols`), visiting only the columns of the entries that count: sharp
+/// emissions leave most states far below the largest.
+fn product(rows: Compressed<'_>, cols: Compressed<'_>, x: &[f64], out: &mut [f64]) {
+    let floor = NEGLIGIBLE * x.iter().copied().fold(0.0, f64::max);
+    let counted = x.iter().filter(|&&v| v > floor).count();
+    if 3 * counted < x.len() {
+        out.fill(0.0);
+        let (ptr, idx, val) = cols;
+        for (j, &xj) in x.iter().enumerate() {
+            if xj > floor {
+                let r = ptr[j]..ptr[j + 1];
+                for (&i, &v) in idx[r.clone()].iter().zip(&val[r]) {
+                    out[i] += v * xj;
+                }
+            }
+        }
+    } else {
+        let (ptr, idx, val) = rows;
+        for (i, o) in out.iter_mut().enumerate() {
+            let r = ptr[i]..ptr[i + 1];
+            *o = sparse_dot(&idx[r.clone()], &val[r], x);
+        }
     }
 }
 
