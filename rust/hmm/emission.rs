@@ -94,7 +94,11 @@ pub(crate) fn check_variance(arg: &str, var: f64) -> Result<()> {
 }
 
 /// S = y d^T (T x M) for frames `y` (T x n) and unit dictionary rows `d` (M x n).
-fn projections(y: faer::MatRef<'_, f64>, d: faer::MatRef<'_, f64>, par: faer::Par) -> Result<faer::Mat<f64>> {
+fn projections(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    par: faer::Par,
+) -> Result<faer::Mat<f64>> {
     if y.ncols() != d.ncols() {
         return Err(Error::arg(
             "y",
@@ -165,7 +169,9 @@ pub fn profiled_emission(
         None => {
             let resid: f64 = (0..t)
                 .map(|r| {
-                    let best = (0..s.ncols()).map(|c| profiled(s[(r, c)], 1.0)).fold(0.0, f64::max);
+                    let best = (0..s.ncols())
+                        .map(|c| profiled(s[(r, c)], 1.0))
+                        .fold(0.0, f64::max);
                     (0..n).map(|k| y[(r, k)] * y[(r, k)]).sum::<f64>() - best
                 })
                 .sum();

@@ -29,7 +29,10 @@ impl GaussianKernel {
                 format!("expected a positive finite length, got {radius}"),
             ));
         }
-        if let Some(k) = c.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        if let Some(k) = c
+            .iter()
+            .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+        {
             return Err(Error::arg(
                 "mesh",
                 format!("centroid {k} is not finite: {:?}", c[k]),
@@ -153,7 +156,10 @@ mod tests {
         let m = ring_disk(6, 16).unwrap();
         let c = m.centroids();
         let (step, cutoff) = (0.11, 3.0);
-        let big = GaussianKernel::new(&m, 0.9).unwrap().transition(step, cutoff).unwrap();
+        let big = GaussianKernel::new(&m, 0.9)
+            .unwrap()
+            .transition(step, cutoff)
+            .unwrap();
         let own = Transition::gaussian(&m, step, cutoff).unwrap();
         assert_eq!(big.csc(), own.csc());
         let n = c.len();

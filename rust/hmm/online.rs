@@ -7,7 +7,9 @@
 use crate::error::{ensure_finite, Error, Result};
 use crate::hmm::emission::{self, check_floor, check_variance};
 use crate::hmm::forward_backward::check_log_prior;
-use crate::hmm::scaled::{absorb, combine, first_frame, mean_and_spread, retreat, scaled_emission};
+use crate::hmm::scaled::{
+    absorb, combine, first_frame, from_log, mean_and_spread, retreat, scaled_emission, FAST,
+};
 use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::check_log_table;
 use std::collections::VecDeque;
@@ -93,7 +95,10 @@ impl OnlineHmm {
         if weights.is_empty() || weights.len() % m != 0 {
             return Err(Error::arg(
                 "weights",
-                format!("expected {m} rows of at least one value, got {} values", weights.len()),
+                format!(
+                    "expected {m} rows of at least one value, got {} values",
+                    weights.len()
+                ),
             ));
         }
         ensure_finite("weights", &weights)?;
@@ -216,7 +221,9 @@ impl OnlineHmm {
         let m = self.trans.n_states();
         // The oldest frame's buffers are reused once the window is full.
         let mut slot = if self.window.len() > self.lag {
-            self.window.pop_front().ok_or_else(|| Error::arg("lag", "empty window"))?
+            self.window
+                .pop_front()
+                .ok_or_else(|| Error::arg("lag", "empty window"))?
         } else {
             Slot {
                 alpha: vec![0.0; m],
@@ -230,10 +237,19 @@ impl OnlineHmm {
         let ll = match self.window.back() {
             None => first_frame(&self.log_prior, &slot.log_em, &mut slot.alpha)?,
             Some(prev) => {
-                self.trans.propagate(&prev.alpha, &mut self.work);
+                self.trans
+                    .propagate_above(&prev.alpha, &mut self.work, FAST.negligible);
                 // Online there is no going back: a step that offline would send the
-                // sequence to log space keeps its own log-space result.
-                absorb(&self.work, &slot.e, slot.top, &slot.log_em, &mut slot.alpha)?.0
+                // sequence to the next tier keeps its own log-space result.
+                absorb(
+                    FAST,
+                    &self.work,
+                    &slot.e,
+                    slot.top,
+                    &slot.log_em,
+                    &mut slot.alpha,
+                )?
+                .0
             }
         };
         self.log_likelihood += ll;
@@ -265,15 +281,31 @@ impl OnlineHmm {
                 std::mem::swap(&mut beta, &mut next);
                 let s = &self.window[k + 1];
                 // A step past trust still gives the best available message.
-                retreat(&self.trans, &next, &s.e, s.top, &s.log_em, &mut g, &mut beta);
+                retreat(
+                    FAST,
+                    &self.trans,
+                    &next,
+                    &s.e,
+                    s.top,
+                    &s.log_em,
+                    &mut g,
+                    &mut beta,
+                );
             }
             if !all && k != from {
                 continue;
             }
             let alpha = &self.window[k].alpha;
             g.copy_from_slice(alpha);
-            if combine(&mut g, &beta).is_none() {
-                g.copy_from_slice(alpha);
+            if combine(FAST, &mut g, &beta).is_none() {
+                // A thin overlap: the same product in log space, exact for these vectors.
+                for ((gi, &a), &b) in g.iter_mut().zip(alpha).zip(beta.iter()) {
+                    *gi = a.ln() + b.ln();
+                }
+                // No overlap at all (no message survived): the filtered estimate.
+                if from_log(&mut g).is_err() {
+                    g.copy_from_slice(alpha);
+                }
             }
             emit(self.estimate(first + k, &g));
         }
@@ -314,6 +346,8 @@ fn project_kernel(weights: &[f64], y: &[f64], out: &mut [f64]) {
                 acc[k] += a[k] * b[k];
             }
         }
-        *o = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail;
+        *o = ((acc[0] + acc[4]) + (acc[1] + acc[5]))
+            + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+            + tail;
     }
 }

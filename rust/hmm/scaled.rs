@@ -3,17 +3,18 @@
 //! scales), and the backward messages are normalised to a maximum of 1. No logarithm per
 //! transition entry, no log-sum-exp.
 //!
-//! Exactness. Linear space drops values below 1e-308 of a frame's largest, and the sparse
-//! products leave out those below `transition::NEGLIGIBLE` (1e-60) of it. A step keeps its
-//! linear result when its scaled mass is at least `TINY` (then everything left out weighs
-//! under 1e-17 of it for up to 1e13 states); otherwise that step is redone in log space from
-//! the same linear vectors (one logarithm per state). Only when the mass a frame keeps lies
-//! more than `MAX_SHIFT` (in log units) below its best emission could states left out
-//! earlier have mattered; then, or when the forward and backward messages barely overlap,
-//! the whole sequence is redone by the log-space recursions of `forward_backward`, which
-//! carry every reachable state at any magnitude. On the likelihood emissions of simulated
-//! data this does not happen; it keeps teleporting targets at extreme sharpness as well
-//! handled as before.
+//! Exactness. Linear space drops values below 1e-308 of a frame's largest. A sequence is
+//! first run with the sparse products leaving out entries below 1e-60 of the largest
+//! (`FAST`: sharp emissions leave most states there), then, if a check below fails, with
+//! nothing left out (`FULL`), then by the log-space recursions of `forward_backward`, which
+//! carry every reachable state at any magnitude. The checks: a step keeps its linear result
+//! when its scaled mass is at least the tier's `tiny` (then everything left out weighs
+//! under 1e-17 of it); otherwise the step is redone in log space from the same linear
+//! vectors (one logarithm per state). When the mass a frame keeps lies more than
+//! `max_shift` (in log units) below its best emission, states left out earlier could have
+//! mattered, and when the forward and backward messages overlap by less than `tiny` the
+//! posterior could rest on them: the sequence goes to the next tier. On the likelihood
+//! emissions of simulated data nearly every sequence stays `FAST`.
 
 use crate::error::Result;
 use crate::hmm::forward_backward::{self as logspace, check_log_prior};
@@ -21,11 +22,30 @@ use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{check_log_table, infeasible};
 use rayon::prelude::*;
 
-/// A step whose scaled mass falls below this is redone in log space: 1e13 states times
-/// `NEGLIGIBLE` (1e-60) is 1e-17 of it.
-const TINY: f64 = 1e-30;
-/// exp(60) * 1e-60 * 1e8 states is below 1e-17.
-const MAX_SHIFT: f64 = 60.0;
+/// What the sparse products leave out, and the checks that keep that harmless.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Tier {
+    /// Entries below this times the largest are left out of the products.
+    pub(crate) negligible: f64,
+    /// A step's scaled mass (or the forward-backward overlap) below this fails the check.
+    tiny: f64,
+    /// The largest log-distance between a frame's best emission and the mass kept.
+    max_shift: f64,
+}
+
+/// 1e13 states times 1e-60 is 1e-17 of 1e-30; exp(60) * 1e-60 * 1e8 states is below 1e-17.
+pub(crate) const FAST: Tier = Tier {
+    negligible: 1e-60,
+    tiny: 1e-30,
+    max_shift: 60.0,
+};
+
+/// Only underflow (1e-308) drops values; exp(600) * 1e-308 * 1e13 states is below 1e-17.
+const FULL: Tier = Tier {
+    negligible: 0.0,
+    tiny: 1e-200,
+    max_shift: 600.0,
+};
 
 /// Per frame, the posterior mean position and spread, and the sequence log-likelihood.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,7 +73,7 @@ pub(crate) fn scaled_emission(log_em: &[f64], e: &mut [f64]) -> Result<f64> {
 
 /// The log vector `v` in place as a distribution summing to 1; returns (log normaliser,
 /// max v).
-fn from_log(v: &mut [f64]) -> Result<(f64, f64)> {
+pub(crate) fn from_log(v: &mut [f64]) -> Result<(f64, f64)> {
     let top = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if top == f64::NEG_INFINITY {
         return Err(infeasible());
@@ -83,6 +103,7 @@ pub(crate) fn first_frame(log_prior: &[f64], log_em: &[f64], alpha: &mut [f64]) 
 /// normalised. Returns (log p(y_t | y_<t), exact), `exact` false when states lost to
 /// underflow earlier could have mattered (see the module's note).
 pub(crate) fn absorb(
+    tier: Tier,
     pred: &[f64],
     e: &[f64],
     top: f64,
@@ -94,7 +115,7 @@ pub(crate) fn absorb(
         *a = p * x;
         c += *a;
     }
-    if c >= TINY {
+    if c >= tier.tiny {
         let inv = 1.0 / c;
         for a in alpha.iter_mut() {
             *a *= inv;
@@ -105,13 +126,14 @@ pub(crate) fn absorb(
         *a = p.ln() + l;
     }
     let (ll, kept) = from_log(alpha)?;
-    Ok((ll, top - kept <= MAX_SHIFT))
+    Ok((ll, top - kept <= tier.max_shift))
 }
 
 /// One backward step: beta_t (normalised to a maximum of 1) into `beta` from beta_(t+1)
 /// (`next`) and frame t+1's scaled emission `e`, shift `top` and log-emission `log_em`;
 /// `u` is scratch. Returns false when the result cannot be trusted (as [`absorb`]).
 pub(crate) fn retreat(
+    tier: Tier,
     trans: &Transition,
     next: &[f64],
     e: &[f64],
@@ -126,17 +148,17 @@ pub(crate) fn retreat(
         mu = mu.max(*o);
     }
     let mut exact = true;
-    if mu < TINY {
+    if mu < tier.tiny {
         for ((o, &b), &l) in u.iter_mut().zip(next).zip(log_em) {
             *o = b.ln() + l;
         }
         let kept = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        exact = top - kept <= MAX_SHIFT;
+        exact = top - kept <= tier.max_shift;
         for o in u.iter_mut() {
             *o = (*o - kept).exp();
         }
     }
-    trans.propagate_back(u, beta);
+    trans.propagate_back(u, beta, tier.negligible);
     let mb = beta.iter().copied().fold(0.0, f64::max);
     if !(mb > 0.0 && mb.is_finite()) {
         return false;
@@ -150,13 +172,13 @@ pub(crate) fn retreat(
 
 /// gamma = alpha * beta normalised, in place in `alpha`; None when the two barely overlap
 /// (the posterior would rest on values linear space may have dropped).
-pub(crate) fn combine(alpha: &mut [f64], beta: &[f64]) -> Option<()> {
+pub(crate) fn combine(tier: Tier, alpha: &mut [f64], beta: &[f64]) -> Option<()> {
     let mut s = 0.0;
     for (a, &b) in alpha.iter_mut().zip(beta) {
         *a *= b;
         s += *a;
     }
-    if !(s >= TINY) {
+    if !(s >= tier.tiny) {
         return None;
     }
     let inv = 1.0 / s;
@@ -207,6 +229,7 @@ impl Scratch {
 /// Filtered marginals alpha_t (T x M) into `alpha` by the scaled recursion; None when the
 /// sequence needs log space.
 fn scaled_forward(
+    tier: Tier,
     log_emission: &[f64],
     trans: &Transition,
     log_prior: &[f64],
@@ -221,9 +244,13 @@ fn scaled_forward(
     for (t, le) in rows.enumerate() {
         let top = scaled_emission(le, &mut s.e)?;
         // Without `keep_all` one row is overwritten in place, after its prediction.
-        let (prev, cur) = if keep_all { (t * m, (t + 1) * m) } else { (0, 0) };
-        trans.propagate(&alpha[prev..prev + m], &mut s.pred);
-        let (l, exact) = absorb(&s.pred, &s.e, top, le, &mut alpha[cur..cur + m])?;
+        let (prev, cur) = if keep_all {
+            (t * m, (t + 1) * m)
+        } else {
+            (0, 0)
+        };
+        trans.propagate_above(&alpha[prev..prev + m], &mut s.pred, tier.negligible);
+        let (l, exact) = absorb(tier, &s.pred, &s.e, top, le, &mut alpha[cur..cur + m])?;
         if !exact {
             return Ok(None);
         }
@@ -237,10 +264,12 @@ fn scaled_forward(
 pub fn log_likelihood(log_emission: &[f64], trans: &Transition, log_prior: &[f64]) -> Result<f64> {
     check(log_emission, trans, log_prior)?;
     let mut alpha = vec![0.0; trans.n_states()];
-    match scaled_forward(log_emission, trans, log_prior, &mut alpha, false)? {
-        Some(ll) => Ok(ll),
-        None => Ok(logspace::forward(log_emission, trans, log_prior)?.1),
+    for tier in [FAST, FULL] {
+        if let Some(ll) = scaled_forward(tier, log_emission, trans, log_prior, &mut alpha, false)? {
+            return Ok(ll);
+        }
     }
+    Ok(logspace::forward(log_emission, trans, log_prior)?.1)
 }
 
 /// Filtered marginals p(q_t | y_<=t) (T x M, probabilities) and the log-likelihood.
@@ -251,10 +280,12 @@ pub fn filtered(
 ) -> Result<(Vec<f64>, f64)> {
     check(log_emission, trans, log_prior)?;
     let mut alpha = vec![0.0; log_emission.len()];
-    match scaled_forward(log_emission, trans, log_prior, &mut alpha, true)? {
-        Some(ll) => Ok((alpha, ll)),
-        None => logspace::marginals(log_emission, trans, log_prior, false),
+    for tier in [FAST, FULL] {
+        if let Some(ll) = scaled_forward(tier, log_emission, trans, log_prior, &mut alpha, true)? {
+            return Ok((alpha, ll));
+        }
     }
+    logspace::marginals(log_emission, trans, log_prior, false)
 }
 
 /// Smoothed posterior of one sequence: means, spreads, log-likelihood and, when
@@ -271,16 +302,28 @@ pub fn posterior(
     if positions.len() != 2 * m {
         return Err(crate::error::Error::arg(
             "positions",
-            format!("expected {m} x 2 state positions, got {} values", positions.len()),
+            format!(
+                "expected {m} x 2 state positions, got {} values",
+                positions.len()
+            ),
         ));
     }
     let mut post = vec![0.0; log_emission.len()];
-    let ll = match scaled_forward(log_emission, trans, log_prior, &mut post, true)? {
-        Some(ll) if scaled_backward(log_emission, trans, &mut post) => ll,
-        _ => {
-            let (p, ll) = logspace::marginals(log_emission, trans, log_prior, true)?;
+    let mut ll = None;
+    for tier in [FAST, FULL] {
+        if let Some(v) = scaled_forward(tier, log_emission, trans, log_prior, &mut post, true)? {
+            if scaled_backward(tier, log_emission, trans, &mut post) {
+                ll = Some(v);
+                break;
+            }
+        }
+    }
+    let ll = match ll {
+        Some(v) => v,
+        None => {
+            let (p, v) = logspace::marginals(log_emission, trans, log_prior, true)?;
             post = p;
-            ll
+            v
         }
     };
     let mut means = Vec::with_capacity(2 * t_len);
@@ -300,7 +343,7 @@ pub fn posterior(
 
 /// Turns the filtered marginals in `post` into smoothed ones; false when the sequence
 /// needs log space.
-fn scaled_backward(log_emission: &[f64], trans: &Transition, post: &mut [f64]) -> bool {
+fn scaled_backward(tier: Tier, log_emission: &[f64], trans: &Transition, post: &mut [f64]) -> bool {
     let m = trans.n_states();
     let t_len = post.len() / m;
     let mut s = Scratch::new(m);
@@ -311,10 +354,10 @@ fn scaled_backward(log_emission: &[f64], trans: &Transition, post: &mut [f64]) -
         let Ok(top) = scaled_emission(le, &mut s.e) else {
             return false;
         };
-        if !retreat(trans, &next, &s.e, top, le, &mut s.pred, &mut beta) {
+        if !retreat(tier, trans, &next, &s.e, top, le, &mut s.pred, &mut beta) {
             return false;
         }
-        if combine(&mut post[t * m..(t + 1) * m], &beta).is_none() {
+        if combine(tier, &mut post[t * m..(t + 1) * m], &beta).is_none() {
             return false;
         }
     }
@@ -391,9 +434,10 @@ mod tests {
             let a = 0.05 * t as f64;
             let r = if jump && t >= 30 { -0.5 } else { 0.5 };
             let target = [r * a.cos(), r * a.sin()];
-            le.extend(c.iter().map(|p| {
-                -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))
-            }));
+            le.extend(
+                c.iter()
+                    .map(|p| -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))),
+            );
         }
         let pos: Vec<f64> = c.iter().flat_map(|p| [p[0], p[1]]).collect();
         assert_eq!(pos.len(), 2 * m);

@@ -212,7 +212,14 @@ impl Transition {
 
     /// next = P p: next_i = sum_j P(i | j) p_j.
     pub fn propagate(&self, p: &[f64], next: &mut [f64]) {
+        self.propagate_above(p, next, 0.0);
+    }
+
+    /// [`Self::propagate`] for a non-negative p, leaving out the entries below `negligible`
+    /// times its largest (0: only exact zeros).
+    pub fn propagate_above(&self, p: &[f64], next: &mut [f64], negligible: f64) {
         product(
+            negligible,
             (&self.row_ptr, &self.row_idx, &self.row_val),
             (&self.col_ptr, &self.col_idx, &self.col_val),
             p,
@@ -220,9 +227,11 @@ impl Transition {
         );
     }
 
-    /// next = P^T u: next_j = sum_i P(i | j) u_i (the backward message).
-    pub fn propagate_back(&self, u: &[f64], next: &mut [f64]) {
+    /// next = P^T u: next_j = sum_i P(i | j) u_i (the backward message), for a
+    /// non-negative u, leaving out the entries below `negligible` times its largest.
+    pub fn propagate_back(&self, u: &[f64], next: &mut [f64], negligible: f64) {
         product(
+            negligible,
             (&self.col_ptr, &self.col_idx, &self.col_val),
             (&self.row_ptr, &self.row_idx, &self.row_val),
             u,
@@ -318,16 +327,18 @@ impl Transition {
 /// A sparse matrix as (pointers, indices, values), by rows or by columns.
 type Compressed<'a> = (&'a [usize], &'a [usize], &'a [f64]);
 
-/// Entries of a non-negative vector below this fraction of its largest are left out of
-/// [`Transition::propagate`] and [`Transition::propagate_back`], as underflow leaves out
-/// those below 1e-308 of it (`hmm::scaled` guards against both the same way).
-pub const NEGLIGIBLE: f64 = 1e-60;
-
-/// out = A x for a non-negative x, from A's rows (`rows`) or, when most of x is negligible,
-/// from its columns (`cols`), visiting only the columns of the entries that count: sharp
-/// emissions leave most states far below the largest.
-fn product(rows: Compressed<'_>, cols: Compressed<'_>, x: &[f64], out: &mut [f64]) {
-    let floor = NEGLIGIBLE * x.iter().copied().fold(0.0, f64::max);
+/// out = A x for a non-negative x, from A's rows (`rows`) or, when most of x is negligible
+/// (below `negligible` times its largest, or exactly 0), from its columns (`cols`),
+/// visiting only the columns of the entries that count: sharp emissions leave most states
+/// far below the largest.
+fn product(
+    negligible: f64,
+    rows: Compressed<'_>,
+    cols: Compressed<'_>,
+    x: &[f64],
+    out: &mut [f64],
+) {
+    let floor = negligible * x.iter().copied().fold(0.0, f64::max);
     let counted = x.iter().filter(|&&v| v > floor).count();
     if 3 * counted < x.len() {
         out.fill(0.0);

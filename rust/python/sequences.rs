@@ -200,7 +200,8 @@ pub fn posterior_mean_batch<'py>(
     log_prior: PyReadonlyArray1<'py, f64>,
     positions: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<(Bound<'py, PyArray3<f64>>, Bound<'py, PyArray1<f64>>)> {
-    let (means, _, lls, _) = posterior_batch(py, log_emission, transition, log_prior, positions, false)?;
+    let (means, _, lls, _) =
+        posterior_batch(py, log_emission, transition, log_prior, positions, false)?;
     Ok((means, lls))
 }
 
@@ -259,7 +260,11 @@ pub fn posterior_batch<'py>(
             .map_err(|e| shape_err("output", e.to_string()))?
             .into_pyarray(py))
     };
-    let marg = if marginals { Some(shape3(marg, m)?) } else { None };
+    let marg = if marginals {
+        Some(shape3(marg, m)?)
+    } else {
+        None
+    };
     Ok((
         shape3(means, 2)?,
         to_array2(py, spread, b, t)?,
