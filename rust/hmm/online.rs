@@ -8,7 +8,8 @@ use crate::error::{ensure_finite, Error, Result};
 use crate::hmm::emission::{self, check_floor, check_variance};
 use crate::hmm::forward_backward::check_log_prior;
 use crate::hmm::scaled::{
-    absorb, combine, first_frame, from_log, mean_and_spread, retreat, scaled_emission, FAST,
+    absorb, combine, first_frame, from_log, mean_and_spread, retreat, scaled_emission,
+    FrameEmission, FAST,
 };
 use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::check_log_table;
@@ -281,16 +282,12 @@ impl OnlineHmm {
                 std::mem::swap(&mut beta, &mut next);
                 let s = &self.window[k + 1];
                 // A step past trust still gives the best available message.
-                retreat(
-                    FAST,
-                    &self.trans,
-                    &next,
-                    &s.e,
-                    s.top,
-                    &s.log_em,
-                    &mut g,
-                    &mut beta,
-                );
+                let em = FrameEmission {
+                    e: &s.e,
+                    top: s.top,
+                    log_em: &s.log_em,
+                };
+                retreat(FAST, &self.trans, &next, em, &mut g, &mut beta);
             }
             if !all && k != from {
                 continue;

@@ -129,19 +129,25 @@ pub(crate) fn absorb(
     Ok((ll, top - kept <= tier.max_shift))
 }
 
+/// A frame's emission: scaled to a maximum of 1 (`e`), the shift (`top`) and the log values.
+pub(crate) struct FrameEmission<'a> {
+    pub e: &'a [f64],
+    pub top: f64,
+    pub log_em: &'a [f64],
+}
+
 /// One backward step: beta_t (normalised to a maximum of 1) into `beta` from beta_(t+1)
-/// (`next`) and frame t+1's scaled emission `e`, shift `top` and log-emission `log_em`;
-/// `u` is scratch. Returns false when the result cannot be trusted (as [`absorb`]).
+/// (`next`) and frame t+1's emission `em`; `u` is scratch. Returns false when the result
+/// cannot be trusted (as [`absorb`]).
 pub(crate) fn retreat(
     tier: Tier,
     trans: &Transition,
     next: &[f64],
-    e: &[f64],
-    top: f64,
-    log_em: &[f64],
+    em: FrameEmission<'_>,
     u: &mut [f64],
     beta: &mut [f64],
 ) -> bool {
+    let FrameEmission { e, top, log_em } = em;
     let mut mu = 0.0f64;
     for ((o, &b), &x) in u.iter_mut().zip(next).zip(e) {
         *o = b * x;
@@ -178,7 +184,7 @@ pub(crate) fn combine(tier: Tier, alpha: &mut [f64], beta: &[f64]) -> Option<()>
         *a *= b;
         s += *a;
     }
-    if !(s >= tier.tiny) {
+    if s.is_nan() || s < tier.tiny {
         return None;
     }
     let inv = 1.0 / s;
@@ -354,7 +360,12 @@ fn scaled_backward(tier: Tier, log_emission: &[f64], trans: &Transition, post: &
         let Ok(top) = scaled_emission(le, &mut s.e) else {
             return false;
         };
-        if !retreat(tier, trans, &next, &s.e, top, le, &mut s.pred, &mut beta) {
+        let em = FrameEmission {
+            e: &s.e,
+            top,
+            log_em: le,
+        };
+        if !retreat(tier, trans, &next, em, &mut s.pred, &mut beta) {
             return false;
         }
         if combine(tier, &mut post[t * m..(t + 1) * m], &beta).is_none() {
