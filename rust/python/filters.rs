@@ -141,8 +141,11 @@ pub struct PyOnlineHmm {
     inner: crate::hmm::online::OnlineHmm,
 }
 
-pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> (usize, usize, (f64, f64)) {
-    (e.frame, e.state, (e.mean[0], e.mean[1]))
+/// (frame, state, (mean x, mean y), spread).
+pub type EstimateTuple = (usize, usize, (f64, f64), f64);
+
+pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> EstimateTuple {
+    (e.frame, e.state, (e.mean[0], e.mean[1]), e.spread)
 }
 
 #[pymethods]
@@ -212,7 +215,6 @@ impl PyOnlineHmm {
                 ))
             }
         };
-        let pos: Vec<[f64; 2]> = pos_v.chunks(2).map(|r| [r[0], r[1]]).collect();
         let (tr, w, lp) = (
             &transition.inner,
             slice2(&weights, "weights")?,
@@ -223,7 +225,7 @@ impl PyOnlineHmm {
                 tr.clone(),
                 w.into_owned(),
                 model,
-                pos,
+                pos_v.into_owned(),
                 lag,
                 lp.into_owned(),
             )
@@ -246,7 +248,7 @@ impl PyOnlineHmm {
             inner: h.transition().clone(),
         };
         let weights = to_array2(py, h.weights().to_vec(), m, h.weights().len() / m)?;
-        let positions = to_array2(py, h.positions().iter().flatten().copied().collect(), m, 2)?;
+        let positions = to_array2(py, h.positions().to_vec(), m, 2)?;
         let (kind, log_pi, floor, sign, variance) = match h.model() {
             EmissionModel::Paper {
                 log_pi,
@@ -310,24 +312,20 @@ impl PyOnlineHmm {
         Ok(())
     }
 
-    /// Returns ((frame, state, mean), smoothed or None).
-    #[allow(clippy::type_complexity)]
+    /// Returns ((frame, state, mean, spread), smoothed or None).
     fn update(
         &mut self,
         py: Python<'_>,
         y: PyReadonlyArray1<'_, f64>,
-    ) -> PyResult<(
-        (usize, usize, (f64, f64)),
-        Option<(usize, usize, (f64, f64))>,
-    )> {
+    ) -> PyResult<(EstimateTuple, Option<EstimateTuple>)> {
         let y = slice1(&y, "y")?;
         let inner = &mut self.inner;
         let (f, s) = py.detach(|| inner.update(&y))?;
         Ok((estimate_tuple(f), s.map(estimate_tuple)))
     }
 
-    fn flush(&self, py: Python<'_>) -> Vec<(usize, usize, (f64, f64))> {
-        let inner = &self.inner;
+    fn flush(&mut self, py: Python<'_>) -> Vec<EstimateTuple> {
+        let inner = &mut self.inner;
         let e = py.detach(|| inner.flush());
         e.into_iter().map(estimate_tuple).collect()
     }

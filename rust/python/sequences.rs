@@ -11,19 +11,18 @@ pub struct PyTransition {
 
 #[pymethods]
 impl PyTransition {
-    /// From scipy CSC arrays (P[i, j] = P(next = i | now = j)). `weight_totals`: for P
-    /// built from symmetric weights w(i, j) normalised per column, the column totals, to
-    /// which the stationary distribution is then proportional (what `neighbour` and
-    /// `gaussian` keep, and a pickled transition gives back).
+    /// From scipy CSC arrays (P[i, j] = P(next = i | now = j)). `stationary`: the closed-form
+    /// stationary distribution that `neighbour` and `gaussian` transitions carry, given back
+    /// by a pickled one so that `stationary()` is the same to the bit.
     #[new]
-    #[pyo3(signature = (n, indptr, indices, data, weight_totals=None))]
+    #[pyo3(signature = (n, indptr, indices, data, stationary=None))]
     fn new(
         py: Python<'_>,
         n: Count,
         indptr: PyReadonlyArray1<'_, i64>,
         indices: PyReadonlyArray1<'_, i64>,
         data: PyReadonlyArray1<'_, f64>,
-        weight_totals: Option<PyReadonlyArray1<'_, f64>>,
+        stationary: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
         let n = n.get("n")?;
         let (p, i) = (
@@ -31,14 +30,14 @@ impl PyTransition {
             index_vec(&indices, "indices")?,
         );
         let d = slice1(&data, "data")?;
-        let w = weight_totals
+        let w = stationary
             .as_ref()
-            .map(|a| slice1(a, "weight_totals"))
+            .map(|a| slice1(a, "stationary"))
             .transpose()?;
         let inner = py.detach(|| {
             let t = transition::Transition::from_csc(n, &p, &i, &d)?;
             match w {
-                Some(w) => t.with_weight_totals(w.into_owned()),
+                Some(w) => t.with_closed_form(w.into_owned()),
                 None => Ok(t),
             }
         })?;
@@ -69,7 +68,7 @@ impl PyTransition {
         let py = slf.py();
         let t = &slf.get().inner;
         let (p, i, d) = slf.get().csc(py);
-        let w = t.weight_totals().map(|w| PyArray1::from_slice(py, w));
+        let w = t.closed_form().map(|w| PyArray1::from_slice(py, w));
         let args = (t.n_states(), p, i, d, w).into_pyobject(py)?;
         Ok((slf.get_type().into_any(), args))
     }
@@ -77,7 +76,7 @@ impl PyTransition {
     /// The same matrix and weight totals.
     fn __eq__(&self, other: PyRef<'_, Self>) -> bool {
         let (a, b) = (&self.inner, &other.inner);
-        a.n_states() == b.n_states() && a.csc() == b.csc() && a.weight_totals() == b.weight_totals()
+        a.n_states() == b.n_states() && a.csc() == b.csc() && a.closed_form() == b.closed_form()
     }
 
     fn __hash__(&self) -> u64 {
@@ -109,6 +108,42 @@ impl PyTransition {
     fn stationary<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let s = py.detach(|| self.inner.stationary())?;
         Ok(PyArray1::from_vec(py, s))
+    }
+}
+
+/// The Gaussian motion model's geometry within a largest radius, built once: transitions
+/// for any step with `cutoff * step <= radius` without a new neighbour search.
+#[pyclass(name = "GaussianKernel", module = "eittrack_rs._core", frozen)]
+pub struct PyGaussianKernel {
+    inner: gaussian::GaussianKernel,
+}
+
+#[pymethods]
+impl PyGaussianKernel {
+    #[new]
+    fn new(py: Python<'_>, mesh: PyRef<'_, PyMesh>, radius: f64) -> PyResult<Self> {
+        let m = &mesh.inner;
+        Ok(PyGaussianKernel {
+            inner: py.detach(|| gaussian::GaussianKernel::new(m, radius))?,
+        })
+    }
+
+    #[getter]
+    fn n_states(&self) -> usize {
+        self.inner.n_states()
+    }
+
+    #[getter]
+    fn radius(&self) -> f64 {
+        self.inner.radius()
+    }
+
+    /// `Transition.gaussian(mesh, step, cutoff)`, from the stored geometry.
+    #[pyo3(signature = (step, cutoff=3.0))]
+    fn transition(&self, py: Python<'_>, step: f64, cutoff: f64) -> PyResult<PyTransition> {
+        Ok(PyTransition {
+            inner: py.detach(|| self.inner.transition(step, cutoff))?,
+        })
     }
 }
 
@@ -183,7 +218,14 @@ pub fn forward_backward<'py>(
     let le = slice2(&log_emission, "log_emission")?;
     let lp = slice1(&log_prior, "log_prior")?;
     let tr = &transition.inner;
-    let (post, ll) = py.detach(|| hmm::marginals(&le, tr, &lp, smooth))?;
+    let (post, ll) = py.detach(|| -> Result<_, Error> {
+        if smooth {
+            let p = scaled::posterior(&le, tr, &lp, &vec![0.0; 2 * m], true)?;
+            Ok((p.marginals.unwrap_or_default(), p.log_likelihood))
+        } else {
+            scaled::filtered(&le, tr, &lp)
+        }
+    })?;
     Ok((to_array2(py, post, t, m)?, ll))
 }
 
@@ -197,12 +239,44 @@ pub fn posterior_mean_batch<'py>(
     log_prior: PyReadonlyArray1<'py, f64>,
     positions: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<(Bound<'py, PyArray3<f64>>, Bound<'py, PyArray1<f64>>)> {
-    use rayon::prelude::*;
+    let (means, _, lls, _) =
+        posterior_batch(py, log_emission, transition, log_prior, positions, false)?;
+    Ok((means, lls))
+}
+
+fn check_positions(positions: &PyReadonlyArray2<'_, f64>, m: usize) -> PyResult<()> {
+    let got = positions.as_array().dim();
+    if got != (m, 2) {
+        return Err(shape_err(
+            "positions",
+            format!("expected shape ({m}, 2), got {got:?}"),
+        ));
+    }
+    Ok(())
+}
+
+/// The smoothed posterior of B sequences sharing one transition and prior, in parallel:
+/// log_emission (B, T, M), positions (M, 2) -> (means (B, T, 2), spread (B, T),
+/// log-likelihoods (B,), marginals (B, T, M) when `marginals` else None). Scaled linear
+/// space, log space only for a sequence that would underflow.
+#[pyfunction]
+#[pyo3(signature = (log_emission, transition, log_prior, positions, marginals=false))]
+pub fn posterior_batch<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray3<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+    positions: PyReadonlyArray2<'py, f64>,
+    marginals: bool,
+) -> PyResult<(
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Option<Bound<'py, PyArray3<f64>>>,
+)> {
     let (b, t, m) = log_emission.as_array().dim();
     check_states("log_emission", m, transition.inner.n_states())?;
-    if positions.as_array().dim() != (m, 2) {
-        return Err(shape_err("positions", format!("expected shape ({m}, 2)")));
-    }
+    check_positions(&positions, m)?;
     let le = c_slice(&log_emission, "log_emission")?;
     let lp = slice1(&log_prior, "log_prior")?;
     let pos = slice2(&positions, "positions")?;
@@ -210,31 +284,53 @@ pub fn posterior_mean_batch<'py>(
     // Checked here too: an empty batch must not let a bad prior through.
     hmm::check_log_prior(&lp, m)?;
     let tr = &transition.inner;
-    let mut out = vec![0.0; b * t * 2];
-    let mut lls = vec![0.0; b];
-    py.detach(|| -> Result<(), Error> {
-        if b == 0 || t == 0 {
-            return Ok(());
+    let posts = py.detach(|| scaled::posterior_batch(&le, b, tr, &lp, &pos, marginals))?;
+    let mut means = Vec::with_capacity(b * t * 2);
+    let mut spread = Vec::with_capacity(b * t);
+    let mut lls = Vec::with_capacity(b);
+    let mut marg = Vec::with_capacity(if marginals { b * t * m } else { 0 });
+    for p in posts {
+        means.extend_from_slice(&p.means);
+        spread.extend_from_slice(&p.spread);
+        lls.push(p.log_likelihood);
+        if let Some(g) = p.marginals {
+            marg.extend_from_slice(&g);
         }
-        out.par_chunks_mut(t * 2)
-            .zip(lls.par_iter_mut())
-            .zip(le.par_chunks(t * m))
-            .try_for_each(|((o, ll), l)| {
-                let (post, v) = hmm::marginals(l, tr, &lp, true)?;
-                *ll = v;
-                for (row, c) in post.chunks(m).zip(o.chunks_mut(2)) {
-                    c[0] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[0]).sum();
-                    c[1] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[1]).sum();
-                }
-                Ok(())
-            })
-    })?;
-    Ok((
-        Array3::from_shape_vec((b, t, 2), out)
+    }
+    let shape3 = |v: Vec<f64>, k: usize| -> PyResult<Bound<'py, PyArray3<f64>>> {
+        Ok(Array3::from_shape_vec((b, t, k), v)
             .map_err(|e| shape_err("output", e.to_string()))?
-            .into_pyarray(py),
+            .into_pyarray(py))
+    };
+    let marg = if marginals {
+        Some(shape3(marg, m)?)
+    } else {
+        None
+    };
+    Ok((
+        shape3(means, 2)?,
+        to_array2(py, spread, b, t)?,
         PyArray1::from_vec(py, lls),
+        marg,
     ))
+}
+
+/// The forward log-likelihood log p(y_1..T) of each of B sequences (B, T, M) -> (B,), in
+/// parallel and in O(M) memory per sequence: the motion-step search's kernel.
+#[pyfunction]
+pub fn log_likelihood_batch<'py>(
+    py: Python<'py>,
+    log_emission: PyReadonlyArray3<'py, f64>,
+    transition: PyRef<'py, PyTransition>,
+    log_prior: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (b, _, m) = log_emission.as_array().dim();
+    check_states("log_emission", m, transition.inner.n_states())?;
+    let le = c_slice(&log_emission, "log_emission")?;
+    let lp = slice1(&log_prior, "log_prior")?;
+    let tr = &transition.inner;
+    let lls = py.detach(|| scaled::log_likelihood_batch(&le, b, tr, &lp))?;
+    Ok(PyArray1::from_vec(py, lls))
 }
 
 /// One forward step in place on `log_p` (the filtered log-distribution); returns
@@ -308,6 +404,36 @@ pub fn profiled_log_likelihood<'py>(
         )
     })?;
     to_array2(py, out, t, m)
+}
+
+/// The likelihood emission of frames `y` (T, n) against unit dictionary rows `d` (M, n):
+/// (log-emissions (T, M), mismatch variance), with v = noise_var + mismatch_var and the
+/// mismatch estimated from the frames' best-fit residual unless given (docs/likelihood.md).
+#[pyfunction]
+#[pyo3(signature = (y, d, noise_var, mismatch_var=None))]
+pub fn profiled_emission<'py>(
+    py: Python<'py>,
+    y: PyReadonlyArray2<'py, f64>,
+    d: PyReadonlyArray2<'py, f64>,
+    noise_var: f64,
+    mismatch_var: Option<f64>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+    let (t, n) = y.as_array().dim();
+    let (m, nd) = d.as_array().dim();
+    let (yv, dv) = (slice2(&y, "y")?, slice2(&d, "d")?);
+    crate::error::ensure_finite("y", &yv)?;
+    crate::error::ensure_finite("d", &dv)?;
+    crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 8)?;
+    let (out, mismatch) = py.detach(|| {
+        emission::profiled_emission(
+            mat_ref(&yv, t, n),
+            mat_ref(&dv, m, nd),
+            noise_var,
+            mismatch_var,
+            Par::rayon(0),
+        )
+    })?;
+    Ok((to_array2(py, out, t, m)?, mismatch))
 }
 
 /// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.

@@ -20,12 +20,15 @@ from .result import contrast_sign
 
 @dataclass
 class OnlineEstimate:
-    """The estimate of one frame: its index, the most probable state, and the centre (the
-    state's centroid, or the posterior mean with ``estimate="posterior_mean"``)."""
+    """The estimate of one frame: its index, the most probable state, the centre (the
+    state's centroid, or the posterior mean with ``estimate="posterior_mean"``) and the
+    spread (the position's posterior standard deviation: sqrt of the trace of its
+    covariance)."""
 
     frame: int
     state: int
     center: np.ndarray
+    spread: float = float("nan")
 
 
 class OnlineTracker:
@@ -93,6 +96,8 @@ class OnlineTracker:
             self._trans = (
                 None if self.auto_step else state_model(self.mesh, sm, fixed, transition)[1]
             )
+        self._mean = self.estimate == "posterior_mean"
+        self._centroids = self.state_mesh.centroids
         self.noise_var, self.mismatch_var = noise_var, mismatch_var
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
@@ -152,13 +157,9 @@ class OnlineTracker:
         return self
 
     def _wrap(self, e) -> OnlineEstimate:
-        frame, state, mean = e
-        center = (
-            np.array(mean)
-            if self.estimate == "posterior_mean"
-            else self.state_mesh.centroids[state]
-        )
-        return OnlineEstimate(frame, state, center)
+        frame, state, mean, spread = e
+        center = np.array(mean) if self._mean else self._centroids[state]
+        return OnlineEstimate(frame, state, center, spread)
 
     def update(self, y_t):
         """Adds one frame (n_meas,); returns (filtered, smoothed or None)."""
@@ -167,10 +168,12 @@ class OnlineTracker:
                 "noise_var: the likelihood emission needs noise_var and mismatch_var and a "
                 "numeric step, or calibrate() on recorded frames"
             )
-        y = real_array("y_t", y_t, ndim=1)
-        if y.shape != (self.protocol.n_meas,):
-            raise ValueError(f"y_t: expected shape ({self.protocol.n_meas},), got {y.shape}")
-        f, s = self._core.update(y)
+        if not (type(y_t) is np.ndarray and y_t.dtype == np.float64 and y_t.ndim == 1):
+            y_t = real_array("y_t", y_t, ndim=1)
+        if y_t.shape != (self.protocol.n_meas,):
+            raise ValueError(f"y_t: expected shape ({self.protocol.n_meas},), got {y_t.shape}")
+        # The kernel refuses NaN and infinities by name ("y").
+        f, s = self._core.update(y_t)
         return self._wrap(f), (None if s is None else self._wrap(s))
 
     def flush(self) -> list:
