@@ -186,6 +186,23 @@ def test_online_likelihood_equals_offline_posterior(sim):
             assert abs(s[3] - sd[0, t - lag]) < 1e-9
 
 
+@pytest.mark.parametrize("lag", [0, 1])
+def test_online_filtered_estimates_are_the_forward_filter(sim, lag):
+    """Reference: the filtered marginals of ``et.forward_filter`` (the log-space forward
+    recursion) on the same emissions: the filtered estimate of every frame is their argmax
+    and mean (1e-9), for lag 0 too, where the window holds only the newest frame (a lag-0
+    tracker once forgot the previous frame and restarted from the prior every frame)."""
+    mesh, lik, data = sim
+    y = data[40.0][0][0][:60]
+    le, mismatch = _core.profiled_emission(y, lik.directions_, 1e-9)
+    hmm, trans, lp = online(mesh, lik, lag, 1e-9 + mismatch)
+    filt, _ = et.forward_filter(le, et.transition_matrix(mesh, step=0.12), lp)
+    for t, yt in enumerate(y):
+        (frame, state, mean, _), _ = hmm.update(yt)
+        assert frame == t and state == int(np.argmax(filt[t]))
+        assert np.abs(np.array(mean) - filt[t] @ mesh.centroids).max() < 1e-9
+
+
 def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
     """``et.OnlineTracker`` with the likelihood emission on a separate state mesh: its
     flushed posterior means are those of the offline kernel on the same emissions
@@ -193,7 +210,12 @@ def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
     mesh, lik, data = sim
     y = data[100.0][0][1][:60]
     tr = et.OnlineTracker(
-        mesh, emission="likelihood", estimate="posterior_mean", step=0.12, lag=100
+        mesh,
+        emission="likelihood",
+        estimate="posterior_mean",
+        state_mesh=None,
+        step=0.12,
+        lag=100,
     ).calibrate(y)
     for yt in y:
         tr.update(yt)

@@ -235,23 +235,25 @@ impl OnlineHmm {
         };
         self.log_emission(y, &mut slot.log_em)?;
         slot.top = scaled_emission(&slot.log_em, &mut slot.e)?;
-        let ll = match self.window.back() {
-            None => first_frame(&self.log_prior, &slot.log_em, &mut slot.alpha)?,
-            Some(prev) => {
-                self.trans
-                    .propagate_above(&prev.alpha, &mut self.work, FAST.negligible);
-                // Online there is no going back: a step that offline would send the
-                // sequence to the next tier keeps its own log-space result.
-                absorb(
-                    FAST,
-                    &self.work,
-                    &slot.e,
-                    slot.top,
-                    &slot.log_em,
-                    &mut slot.alpha,
-                )?
-                .0
-            }
+        let ll = if self.frame == 0 {
+            first_frame(&self.log_prior, &slot.log_em, &mut slot.alpha)?
+        } else {
+            // With lag 0 the recycled slot is the previous frame itself: its alpha is read
+            // into the prediction before the new one overwrites it.
+            let prev = self.window.back().map_or(&slot.alpha, |p| &p.alpha);
+            self.trans
+                .propagate_above(prev, &mut self.work, FAST.negligible);
+            // Online there is no going back: a step that offline would send the
+            // sequence to the next tier keeps its own log-space result.
+            absorb(
+                FAST,
+                &self.work,
+                &slot.e,
+                slot.top,
+                &slot.log_em,
+                &mut slot.alpha,
+            )?
+            .0
         };
         self.log_likelihood += ll;
         let filtered = self.estimate(self.frame, &slot.alpha);

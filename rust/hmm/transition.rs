@@ -156,10 +156,10 @@ impl Transition {
     /// A motion model in physical units: P(i | j) proportional to
     /// exp(-|c_i - c_j|^2 / (2 step^2)) for centroid distances up to `cutoff * step`.
     pub fn gaussian(mesh: &Mesh, step: f64, cutoff: f64) -> Result<Self> {
-        if !(step.is_finite() && step > 0.0 && cutoff.is_finite() && cutoff > 0.0) {
+        if !(step.is_finite() && step > 0.0) {
             return Err(Error::arg(
                 "step",
-                format!("expected a positive step and cutoff, got {step} and {cutoff}"),
+                format!("expected a positive finite step, got {step}"),
             ));
         }
         if !(cutoff.is_finite() && cutoff > 0.0) {

@@ -234,7 +234,7 @@ def _write(args, mesh, res, spread) -> int:
             delimiter=",",
             header="frame,x,y,radius,angle_rad,element,spread",
             comments="",
-            fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f", "%d", "%.6f"],
+            fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f", "%d", "%.6g"],
         )
         track_figure(mesh, c, os.path.join(stage, names[1]), title=args.method)
         if args.animate:

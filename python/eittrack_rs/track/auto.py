@@ -226,6 +226,25 @@ class AutoTracker:
             search = LikelihoodEmission(coarse, protocol=prot, contrast=contrast)
         return cls(m, sm, levels, lik, time.perf_counter() - t0, search)
 
+    def __getstate__(self) -> dict:
+        # The step search's neighbour lists (a Rust object) are rebuilt on first use.
+        return {**self.__dict__, "_kernel": None}
+
+    def search_step(self, y: np.ndarray, le: np.ndarray, p0=None) -> tuple[float, int]:
+        """The maximum-likelihood step of frames ``y`` (their log-emissions ``le`` on the
+        state mesh), searched on :attr:`search`'s mesh: (step, likelihood evaluations)."""
+        bounds = step_bounds(self.state_mesh)
+        coarse = self.search is not self.emission
+        s, _, n_evals = estimate_step_ml(
+            self.search.log_emission(y) if coarse else le,
+            self.search.state_mesh,
+            bounds=bounds,
+            # A prior over the state mesh has no counterpart on a coarser one.
+            prior=None if coarse else p0,
+            kernel=self.kernel(bounds),
+        )
+        return s, n_evals
+
     def kernel(self, bounds: tuple[float, float]):
         """The step search's neighbour lists (on the search mesh), built once and kept."""
         if self._kernel is None:
@@ -247,15 +266,7 @@ class AutoTracker:
         bounds = step_bounds(self.state_mesh)
         if isinstance(step, str):
             choice("step", step, ("auto",))
-            coarse = self.search is not self.emission
-            s, _, n_evals = estimate_step_ml(
-                self.search.log_emission(y) if coarse else le,
-                self.search.state_mesh,
-                bounds=bounds,
-                # A prior over the state mesh has no counterpart on a coarser one.
-                prior=None if coarse else p0,
-                kernel=self.kernel(bounds),
-            )
+            s, n_evals = self.search_step(y, le, p0)
         else:
             s, n_evals = positive_scalar("step", step), 0
         t2 = time.perf_counter()

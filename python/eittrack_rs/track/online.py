@@ -8,12 +8,10 @@ import numpy as np
 
 from .. import _core
 from .._validate import choice, frames, positive_scalar, real_array
-from ..model.mesh import as_mesh
 from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
-from .auto import auto_state_mesh, estimate_step_ml, gaussian_model
+from .auto import AutoTracker, gaussian_model
 from .hmm import first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
-from .likelihood import LikelihoodEmission
 from .paper_emission import DEFAULT_FLOOR
 from .result import contrast_sign
 
@@ -89,12 +87,17 @@ class OnlineTracker:
                 self.mesh, None, None if isinstance(step, str) else step, transition
             )
         else:
-            sm = auto_state_mesh(self.mesh)[0] if auto_mesh else state_mesh
+            # et.track's state mesh, emission and step search.
+            self._auto = AutoTracker.build(
+                self.mesh, protocol=self.protocol, contrast=contrast, state_mesh=state_mesh
+            )
             self.auto_step = self.auto_step and transition is None
             fixed = None if self.auto_step else step
-            self.state_mesh = as_mesh(self.mesh if sm is None else sm)
+            self.state_mesh = self._auto.state_mesh
             self._trans = (
-                None if self.auto_step else state_model(self.mesh, sm, fixed, transition)[1]
+                None
+                if self.auto_step
+                else state_model(self.mesh, self.state_mesh, fixed, transition)[1]
             )
         self._mean = self.estimate == "posterior_mean"
         self._centroids = self.state_mesh.centroids
@@ -102,9 +105,7 @@ class OnlineTracker:
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
         else:
-            self._lik = LikelihoodEmission(
-                self.state_mesh, protocol=self.protocol, contrast=contrast
-            )
+            self._lik = self._auto.emission
             self._weights = self._lik.directions_
         self._first = first_state_prior(prior, self.state_mesh.n_elements)
         self._core = None
@@ -151,7 +152,7 @@ class OnlineTracker:
         le = self._lik.log_emission(yv)
         self.noise_var, self.mismatch_var = self._lik.noise_var_, self._lik.mismatch_var_
         if self.auto_step:
-            self.step_ = estimate_step_ml(le, self.state_mesh, prior=self._first)[0]
+            self.step_ = self._auto.search_step(yv, le, self._first)[0]
             self._trans = gaussian_model(self.state_mesh, self.step_)[0]
         self._build()
         return self
