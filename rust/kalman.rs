@@ -4,12 +4,17 @@
 //! The covariance recursion does not depend on the data, so the gain sequence is computed
 //! once, up to the frame where it has converged, and every sequence is then filtered as
 //! x(t|t) = K_t y(t) + F_t x(t-1|t-1), with F_t = (I - K_t J) A, batched over sequences.
+//!
+//! Threads: the gain recursion runs on the calling thread (its products are a few hundred
+//! states wide, and the experiment computes it alongside the meshing on another core);
+//! sequences are filtered in groups of `SEQS_PER_TASK` on the package's threads.
 
+use crate::dense::llt_solve_in_place;
 use crate::error::{ensure_finite, Error, Result};
 use crate::hmm::transition::Transition;
+use crate::threads;
 use faer::linalg::matmul::matmul;
-use faer::linalg::solvers::Solve;
-use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 /// Relative change of the gain below which it counts as converged.
@@ -18,6 +23,11 @@ pub const GAIN_TOL: f64 = 1e-13;
 pub const STAGNATION_TOL: f64 = 1e-9;
 /// Memory for stored gains and transitions; past it the last gain is reused (not converged).
 pub const MAX_GAIN_BYTES: usize = 1 << 30;
+/// Sequences filtered together by one task: wide enough for an efficient product per frame,
+/// small enough that a batch of a few hundred makes several tasks per thread (which keeps
+/// the threads busy when another process takes a core), and fixed, so that the result does
+/// not depend on the number of threads.
+pub const SEQS_PER_TASK: usize = 32;
 
 pub struct KalmanFilter {
     /// [K_t | F_t] (n x (m + n)) for t = 0..; the last one is the steady state. One matrix
@@ -59,7 +69,8 @@ impl KalmanFilter {
         let par = Par::Seq;
         let per_step = (n * m + n * n) * std::mem::size_of::<f64>();
         let max_steps = max_steps.min((MAX_GAIN_BYTES / per_step.max(1)).max(2));
-        let ja = j * a;
+        let mut ja = Mat::<f64>::zeros(m, n);
+        matmul(ja.as_mut(), Accum::Replace, j, a, 1.0, par);
         let mut p_pred = Mat::<f64>::identity(n, n) * q;
         let mut steps: Vec<Mat<f64>> = Vec::new();
         let (mut last_change, mut converged) = (f64::INFINITY, false);
@@ -79,10 +90,10 @@ impl KalmanFilter {
             for d in 0..m {
                 s[(d, d)] += r;
             }
-            let llt = s
-                .llt(Side::Lower)
+            let mut kt = pjt.transpose().to_owned();
+            llt_solve_in_place(s.as_ref(), kt.as_mut(), par)
                 .map_err(|e| Error::Singular(format!("innovation covariance: {e:?}")))?;
-            let k = llt.solve(pjt.transpose()).transpose().to_owned();
+            let k = kt.transpose().to_owned();
             if !k.is_all_finite() {
                 return Err(Error::Singular(
                     "the Kalman gain is not finite (J or A too large?)".into(),
@@ -110,7 +121,8 @@ impl KalmanFilter {
             let mut p_filt = p_pred.clone();
             matmul(p_filt.as_mut(), Accum::Add, &k, pjt.transpose(), -1.0, par);
             let p_filt = (&p_filt + p_filt.transpose()) * 0.5;
-            let ap = a * &p_filt;
+            let mut ap = Mat::<f64>::zeros(n, n);
+            matmul(ap.as_mut(), Accum::Replace, a, &p_filt, 1.0, par);
             matmul(
                 p_pred.as_mut(),
                 Accum::Replace,
@@ -153,8 +165,9 @@ impl KalmanFilter {
 
     /// Filters `b` sequences of `t_len` frames; `y` is (b, t_len, m) row-major. `out` holds
     /// an equal share per sequence; `emit(t, x, share)` receives x(t|t) of one sequence (n
-    /// values) and that sequence's share. Sequences are split over rayon's threads, each
-    /// running its own batch frame by frame: one product per frame, kept in cache.
+    /// values) and that sequence's share. Groups of `SEQS_PER_TASK` sequences are shared out
+    /// over the package's threads, each group filtered frame by frame: one product per
+    /// frame, kept in cache.
     pub fn filter_batch<O: Send>(
         &self,
         y: &[f64],
@@ -178,11 +191,20 @@ impl KalmanFilter {
         }
         ensure_finite("y", y)?;
         let share = out.len() / b;
-        let per_thread = b.div_ceil(rayon::current_num_threads().max(1));
-        y.par_chunks(per_thread * t_len * m)
-            .zip(out.par_chunks_mut((per_thread * share).max(1)))
-            .for_each(|(yc, oc)| self.filter_chunk(yc, t_len, oc, share, &emit));
-        crate::simd::clear_upper_everywhere();
+        let task = |(yc, oc): (&[f64], &mut [O])| self.filter_chunk(yc, t_len, oc, share, &emit);
+        let (y_task, out_task) = (SEQS_PER_TASK * t_len * m, (SEQS_PER_TASK * share).max(1));
+        if b <= SEQS_PER_TASK {
+            task((y, out));
+        } else {
+            threads::run(|_| {
+                y.par_chunks(y_task)
+                    .zip(out.par_chunks_mut(out_task))
+                    .for_each(task);
+                crate::simd::clear_upper_everywhere();
+                Ok(())
+            })?;
+        }
+        crate::simd::clear_upper();
         Ok(())
     }
 

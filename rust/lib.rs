@@ -10,8 +10,10 @@
 //! - `kalman`: the Kalman filter over element conductivities;
 //! - `hmm`: transitions, Viterbi (one sequence and lockstep lanes), forward-backward,
 //!   emissions, online tracking;
-//! - `sim`: simulated noisy frames, and the paper's trackers fused with the simulation.
+//! - `sim`: simulated noisy frames, and the paper's trackers fused with the simulation;
+//! - `threads`: the one thread setting and the package's rayon pool.
 
+pub mod dense;
 pub mod error;
 pub mod fem;
 pub mod hmm;
@@ -26,6 +28,7 @@ pub mod sim;
 pub mod simd;
 #[cfg(test)]
 mod testing;
+pub mod threads;
 
 pub use error::{Error, Result};
 pub use fem::ForwardModel;

@@ -1,12 +1,13 @@
 //! The regularised one-step reconstruction H = (J^T J + lam diag(J^T J)^p)^-1 J^T.
 
+use crate::dense::llt_solve_in_place;
 use crate::error::{ensure_finite, Error, Result};
-use faer::linalg::solvers::Solve;
-use faer::{Mat, MatRef, Par, Side};
+use faer::{Mat, MatRef, Par};
 
 /// H (E x n_meas) from J (n_meas x E). With R = lam diag(J^T J)^p positive, the push-through
 /// identity H = R^-1 J^T (J R^-1 J^T + I)^-1 needs only an n_meas x n_meas Cholesky solve,
 /// which is the smaller system whenever E > n_meas; otherwise the E x E system is solved.
+/// `par`: for the product and the Cholesky solve (see [`par_for`]).
 pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<f64>> {
     if !(lam.is_finite() && lam > 0.0) {
         return Err(Error::arg(
@@ -52,8 +53,8 @@ pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<
             1.0,
             par,
         );
-        let llt = g.llt(Side::Lower).map_err(singular)?;
-        let x = llt.solve(jr.as_ref());
+        let mut x = jr;
+        llt_solve_in_place(g.as_ref(), x.as_mut(), par).map_err(singular)?;
         crate::simd::clear_upper_everywhere();
         Ok(x.transpose().to_owned())
     } else {
@@ -62,16 +63,30 @@ pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<
         for (k, r) in reg.iter().enumerate() {
             g[(k, k)] += r;
         }
-        let llt = g.llt(Side::Lower).map_err(singular)?;
-        let h = llt.solve(j.transpose());
+        let mut h = j.transpose().to_owned();
+        llt_solve_in_place(g.as_ref(), h.as_mut(), par).map_err(singular)?;
         crate::simd::clear_upper_everywhere();
         Ok(h)
     }
 }
 
+/// The parallelism for `jac_matrix` on (n_meas x E) J, given the pool's `par`: its cost
+/// is about min(n_meas, E)^2 max(n_meas, E) multiply-adds.
+pub fn par_for(n_meas: usize, n_elem: usize, par: Par) -> Par {
+    let small = n_meas.min(n_elem);
+    crate::threads::par_for_work(
+        small
+            .saturating_mul(small)
+            .saturating_mul(n_meas.max(n_elem)),
+        par,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use faer::linalg::solvers::Solve;
+    use faer::Side;
 
     fn dense_reference(j: &Mat<f64>, lam: f64, p: f64) -> Mat<f64> {
         let jtj = j.transpose() * j;

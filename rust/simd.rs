@@ -14,11 +14,13 @@ pub fn clear_upper() {
     }
 }
 
-/// Clears it on the calling thread and on every thread of rayon's global pool, where
-/// faer's parallel products run.
+/// Clears it on the calling thread and, when called on a rayon pool (the package's, inside
+/// [`crate::threads::run`], where faer's parallel products run), on every thread of it.
 pub fn clear_upper_everywhere() {
     clear_upper();
-    rayon::broadcast(|_| clear_upper());
+    if rayon::current_thread_index().is_some() {
+        rayon::broadcast(|_| clear_upper());
+    }
 }
 
 #[cfg(target_arch = "x86_64")]

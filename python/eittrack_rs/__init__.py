@@ -4,9 +4,21 @@ import eittrack_rs as et
 mesh = et.disk_mesh(16, h0=0.212)
 result = et.track_hmm(y, mesh)   # y: (T, n_meas) difference voltages
 result.path, result.centers
+
+Threads: every kernel uses at most ``get_num_threads()`` threads, by default the CPUs this
+process may run on; ``set_num_threads(n)`` changes it for the whole package, and the
+environment variable ``EITTRACK_NUM_THREADS`` sets it at import. Each kernel decides for
+itself whether its work is worth splitting, so the default is never slower than one thread.
 """
 
-from ._core import DEFAULT_CONTACT_IMPEDANCE, EitError, SingularSystemError, __version__
+from ._core import (
+    DEFAULT_CONTACT_IMPEDANCE,
+    EitError,
+    SingularSystemError,
+    __version__,
+    get_num_threads,
+    set_num_threads,
+)
 from .io import calibrate, from_eidors_layout
 from .model import ForwardModel, Mesh, Protocol, disk_mesh, jac_matrix, ring_disk_mesh
 from .track import (
@@ -44,8 +56,10 @@ __all__ = [
     "forward_backward",
     "forward_filter",
     "from_eidors_layout",
+    "get_num_threads",
     "jac_matrix",
     "ring_disk_mesh",
+    "set_num_threads",
     "track_hmm",
     "track_jac",
     "track_kalman",

@@ -4,9 +4,18 @@
 //! dv/dsigma_k = -(x_n - x_m)^T K_k (x_a - x_b) with x_l = K^-1 e_l the unit-current field
 //! of electrode l and K_k = area_k G_k^T G_k. All rows therefore follow from the L x L
 //! matrix area_k (G_k x_l) . (G_k x_l') per element: one factorisation, L solves.
+//!
+//! Threads: the factorisation and solves run on the calling thread (see `fem`); the
+//! per-element rows, independent of each other, are shared out over the package's threads
+//! in tasks of `ELEMENTS_PER_TASK` elements once there are two tasks or more.
 
 use super::{element, ForwardModel};
 use crate::error::{Error, Result};
+use crate::threads;
+use rayon::prelude::*;
+
+/// Elements per task: about a millisecond of work.
+const ELEMENTS_PER_TASK: usize = 2048;
 
 impl ForwardModel {
     /// J (n_meas x E, row-major): J[r, k] = dv_r / dsigma_k, the true sign.
@@ -17,23 +26,36 @@ impl ForwardModel {
         let n_elem = self.mesh().n_elements();
         let rows: Vec<[usize; 4]> = self.protocol().rows().collect();
         let mut jt = vec![0.0; n_elem * n_meas];
-        let mut grad = vec![[0.0; 2]; l];
-        let mut m = vec![0.0; l * l];
-        for (k, (tri, g)) in self.mesh().elements().iter().zip(&self.grads).enumerate() {
-            for (c, gc) in grad.iter_mut().enumerate() {
-                *gc = element::gradient(g, tri.map(|v| f.x[(v, c)]));
-            }
-            let area = self.mesh().areas()[k];
-            for i in 0..l {
-                for j in 0..=i {
-                    let s = area * (grad[i][0] * grad[j][0] + grad[i][1] * grad[j][1]);
-                    m[i * l + j] = s;
-                    m[j * l + i] = s;
+        let fill = |(c, out): (usize, &mut [f64])| {
+            let mut grad = vec![[0.0; 2]; l];
+            let mut m = vec![0.0; l * l];
+            for (i, row) in out.chunks_mut(n_meas).enumerate() {
+                let k = c * ELEMENTS_PER_TASK + i;
+                let (tri, g) = (self.mesh().elements()[k], &self.grads[k]);
+                for (c, gc) in grad.iter_mut().enumerate() {
+                    *gc = element::gradient(g, tri.map(|v| f.x[(v, c)]));
+                }
+                let area = self.mesh().areas()[k];
+                for i in 0..l {
+                    for j in 0..=i {
+                        let s = area * (grad[i][0] * grad[j][0] + grad[i][1] * grad[j][1]);
+                        m[i * l + j] = s;
+                        m[j * l + i] = s;
+                    }
+                }
+                for (o, &[a, b, n, mm]) in row.iter_mut().zip(&rows) {
+                    *o = -(m[n * l + a] - m[n * l + b] - m[mm * l + a] + m[mm * l + b]);
                 }
             }
-            for (o, &[a, b, n, mm]) in jt[k * n_meas..(k + 1) * n_meas].iter_mut().zip(&rows) {
-                *o = -(m[n * l + a] - m[n * l + b] - m[mm * l + a] + m[mm * l + b]);
-            }
+        };
+        let task = ELEMENTS_PER_TASK * n_meas.max(1);
+        if n_elem > ELEMENTS_PER_TASK {
+            threads::run(|_| {
+                jt.par_chunks_mut(task).enumerate().for_each(fill);
+                Ok(())
+            })?;
+        } else {
+            jt.chunks_mut(task).enumerate().for_each(fill);
         }
         if jt.iter().any(|v| !v.is_finite()) {
             return Err(Error::arg(

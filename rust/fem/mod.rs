@@ -1,6 +1,13 @@
 //! The FEM forward model: P1 assembly of the point-electrode or complete electrode model,
 //! a sparse Cholesky factorisation whose symbolic part is computed once per mesh, and the
 //! electrode voltages of every drive pattern from one factorisation.
+//!
+//! Threads: one factorisation and its solves run on the calling thread (`Par::Seq`). On 2-D
+//! meshes the supernodes are small, so faer's parallel factorisation and triangular solves
+//! spend more on synchronisation than they save (the 65,536-element disk: 0.05 s on one
+//! thread, 0.17 to 0.26 s on two). What is split over the package's threads
+//! ([`crate::threads`]) is independent work: the rows of `solve_many`, the elements of the
+//! Jacobian and the dictionary, the column blocks of K^-1.
 
 mod dictionary;
 mod element;
@@ -11,11 +18,13 @@ mod tests;
 use crate::error::{ensure_finite, Error, Result};
 use crate::mesh::Mesh;
 use crate::protocol::Protocol;
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use crate::threads;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky};
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use faer::{Mat, Side};
+use faer::{Conj, Mat, MatMut, Par, Side};
 use nalgebra::Matrix2x3;
+use rayon::prelude::*;
 
 /// Default contact impedance of CEM electrodes (Ohm m^2; EIDORS's distmesh default).
 pub const DEFAULT_CONTACT_IMPEDANCE: f64 = 0.01;
@@ -41,15 +50,41 @@ pub struct ForwardModel {
     entries: Vec<Entry>,
     symbolic: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
-    llt_symbolic: SymbolicLlt<usize>,
+    llt_symbolic: SymbolicCholesky<usize>,
+}
+
+/// The numeric Cholesky factor of one K(sigma).
+pub(crate) struct Factor<'a> {
+    symbolic: &'a SymbolicCholesky<usize>,
+    values: Vec<f64>,
+}
+
+impl Factor<'_> {
+    /// Solves K x = rhs in place on the calling thread (see the module's note on threads).
+    pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) -> Result<()> {
+        let par = Par::Seq;
+        let mut buf = MemBuffer::try_new(
+            self.symbolic
+                .solve_in_place_scratch::<f64>(rhs.ncols(), par),
+        )
+        .map_err(|_| Error::arg("mesh", "out of memory for the solve's workspace"))?;
+        LltRef::new(self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            par,
+            MemStack::new(&mut buf),
+        );
+        Ok(())
+    }
 }
 
 /// A factorised system and the potentials of a unit current into each electrode.
-pub(crate) struct Fields {
+pub(crate) struct Fields<'a> {
     /// (n_dof, L): column l solves K x = e_l (ground row removed).
     pub x: Mat<f64>,
     /// (L, L): voltage of electrode n for a unit current into electrode l.
     pub transfer: Mat<f64>,
+    pub factor: Factor<'a>,
 }
 
 impl ForwardModel {
@@ -153,8 +188,13 @@ impl ForwardModel {
 
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n_dof, n_dof, &pairs)
             .map_err(|e| Error::Singular(format!("building the system pattern: {e:?}")))?;
-        let llt_symbolic = SymbolicLlt::try_new(symbolic.as_ref(), Side::Lower)
-            .map_err(|e| Error::Singular(format!("symbolic factorisation: {e:?}")))?;
+        let llt_symbolic = factorize_symbolic_cholesky(
+            symbolic.as_ref(),
+            Side::Lower,
+            Default::default(),
+            Default::default(),
+        )
+        .map_err(|e| Error::Singular(format!("symbolic factorisation: {e:?}")))?;
         Ok(ForwardModel {
             mesh,
             protocol,
@@ -203,7 +243,7 @@ impl ForwardModel {
         Ok(())
     }
 
-    fn factorize(&self, sigma: &[f64]) -> Result<Llt<usize, f64>> {
+    fn factorize(&self, sigma: &[f64]) -> Result<Factor<'_>> {
         let vals: Vec<f64> = self
             .entries
             .iter()
@@ -218,20 +258,41 @@ impl ForwardModel {
             .collect();
         let k = SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, &vals)
             .map_err(|e| Error::Singular(format!("assembling: {e:?}")))?;
-        Llt::try_new_with_symbolic(self.llt_symbolic.clone(), k.as_ref(), Side::Lower).map_err(
-            |e| {
+        let par = Par::Seq;
+        let symbolic = &self.llt_symbolic;
+        let oom = || Error::arg("mesh", "out of memory for the factorisation");
+        let mut values = Vec::new();
+        values
+            .try_reserve_exact(symbolic.len_val())
+            .map_err(|_| oom())?;
+        values.resize(symbolic.len_val(), 0.0);
+        let mut buf = MemBuffer::try_new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+        )
+        .map_err(|_| oom())?;
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                k.as_ref(),
+                Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut buf),
+                Default::default(),
+            )
+            .map_err(|e| {
                 Error::Singular(format!(
                     "the system matrix is not positive definite ({e:?}); is every part of the \
                  mesh connected to an electrode?"
                 ))
-            },
-        )
+            })?;
+        Ok(Factor { symbolic, values })
     }
 
     /// Factorises K(sigma) and solves for a unit current into each electrode.
-    pub(crate) fn fields(&self, sigma: &[f64]) -> Result<Fields> {
+    pub(crate) fn fields(&self, sigma: &[f64]) -> Result<Fields<'_>> {
         self.check_sigma("sigma", sigma)?;
-        let llt = self.factorize(sigma)?;
+        let factor = self.factorize(sigma)?;
         let l = self.electrode_dof.len();
         let mut x = Mat::<f64>::zeros(self.n_dof, l);
         for (k, &d) in self.electrode_dof.iter().enumerate() {
@@ -239,7 +300,7 @@ impl ForwardModel {
                 x[(d, k)] = 1.0;
             }
         }
-        llt.solve_in_place(x.as_mut());
+        factor.solve_in_place(x.as_mut())?;
         let transfer = Mat::from_fn(l, l, |n, k| x[(self.electrode_dof[n], k)]);
         if transfer
             .col_iter()
@@ -248,7 +309,11 @@ impl ForwardModel {
         {
             return Err(Error::Singular("the solution is not finite".into()));
         }
-        Ok(Fields { x, transfer })
+        Ok(Fields {
+            x,
+            transfer,
+            factor,
+        })
     }
 
     /// Writes the protocol's voltages for the transfer matrix `r` into `out`.
@@ -266,9 +331,11 @@ impl ForwardModel {
         Ok(v)
     }
 
-    /// `solve` for each row of `sigmas` (K rows of E), sharing the symbolic factorisation;
-    /// split over `threads` worker threads.
-    pub fn solve_many(&self, sigmas: &[f64], threads: usize) -> Result<Vec<f64>> {
+    /// `solve` for each row of `sigmas` (K rows of E), sharing the symbolic factorisation.
+    /// Rows are independent: they are shared out over `threads` threads (`None`: the
+    /// package setting), each row solved on one thread, so the result does not depend on
+    /// the number of threads.
+    pub fn solve_many(&self, sigmas: &[f64], threads: Option<usize>) -> Result<Vec<f64>> {
         let e = self.mesh.n_elements();
         if e == 0 || sigmas.len() % e != 0 {
             return Err(Error::arg(
@@ -282,26 +349,22 @@ impl ForwardModel {
         let m = self.n_meas();
         let k = sigmas.len() / e;
         let mut out = vec![0.0; k * m];
-        let per = k.div_ceil(threads.max(1)).max(1);
-        std::thread::scope(|s| {
-            let handles: Vec<_> = out
-                .chunks_mut(per * m)
-                .zip(sigmas.chunks(per * e))
-                .map(|(o, sg)| {
-                    s.spawn(move || -> Result<()> {
-                        for (row, sig) in o.chunks_mut(m).zip(sg.chunks(e)) {
-                            let f = self.fields(sig)?;
-                            self.voltages_into(&f.transfer, row);
-                        }
-                        Ok(())
-                    })
-                })
-                .collect();
-            handles.into_iter().try_for_each(|h| {
-                h.join()
-                    .unwrap_or_else(|_| Err(Error::Singular("worker failed".into())))
-            })
-        })?;
+        let row = |(o, sig): (&mut [f64], &[f64])| -> Result<()> {
+            let f = self.fields(sig)?;
+            self.voltages_into(&f.transfer, o);
+            Ok(())
+        };
+        if k <= 1 {
+            out.chunks_mut(m.max(1))
+                .zip(sigmas.chunks(e))
+                .try_for_each(row)?;
+        } else {
+            threads::run_on(threads, |_| {
+                out.par_chunks_mut(m.max(1))
+                    .zip(sigmas.par_chunks(e))
+                    .try_for_each(row)
+            })?;
+        }
         Ok(out)
     }
 }

@@ -95,7 +95,7 @@ fn bad_conductivity_is_an_error() {
     assert!(f.solve(&s).is_err());
     s[3] = -1.0;
     assert!(f.solve(&s).is_err());
-    assert!(f.solve_many(&vec![1.0; e + 1], 2).is_err());
+    assert!(f.solve_many(&vec![1.0; e + 1], Some(2)).is_err());
     assert!(ForwardModel::new(
         ring_disk(2, 8).unwrap(),
         Protocol::adjacent(8).unwrap(),

@@ -15,8 +15,9 @@ pub const LANES: usize = 8;
 pub type Lanes = [f64; LANES];
 
 /// Paths and scores for `b` sequences; `log_emission` is (b, T, M) row-major. `paths` gets
-/// (b, T) state indices, `scores` the b path log-probabilities. Groups of sequences run on
-/// rayon's threads.
+/// (b, T) state indices, `scores` the b path log-probabilities. Groups of `LANES` sequences
+/// are shared out over the package's threads (the groups, and so the results, do not depend
+/// on the number of threads).
 pub fn viterbi_batch(
     log_emission: &[f64],
     b: usize,
@@ -51,24 +52,26 @@ fn run<B: BackPointer>(
     scores: &mut [f64],
 ) -> Result<()> {
     let m = trans.n_states();
-    paths
-        .par_chunks_mut(LANES * t)
-        .zip(scores.par_chunks_mut(LANES))
-        .zip(le.par_chunks(LANES * t * m))
-        .enumerate()
-        .try_for_each(|(g, ((p, s), l))| {
-            // A lone sequence gains nothing from the lanes.
-            if s.len() == 1 {
-                let (path, score) =
-                    viterbi(l, trans, log_prior).map_err(|e| name_sequence(e, g * LANES))?;
-                p.copy_from_slice(&path);
-                s[0] = score;
-                Ok(())
-            } else {
-                group::<B>(l, t, trans, log_prior, p, s)
-                    .map_err(|lane| name_sequence(infeasible(), g * LANES + lane))
-            }
-        })
+    crate::threads::run(|_| {
+        paths
+            .par_chunks_mut(LANES * t)
+            .zip(scores.par_chunks_mut(LANES))
+            .zip(le.par_chunks(LANES * t * m))
+            .enumerate()
+            .try_for_each(|(g, ((p, s), l))| {
+                // A lone sequence gains nothing from the lanes.
+                if s.len() == 1 {
+                    let (path, score) =
+                        viterbi(l, trans, log_prior).map_err(|e| name_sequence(e, g * LANES))?;
+                    p.copy_from_slice(&path);
+                    s[0] = score;
+                    Ok(())
+                } else {
+                    group::<B>(l, t, trans, log_prior, p, s)
+                        .map_err(|lane| name_sequence(infeasible(), g * LANES + lane))
+                }
+            })
+    })
 }
 
 /// Prefixes an infeasibility message with the sequence it concerns.

@@ -8,6 +8,7 @@ mod filters;
 mod model;
 mod sequences;
 mod simulated;
+mod threads;
 
 use crate::error::Error;
 use crate::hmm::{emission, forward_backward as hmm, transition};
@@ -107,6 +108,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.py().get_type::<SingularSystemError>(),
     )?;
     m.add("DEFAULT_CONTACT_IMPEDANCE", fem::DEFAULT_CONTACT_IMPEDANCE)?;
+    // Read once, at import: a bad value fails the import with an error naming the variable.
+    crate::threads::configure_from_env()?;
+    m.add_function(wrap_pyfunction!(threads::set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(threads::get_num_threads, m)?)?;
     m.add_class::<model::PyMesh>()?;
     m.add_class::<model::PyProtocol>()?;
     m.add_class::<model::PyForwardModel>()?;

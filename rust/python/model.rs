@@ -245,12 +245,13 @@ impl PyForwardModel {
         Ok(PyArray1::from_vec(py, v))
     }
 
-    #[pyo3(signature = (sigmas, threads=2))]
+    /// `threads`: None for the package setting (`set_num_threads`).
+    #[pyo3(signature = (sigmas, threads=None))]
     fn solve_many<'py>(
         &self,
         py: Python<'py>,
         sigmas: PyReadonlyArray2<'py, f64>,
-        threads: usize,
+        threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let k = sigmas.as_array().nrows();
         let s = slice2(&sigmas);
@@ -290,6 +291,11 @@ pub fn jac_matrix<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = jac.as_array().dim();
     let j = slice2(&jac);
-    let h = py.detach(|| reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, Par::rayon(0)))?;
+    let h = py.detach(|| {
+        crate::threads::run(|par| {
+            let par = reconstruct::par_for(r, c, par);
+            reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, par)
+        })
+    })?;
     Ok(mat_to_array2(py, h.as_ref()))
 }

@@ -173,18 +173,21 @@ pub fn posterior_mean_batch<'py>(
         if b == 0 || t == 0 {
             return Ok(());
         }
-        out.par_chunks_mut(t * 2)
-            .zip(lls.par_iter_mut())
-            .zip(le.par_chunks(t * m))
-            .try_for_each(|((o, ll), l)| {
-                let (post, v) = hmm::marginals(l, tr, &lp, true)?;
-                *ll = v;
-                for (row, c) in post.chunks(m).zip(o.chunks_mut(2)) {
-                    c[0] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[0]).sum();
-                    c[1] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[1]).sum();
-                }
-                Ok(())
-            })
+        // One sequence per task on the package's threads.
+        crate::threads::run(|_| {
+            out.par_chunks_mut(t * 2)
+                .zip(lls.par_iter_mut())
+                .zip(le.par_chunks(t * m))
+                .try_for_each(|((o, ll), l)| {
+                    let (post, v) = hmm::marginals(l, tr, &lp, true)?;
+                    *ll = v;
+                    for (row, c) in post.chunks(m).zip(o.chunks_mut(2)) {
+                        c[0] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[0]).sum();
+                        c[1] = row.iter().zip(pos.chunks(2)).map(|(p, q)| p * q[1]).sum();
+                    }
+                    Ok(())
+                })
+        })
     })?;
     Ok((
         Array3::from_shape_vec((b, t, 2), out)
@@ -229,7 +232,9 @@ pub fn paper_log_emission<'py>(
     let (t, m) = recon.as_array().dim();
     let (x, lp) = (slice2(&recon), slice1(&log_pi));
     let mut out = vec![0.0; t * m];
-    py.detach(|| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))?;
+    py.detach(|| {
+        crate::threads::run(|_| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))
+    })?;
     to_array2(py, out, t, m)
 }
 
@@ -246,23 +251,32 @@ pub fn profiled_log_likelihood<'py>(
     let (m, nd) = d.as_array().dim();
     let (yv, dv) = (slice2(&y), slice2(&d));
     let out = py.detach(|| {
-        emission::profiled_log_likelihood(
-            mat_ref(&yv, t, n),
-            mat_ref(&dv, m, nd),
-            variance,
-            Par::rayon(0),
-        )
+        crate::threads::run(|par| {
+            let work = t.saturating_mul(m).saturating_mul(n);
+            let par = crate::threads::par_for_work(work, par);
+            emission::profiled_log_likelihood(
+                mat_ref(&yv, t, n),
+                mat_ref(&dv, m, nd),
+                variance,
+                par,
+            )
+        })
     })?;
     to_array2(py, out, t, m)
 }
 
-/// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.
+/// Frames per task of `reconstruct_frames`: a sequential product of some milliseconds.
+const FRAMES_PER_TASK: usize = 512;
+
+/// x = y H^T for frames y (K, n) and H (M, n): (K, M). Blocks of `FRAMES_PER_TASK` frames
+/// are independent products, shared out over the package's threads.
 #[pyfunction]
 pub fn reconstruct_frames<'py>(
     py: Python<'py>,
     h: PyReadonlyArray2<'py, f64>,
     y: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    use rayon::prelude::*;
     let (m, n) = h.as_array().dim();
     let (k, ny) = y.as_array().dim();
     if ny != n {
@@ -271,16 +285,31 @@ pub fn reconstruct_frames<'py>(
     let (hv, yv) = (slice2(&h), slice2(&y));
     // x^T (M x K, column-major) is x (K x M, row-major): the output needs no copy.
     let mut x = vec![0.0; k * m];
-    py.detach(|| {
+    let block = |(xb, yb): (&mut [f64], &[f64])| {
+        let kb = yb.len() / n.max(1);
         faer::linalg::matmul::matmul(
-            faer::MatMut::from_column_major_slice_mut(&mut x, m, k),
+            faer::MatMut::from_column_major_slice_mut(xb, m, kb),
             faer::Accum::Replace,
             mat_ref(&hv, m, n),
-            faer::MatRef::from_column_major_slice(&yv, n, k),
+            faer::MatRef::from_column_major_slice(yb, n, kb),
             1.0,
-            Par::rayon(0),
+            Par::Seq,
         );
-        crate::simd::clear_upper_everywhere();
-    });
+        crate::simd::clear_upper();
+    };
+    if m > 0 && n > 0 && k > 0 {
+        py.detach(|| {
+            let (xs, ys) = (FRAMES_PER_TASK * m, FRAMES_PER_TASK * n);
+            if k <= FRAMES_PER_TASK {
+                block((&mut x, &yv));
+                Ok(())
+            } else {
+                crate::threads::run(|_| {
+                    x.par_chunks_mut(xs).zip(yv.par_chunks(ys)).for_each(block);
+                    Ok(())
+                })
+            }
+        })?;
+    }
     to_array2(py, x, k, m)
 }

@@ -92,15 +92,19 @@ pub fn noisy_frames(
     let source = FrameSource::new(dictionary, n, v0, snr_db)?;
     source.check_paths(paths, t_len, seeds)?;
     let mut out = vec![0.0; paths.len() * n];
-    out.par_chunks_mut(t_len * n)
-        .zip(paths.par_chunks(t_len))
-        .zip(seeds.par_iter())
-        .for_each(|((o, path), &seed)| {
-            let mut rng = FrameSource::stream(seed);
-            for (row, &k) in o.chunks_mut(n).zip(path) {
-                source.frame(k, &mut rng, row);
-            }
-        });
+    // One trajectory per task; its frames depend on its seed alone, not on the threads.
+    crate::threads::run(|_| {
+        out.par_chunks_mut(t_len * n)
+            .zip(paths.par_chunks(t_len))
+            .zip(seeds.par_iter())
+            .for_each(|((o, path), &seed)| {
+                let mut rng = FrameSource::stream(seed);
+                for (row, &k) in o.chunks_mut(n).zip(path) {
+                    source.frame(k, &mut rng, row);
+                }
+            });
+        Ok(())
+    })?;
     Ok(out)
 }
 

@@ -68,6 +68,9 @@ pub struct Estimates {
 /// Sequences per task: enough that each thread gets one or two tasks, a multiple of the
 /// Viterbi lanes, and few enough that a frame's working set stays in the L2 cache.
 const MAX_GROUP: usize = 64;
+/// Tasks per thread, for the threads to share the work out when another process takes
+/// part of a core. The estimates do not depend on the grouping.
+const TASKS_PER_THREAD: usize = 1;
 
 /// Runs `trackers` on the frames of R trajectories (`paths`, R x T, element indices of the
 /// source's dictionary), trajectory r drawn from the stream of `seeds[r]`: the same frames
@@ -135,20 +138,27 @@ fn run<B: BackPointer>(
     trackers: &Trackers,
 ) -> Result<Estimates> {
     let r = seeds.len();
-    let per_thread = r.div_ceil(rayon::current_num_threads().max(1));
-    let group = per_thread.div_ceil(LANES).clamp(1, MAX_GROUP / LANES) * LANES;
     let mut out = vec![[0usize; 3]; r * t_len];
-    let seconds = paths
-        .par_chunks(group * t_len)
-        .zip(seeds.par_chunks(group))
-        .zip(out.par_chunks_mut(group * t_len))
-        .enumerate()
-        .map(|(g, ((p, s), o))| {
-            chunk::<B>(source, p, s, t_len, trackers, o)
-                .map_err(|seq| name_sequence(infeasible(), g * group + seq))
-        })
-        .try_reduce(Seconds::default, |a, b| Ok(a + b))?;
-    crate::simd::clear_upper_everywhere();
+    let seconds = crate::threads::run(|_| {
+        let tasks = TASKS_PER_THREAD * rayon::current_num_threads();
+        let group = r
+            .div_ceil(tasks)
+            .div_ceil(LANES)
+            .clamp(1, MAX_GROUP / LANES)
+            * LANES;
+        let seconds = paths
+            .par_chunks(group * t_len)
+            .zip(seeds.par_chunks(group))
+            .zip(out.par_chunks_mut(group * t_len))
+            .enumerate()
+            .map(|(g, ((p, s), o))| {
+                chunk::<B>(source, p, s, t_len, trackers, o)
+                    .map_err(|seq| name_sequence(infeasible(), g * group + seq))
+            })
+            .try_reduce(Seconds::default, |a, b| Ok(a + b))?;
+        crate::simd::clear_upper_everywhere();
+        Ok(seconds)
+    })?;
     let column = |k: usize| out.iter().map(|e| e[k]).collect::<Vec<_>>();
     Ok(Estimates {
         jac: trackers.jac.map(|_| column(0)),

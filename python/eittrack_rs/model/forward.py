@@ -47,14 +47,24 @@ class ForwardModel(_core.ForwardModel):
         """Voltages (n_meas,) for conductivity ``sigma`` (scalar or one per element)."""
         return super().solve(self._sigma("sigma", sigma))
 
-    def solve_many(self, sigmas, threads: int = 2) -> np.ndarray:
-        """Voltages (K, n_meas) for each row of ``sigmas`` (K, E); releases the GIL."""
+    def solve_many(self, sigmas, threads: int | None = None) -> np.ndarray:
+        """Voltages (K, n_meas) for each row of ``sigmas`` (K, E); releases the GIL.
+
+        The rows are shared out over ``threads`` threads: None for the package setting
+        (``et.set_num_threads``), an int for this call only. The result does not depend on
+        it."""
         s = real_array("sigmas", sigmas, ndim=2)
         if s.shape[1] != self.mesh.n_elements:
             raise ValueError(f"sigmas: expected shape (K, {self.mesh.n_elements}), got {s.shape}")
+        if threads is not None:
+            if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
+                raise TypeError(f"threads: expected an int or None, got {threads!r}")
+            if threads < 1:
+                raise _core.EitError(f"threads: expected at least 1 thread, got {threads}")
+            threads = int(threads)
         if s.shape[0] == 0:
             return np.zeros((0, self.n_meas))
-        return super().solve_many(s, threads=max(1, int(threads)))
+        return super().solve_many(s, threads=threads)
 
     def jacobian(self, sigma=1.0) -> np.ndarray:
         """J (n_meas, E) = dv/dsigma at ``sigma``, by the adjoint method. This is the true
