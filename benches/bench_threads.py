@@ -197,8 +197,8 @@ def fmt(s: float) -> str:
 def report(load: str, res: dict, workloads, loadavg: tuple) -> bool:
     best, threads = res["best"], res["threads"]
     print(f"\n{load}: load average before {loadavg[0]}, after {loadavg[1]}")
-    d_n = threads[(workloads[0], "default")]
-    print(f"{'workload':<18} {'default (' + str(d_n) + ' threads)':>22} {'1 thread':>12} {'ratio':>7}")
+    head = f"default ({threads[(workloads[0], 'default')]} threads)"
+    print(f"{'workload':<18} {head:>22} {'1 thread':>12} {'ratio':>7}")
     ok = True
     for name in workloads:
         d, one = best[(name, "default")], best[(name, "1 thread")]
@@ -207,7 +207,7 @@ def report(load: str, res: dict, workloads, loadavg: tuple) -> bool:
     if ("solve", "skfem") in best:
         s, d = best[("solve", "skfem")], best[("solve", "default")]
         ok &= s >= 3.0 * d
-        print(f"scikit-fem + SuperLU (BLAS 1 thread): {fmt(s)}; solve default {fmt(d)}: {s / d:.1f}x")
+        print(f"scikit-fem + SuperLU (BLAS 1 thread) {fmt(s)}, ours {fmt(d)}: {s / d:.1f}x")
     return ok
 
 

@@ -47,38 +47,51 @@ impl ForwardModel {
                     *o = -(m[n * l + a] - m[n * l + b] - m[mm * l + a] + m[mm * l + b]);
                 }
             }
+            out.iter().all(|v| v.is_finite())
         };
         let task = ELEMENTS_PER_TASK * n_meas.max(1);
-        if n_elem > ELEMENTS_PER_TASK {
+        let parallel = n_elem > ELEMENTS_PER_TASK;
+        let (finite, j) = if parallel {
             threads::run(|_| {
-                jt.par_chunks_mut(task).enumerate().for_each(fill);
-                Ok(())
-            })?;
+                let finite = jt.par_chunks_mut(task).enumerate().map(fill).all(|ok| ok);
+                Ok((finite, transpose(&jt, n_elem, n_meas, true)))
+            })?
         } else {
-            jt.chunks_mut(task).enumerate().for_each(fill);
-        }
-        if jt.iter().any(|v| !v.is_finite()) {
+            let finite = jt.chunks_mut(task).enumerate().map(fill).all(|ok| ok);
+            (finite, transpose(&jt, n_elem, n_meas, false))
+        };
+        if !finite {
             return Err(Error::arg(
                 "sigma",
                 "the Jacobian is not finite at these conductivities (over- or underflow)",
             ));
         }
-        Ok(transpose(&jt, n_elem, n_meas))
+        Ok(j)
     }
 }
 
-/// Blocked transpose of a row-major (rows x cols) matrix.
-pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
+/// Blocked transpose of a row-major (rows x cols) matrix; `parallel`: blocks of output
+/// rows on the current pool.
+pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize, parallel: bool) -> Vec<f64> {
     const B: usize = 32;
     let mut t = vec![0.0; a.len()];
-    for r0 in (0..rows).step_by(B) {
-        for c0 in (0..cols).step_by(B) {
+    if rows == 0 {
+        return t;
+    }
+    let block = |(cb, tb): (usize, &mut [f64])| {
+        let c0 = cb * B;
+        for r0 in (0..rows).step_by(B) {
             for r in r0..(r0 + B).min(rows) {
-                for c in c0..(c0 + B).min(cols) {
-                    t[c * rows + r] = a[r * cols + c];
+                for (i, c) in (c0..(c0 + B).min(cols)).enumerate() {
+                    tb[i * rows + r] = a[r * cols + c];
                 }
             }
         }
+    };
+    if parallel {
+        t.par_chunks_mut(B * rows).enumerate().for_each(block);
+    } else {
+        t.chunks_mut(B * rows).enumerate().for_each(block);
     }
     t
 }

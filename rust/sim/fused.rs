@@ -65,12 +65,12 @@ pub struct Estimates {
     pub seconds: Seconds,
 }
 
-/// Sequences per task: enough that each thread gets one or two tasks, a multiple of the
-/// Viterbi lanes, and few enough that a frame's working set stays in the L2 cache.
-const MAX_GROUP: usize = 64;
-/// Tasks per thread, for the threads to share the work out when another process takes
-/// part of a core. The estimates do not depend on the grouping.
-const TASKS_PER_THREAD: usize = 1;
+/// Sequences per task, a multiple of the Viterbi lanes. Fixed, so that the tasks do not
+/// depend on the number of threads, and small, so that a few hundred sequences make several
+/// tasks per thread: the threads then share the work out evenly, also when another process
+/// takes part of a core. The cost per sequence measured the same from 8 to 64 sequences per
+/// group (1.35 to 1.46 CPU-seconds for the experiment's 5 x 100 sequences, one thread).
+const GROUP: usize = 2 * LANES;
 
 /// Runs `trackers` on the frames of R trajectories (`paths`, R x T, element indices of the
 /// source's dictionary), trajectory r drawn from the stream of `seeds[r]`: the same frames
@@ -140,20 +140,14 @@ fn run<B: BackPointer>(
     let r = seeds.len();
     let mut out = vec![[0usize; 3]; r * t_len];
     let seconds = crate::threads::run(|_| {
-        let tasks = TASKS_PER_THREAD * rayon::current_num_threads();
-        let group = r
-            .div_ceil(tasks)
-            .div_ceil(LANES)
-            .clamp(1, MAX_GROUP / LANES)
-            * LANES;
         let seconds = paths
-            .par_chunks(group * t_len)
-            .zip(seeds.par_chunks(group))
-            .zip(out.par_chunks_mut(group * t_len))
+            .par_chunks(GROUP * t_len)
+            .zip(seeds.par_chunks(GROUP))
+            .zip(out.par_chunks_mut(GROUP * t_len))
             .enumerate()
             .map(|(g, ((p, s), o))| {
                 chunk::<B>(source, p, s, t_len, trackers, o)
-                    .map_err(|seq| name_sequence(infeasible(), g * group + seq))
+                    .map_err(|seq| name_sequence(infeasible(), g * GROUP + seq))
             })
             .try_reduce(Seconds::default, |a, b| Ok(a + b))?;
         crate::simd::clear_upper_everywhere();

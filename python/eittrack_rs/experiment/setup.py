@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,7 +79,8 @@ class Setup:
 def build_setup(cfg: Config) -> Setup:
     """Meshes, models and matrices. The Kalman gains of the paper-literal (q, r) need only
     the inverse mesh: they are computed on a second thread (in Rust, without the GIL) while
-    pyEIT meshes the forward mesh."""
+    pyEIT meshes the forward mesh, when the package may use more than one thread
+    (``et.set_num_threads``)."""
     t0 = time.perf_counter()
     protocol = Protocol.opposite_adjacent(cfg.n_electrodes)
     inv_mesh = disk_mesh(cfg.n_electrodes, h0=cfg.inverse_h0, seed=cfg.mesh_seed)
@@ -88,7 +89,7 @@ def build_setup(cfg: Config) -> Setup:
     a_matrix = _core.neighbour_state_matrix(trans)
     t1 = time.perf_counter()
     kalman, timings = {}, {"inverse mesh and Jacobian": t1 - t0}
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    with ThreadPoolExecutor(max_workers=1) if _core.get_num_threads() > 1 else _Inline() as pool:
         gains = None
         if "kf" in cfg.methods:
             gains = pool.submit(_timed, _core.KalmanFilter, a_matrix, jac, cfg.q, cfg.r, cfg.frames)
@@ -118,6 +119,24 @@ def build_setup(cfg: Config) -> Setup:
         timings=timings,
         _kf=kalman,
     )
+
+
+class _Inline:
+    """An executor that runs each task at once on the calling thread: the one thread."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def submit(self, fn, *args) -> Future:
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args))
+        except Exception as e:  # noqa: BLE001 (delivered by f.result(), as a pool would)
+            f.set_exception(e)
+        return f
 
 
 def _timed(f, *args):
