@@ -53,11 +53,11 @@ impl ForwardModel {
         let parallel = n_elem > ELEMENTS_PER_TASK;
         let (finite, j) = if parallel {
             threads::run(|_| {
-                let finite = jt.par_chunks_mut(task).enumerate().map(fill).all(|ok| ok);
+                let finite = jt.par_chunks_mut(task).enumerate().all(fill);
                 Ok((finite, transpose(&jt, n_elem, n_meas, true)))
             })?
         } else {
-            let finite = jt.chunks_mut(task).enumerate().map(fill).all(|ok| ok);
+            let finite = jt.chunks_mut(task).enumerate().all(fill);
             (finite, transpose(&jt, n_elem, n_meas, false))
         };
         if !finite {
