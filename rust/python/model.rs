@@ -342,19 +342,19 @@ impl PyForwardModel {
         Ok(PyArray1::from_vec(py, v))
     }
 
-    #[pyo3(signature = (sigmas, threads=Count(Ok(2))))]
-    #[pyo3(text_signature = "($self, sigmas, threads=2)")]
+    /// `threads`: None for the package setting (`set_num_threads`).
+    #[pyo3(signature = (sigmas, threads=None))]
     fn solve_many<'py>(
         &self,
         py: Python<'py>,
         sigmas: PyReadonlyArray2<'py, f64>,
-        threads: Count,
+        threads: Option<Count>,
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let threads = threads.get("threads")?;
-        if threads > MAX_THREADS {
+        let threads = threads.map(|t| t.get("threads")).transpose()?;
+        if let Some(t) = threads.filter(|&t| t > MAX_THREADS) {
             return Err(shape_err(
                 "threads",
-                format!("expected at most {MAX_THREADS} threads, got {threads}"),
+                format!("expected at most {MAX_THREADS} threads, got {t}"),
             ));
         }
         let k = sigmas.as_array().nrows();
@@ -411,6 +411,11 @@ pub fn jac_matrix<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = jac.as_array().dim();
     let j = slice2(&jac, "jac")?;
-    let h = py.detach(|| reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, Par::rayon(0)))?;
+    let h = py.detach(|| {
+        crate::threads::run(|par| {
+            let par = reconstruct::par_for(r, c, par);
+            reconstruct::jac_matrix(mat_ref(&j, r, c), lam, p, par)
+        })
+    })?;
     Ok(mat_to_array2(py, h.as_ref()))
 }

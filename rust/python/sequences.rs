@@ -284,7 +284,9 @@ pub fn posterior_batch<'py>(
     // Checked here too: an empty batch must not let a bad prior through.
     hmm::check_log_prior(&lp, m)?;
     let tr = &transition.inner;
-    let posts = py.detach(|| scaled::posterior_batch(&le, b, tr, &lp, &pos, marginals))?;
+    let posts = py.detach(|| {
+        crate::threads::run(|_| scaled::posterior_batch(&le, b, tr, &lp, &pos, marginals))
+    })?;
     let mut means = Vec::with_capacity(b * t * 2);
     let mut spread = Vec::with_capacity(b * t);
     let mut lls = Vec::with_capacity(b);
@@ -329,7 +331,8 @@ pub fn log_likelihood_batch<'py>(
     let le = c_slice(&log_emission, "log_emission")?;
     let lp = slice1(&log_prior, "log_prior")?;
     let tr = &transition.inner;
-    let lls = py.detach(|| scaled::log_likelihood_batch(&le, b, tr, &lp))?;
+    let lls =
+        py.detach(|| crate::threads::run(|_| scaled::log_likelihood_batch(&le, b, tr, &lp)))?;
     Ok(PyArray1::from_vec(py, lls))
 }
 
@@ -376,7 +379,9 @@ pub fn paper_log_emission<'py>(
     let (t, m) = recon.as_array().dim();
     let (x, lp) = (slice2(&recon, "recon")?, slice1(&log_pi, "log_pi")?);
     let mut out = vec![0.0; t * m];
-    py.detach(|| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))?;
+    py.detach(|| {
+        crate::threads::run(|_| emission::paper_log_emission(&x, &mut out, m, &lp, floor, sign))
+    })?;
     to_array2(py, out, t, m)
 }
 
@@ -396,12 +401,16 @@ pub fn profiled_log_likelihood<'py>(
     crate::error::ensure_finite("d", &dv)?;
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 8)?;
     let out = py.detach(|| {
-        emission::profiled_log_likelihood(
-            mat_ref(&yv, t, n),
-            mat_ref(&dv, m, nd),
-            variance,
-            Par::rayon(0),
-        )
+        crate::threads::run(|par| {
+            let work = t.saturating_mul(m).saturating_mul(n);
+            let par = crate::threads::par_for_work(work, par);
+            emission::profiled_log_likelihood(
+                mat_ref(&yv, t, n),
+                mat_ref(&dv, m, nd),
+                variance,
+                par,
+            )
+        })
     })?;
     to_array2(py, out, t, m)
 }
@@ -425,24 +434,32 @@ pub fn profiled_emission<'py>(
     crate::error::ensure_finite("d", &dv)?;
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 8)?;
     let (out, mismatch) = py.detach(|| {
-        emission::profiled_emission(
-            mat_ref(&yv, t, n),
-            mat_ref(&dv, m, nd),
-            noise_var,
-            mismatch_var,
-            Par::rayon(0),
-        )
+        crate::threads::run(|par| {
+            let work = t.saturating_mul(m).saturating_mul(n);
+            emission::profiled_emission(
+                mat_ref(&yv, t, n),
+                mat_ref(&dv, m, nd),
+                noise_var,
+                mismatch_var,
+                crate::threads::par_for_work(work, par),
+            )
+        })
     })?;
     Ok((to_array2(py, out, t, m)?, mismatch))
 }
 
-/// x = y H^T for frames y (K, n) and H (M, n): (K, M), a parallel GEMM.
+/// Frames per task of `reconstruct_frames`: a sequential product of some milliseconds.
+const FRAMES_PER_TASK: usize = 512;
+
+/// x = y H^T for frames y (K, n) and H (M, n): (K, M). Blocks of `FRAMES_PER_TASK` frames
+/// are independent products, shared out over the package's threads.
 #[pyfunction]
 pub fn reconstruct_frames<'py>(
     py: Python<'py>,
     h: PyReadonlyArray2<'py, f64>,
     y: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    use rayon::prelude::*;
     let (m, n) = h.as_array().dim();
     let (k, ny) = y.as_array().dim();
     if ny != n {
@@ -453,16 +470,31 @@ pub fn reconstruct_frames<'py>(
     crate::error::ensure_finite("y", &yv)?;
     // x^T (M x K, column-major) is x (K x M, row-major): the output needs no copy.
     let mut x = crate::error::try_filled("y", crate::error::checked_count("y", &[k, m])?, 0.0)?;
-    py.detach(|| {
+    let block = |(xb, yb): (&mut [f64], &[f64])| {
+        let kb = yb.len() / n.max(1);
         faer::linalg::matmul::matmul(
-            faer::MatMut::from_column_major_slice_mut(&mut x, m, k),
+            faer::MatMut::from_column_major_slice_mut(xb, m, kb),
             faer::Accum::Replace,
             mat_ref(&hv, m, n),
-            faer::MatRef::from_column_major_slice(&yv, n, k),
+            faer::MatRef::from_column_major_slice(yb, n, kb),
             1.0,
-            Par::rayon(0),
+            Par::Seq,
         );
-        crate::simd::clear_upper_everywhere();
-    });
+        crate::simd::clear_upper();
+    };
+    if m > 0 && n > 0 && k > 0 {
+        py.detach(|| {
+            let (xs, ys) = (FRAMES_PER_TASK * m, FRAMES_PER_TASK * n);
+            if k <= FRAMES_PER_TASK {
+                block((&mut x, &yv));
+                Ok(())
+            } else {
+                crate::threads::run(|_| {
+                    x.par_chunks_mut(xs).zip(yv.par_chunks(ys)).for_each(block);
+                    Ok(())
+                })
+            }
+        })?;
+    }
     to_array2(py, x, k, m)
 }

@@ -96,15 +96,19 @@ pub fn noisy_frames(
     source.check_paths(paths, t_len, seeds)?;
     // A few short paths over long rows can ask for far more than the inputs hold.
     let mut out = try_filled("paths", checked_count("paths", &[paths.len(), n])?, 0.0)?;
-    out.par_chunks_mut(t_len * n)
-        .zip(paths.par_chunks(t_len))
-        .zip(seeds.par_iter())
-        .for_each(|((o, path), &seed)| {
-            let mut rng = FrameSource::stream(seed);
-            for (row, &k) in o.chunks_mut(n).zip(path) {
-                source.frame(k, &mut rng, row);
-            }
-        });
+    // One trajectory per task; its frames depend on its seed alone, not on the threads.
+    crate::threads::run(|_| {
+        out.par_chunks_mut(t_len * n)
+            .zip(paths.par_chunks(t_len))
+            .zip(seeds.par_iter())
+            .for_each(|((o, path), &seed)| {
+                let mut rng = FrameSource::stream(seed);
+                for (row, &k) in o.chunks_mut(n).zip(path) {
+                    source.frame(k, &mut rng, row);
+                }
+            });
+        Ok(())
+    })?;
     Ok(out)
 }
 

@@ -65,9 +65,12 @@ pub struct Estimates {
     pub seconds: Seconds,
 }
 
-/// Sequences per task: enough that each thread gets one or two tasks, a multiple of the
-/// Viterbi lanes, and few enough that a frame's working set stays in the L2 cache.
-const MAX_GROUP: usize = 64;
+/// Sequences per task, a multiple of the Viterbi lanes. Fixed, so that the tasks do not
+/// depend on the number of threads, and small, so that a few hundred sequences make several
+/// tasks per thread: the threads then share the work out evenly, also when another process
+/// takes part of a core. The cost per sequence measured the same from 8 to 64 sequences per
+/// group (1.35 to 1.46 CPU-seconds for the experiment's 5 x 100 sequences, one thread).
+const GROUP: usize = 2 * LANES;
 
 /// Runs `trackers` on the frames of R trajectories (`paths`, R x T, element indices of the
 /// source's dictionary), trajectory r drawn from the stream of `seeds[r]`: the same frames
@@ -111,9 +114,9 @@ pub fn track_simulated(
     };
     if let Some(hmm) = &trackers.hmm {
         // The lockstep Viterbi keeps T x M back-pointers (4 bytes at most) per sequence in
-        // flight: at most a group of MAX_GROUP per thread.
-        let in_flight = (seeds.len().div_ceil(LANES) * LANES)
-            .min(rayon::current_num_threads().max(1) * MAX_GROUP);
+        // flight: at most a group of GROUP per thread.
+        let in_flight =
+            (seeds.len().div_ceil(LANES) * LANES).min(crate::threads::num_threads().max(1) * GROUP);
         let back = checked_count("paths", &[t_len, hmm.transition.n_states(), in_flight])?;
         ensure_fits("paths", back, 4)?;
     }
@@ -138,20 +141,21 @@ fn run<B: BackPointer>(
     trackers: &Trackers,
 ) -> Result<Estimates> {
     let r = seeds.len();
-    let per_thread = r.div_ceil(rayon::current_num_threads().max(1));
-    let group = per_thread.div_ceil(LANES).clamp(1, MAX_GROUP / LANES) * LANES;
     let mut out = vec![[0usize; 3]; r * t_len];
-    let seconds = paths
-        .par_chunks(group * t_len)
-        .zip(seeds.par_chunks(group))
-        .zip(out.par_chunks_mut(group * t_len))
-        .enumerate()
-        .map(|(g, ((p, s), o))| {
-            chunk::<B>(source, p, s, t_len, trackers, o)
-                .map_err(|seq| name_sequence(infeasible(), g * group + seq))
-        })
-        .try_reduce(Seconds::default, |a, b| Ok(a + b))?;
-    crate::simd::clear_upper_everywhere();
+    let seconds = crate::threads::run(|_| {
+        let seconds = paths
+            .par_chunks(GROUP * t_len)
+            .zip(seeds.par_chunks(GROUP))
+            .zip(out.par_chunks_mut(GROUP * t_len))
+            .enumerate()
+            .map(|(g, ((p, s), o))| {
+                chunk::<B>(source, p, s, t_len, trackers, o)
+                    .map_err(|seq| name_sequence(infeasible(), g * GROUP + seq))
+            })
+            .try_reduce(Seconds::default, |a, b| Ok(a + b))?;
+        crate::simd::clear_upper_everywhere();
+        Ok(seconds)
+    })?;
     let column = |k: usize| out.iter().map(|e| e[k]).collect::<Vec<_>>();
     Ok(Estimates {
         jac: trackers.jac.map(|_| column(0)),
