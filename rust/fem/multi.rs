@@ -16,7 +16,6 @@
 
 use super::ForwardModel;
 use crate::error::{ensure_finite, Error, Result};
-use faer::linalg::solvers::Solve;
 use faer::Mat;
 use nalgebra::{DMatrix, Matrix2x3, Matrix3};
 
@@ -52,7 +51,6 @@ impl ForwardModel {
             ));
         }
         let f = self.fields(background)?;
-        let llt = self.factorize(background)?;
         let mut kinv = vec![0.0; n * n];
         const BLOCK: usize = 256;
         for c0 in (0..n).step_by(BLOCK) {
@@ -63,7 +61,7 @@ impl ForwardModel {
                     y[(c, c - c0)] = 1.0;
                 }
             }
-            llt.solve_in_place(y.as_mut());
+            f.factor.solve_in_place(y.as_mut())?;
             for c in c0..c1 {
                 if c == self.ground {
                     continue;
