@@ -375,6 +375,26 @@ fn scaled_backward(tier: Tier, log_emission: &[f64], trans: &Transition, post: &
     true
 }
 
+/// `f` on each of the B equal-length sequences of `log_emission` (B x T x M), in parallel,
+/// results in sequence order.
+fn per_sequence<R: Send>(
+    log_emission: &[f64],
+    b: usize,
+    f: impl Fn(&[f64]) -> Result<R> + Sync + Send,
+) -> Result<Vec<R>> {
+    if b == 0 {
+        return Ok(Vec::new());
+    }
+    let per = log_emission.len() / b;
+    if per * b != log_emission.len() {
+        return Err(crate::error::Error::arg(
+            "log_emission",
+            "expected B sequences of equal length",
+        ));
+    }
+    log_emission.par_chunks(per.max(1)).map(f).collect()
+}
+
 /// [`posterior`] for B sequences (B x T x M) sharing one transition and prior, in
 /// parallel.
 pub fn posterior_batch(
@@ -385,20 +405,9 @@ pub fn posterior_batch(
     positions: &[f64],
     marginals: bool,
 ) -> Result<Vec<Posterior>> {
-    if b == 0 {
-        return Ok(Vec::new());
-    }
-    let per = log_emission.len() / b;
-    if per * b != log_emission.len() {
-        return Err(crate::error::Error::arg(
-            "log_emission",
-            "expected B sequences of equal length",
-        ));
-    }
-    log_emission
-        .par_chunks(per.max(1))
-        .map(|le| posterior(le, trans, log_prior, positions, marginals))
-        .collect()
+    per_sequence(log_emission, b, |le| {
+        posterior(le, trans, log_prior, positions, marginals)
+    })
 }
 
 /// The summed log-likelihood of B sequences (B x T x M), each by the forward recursion, in
@@ -409,20 +418,7 @@ pub fn log_likelihood_batch(
     trans: &Transition,
     log_prior: &[f64],
 ) -> Result<Vec<f64>> {
-    if b == 0 {
-        return Ok(Vec::new());
-    }
-    let per = log_emission.len() / b;
-    if per * b != log_emission.len() {
-        return Err(crate::error::Error::arg(
-            "log_emission",
-            "expected B sequences of equal length",
-        ));
-    }
-    log_emission
-        .par_chunks(per.max(1))
-        .map(|le| log_likelihood(le, trans, log_prior))
-        .collect()
+    per_sequence(log_emission, b, |le| log_likelihood(le, trans, log_prior))
 }
 
 #[cfg(test)]
