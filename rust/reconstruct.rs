@@ -4,6 +4,19 @@ use crate::dense::llt_solve_in_place;
 use crate::error::{ensure_finite, Error, Result};
 use faer::{Mat, MatRef, Par};
 
+/// The element estimate of JAC and of the Kalman filter: the index of the largest `sign * x`
+/// (sign +1 for a conductive target, -1 for an insulating one), the first of equals.
+pub fn peak(x: &[f64], sign: f64) -> usize {
+    let (mut best, mut arg) = (f64::NEG_INFINITY, 0);
+    for (i, &v) in x.iter().enumerate() {
+        if sign * v > best {
+            best = sign * v;
+            arg = i;
+        }
+    }
+    arg
+}
+
 /// H (E x n_meas) from J (n_meas x E). With R = lam diag(J^T J)^p positive, the push-through
 /// identity H = R^-1 J^T (J R^-1 J^T + I)^-1 needs only an n_meas x n_meas Cholesky solve,
 /// which is the smaller system whenever E > n_meas; otherwise the E x E system is solved.

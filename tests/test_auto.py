@@ -188,7 +188,7 @@ def test_auto_state_mesh_on_a_square_tracks_a_target():
     assert err.mean() < 0.5 / 3, err.mean()
     assert res.info["state_mesh_elements"] == state.n_elements
     ratio = np.median(res.spread) / np.median(err)
-    assert 1 / 3 < ratio < 3, ratio
+    assert ratio > 1 / 3 and ratio < 3, ratio
 
 
 def test_auto_state_mesh_with_cem_electrodes():

@@ -120,14 +120,7 @@ impl PyKalmanFilter {
         py.detach(|| {
             self.inner
                 .filter_batch(&yv, b, t, &mut out, |ti, x, share| {
-                    let (mut best, mut arg) = (f64::NEG_INFINITY, 0);
-                    for (i, &v) in x.iter().enumerate() {
-                        if sign * v > best {
-                            best = sign * v;
-                            arg = i;
-                        }
-                    }
-                    share[ti] = arg as i64;
+                    share[ti] = crate::reconstruct::peak(x, sign) as i64;
                 })
         })?;
         Ok(Array2::from_shape_vec((b, t), out)

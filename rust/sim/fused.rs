@@ -12,6 +12,7 @@ use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{infeasible, with_back_pointer, BackPointer};
 use crate::hmm::viterbi_lanes::{name_sequence, Lanes, Lockstep, LANES};
 use crate::kalman::{Batch, KalmanFilter};
+use crate::reconstruct::peak;
 use crate::sim::frames::FrameSource;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -165,18 +166,6 @@ fn run<B: BackPointer>(
     })
 }
 
-/// The index of the largest `sign * x` (the first of equals).
-fn argmax(x: &[f64], sign: f64) -> usize {
-    let (mut best, mut arg) = (f64::NEG_INFINITY, 0);
-    for (i, &v) in x.iter().enumerate() {
-        if sign * v > best {
-            best = sign * v;
-            arg = i;
-        }
-    }
-    arg
-}
-
 /// x = H y for the group's frames: H (rows x n, row-major), y column s at `y[s * stride..]`,
 /// x column-major (rows x c).
 fn product(h: &[f64], y: &[f64], n: usize, stride: usize, c: usize, x: &mut [f64]) {
@@ -250,7 +239,7 @@ fn chunk<B: BackPointer>(
             product(h, y, n, stride, c, &mut x_jac);
             let m = h.len() / n;
             for (s, x) in x_jac.chunks(m).enumerate() {
-                out[s * t_len + t][0] = argmax(x, tr.sign);
+                out[s * t_len + t][0] = peak(x, tr.sign);
             }
         }
         let clock = lap(clock, &mut secs.jac);
@@ -281,7 +270,7 @@ fn chunk<B: BackPointer>(
         if let (Some(kf), Some(b)) = (tr.kf, &mut batch) {
             b.update(kf, t);
             for (s, x) in b.x.chunks(kf.n_states()).enumerate() {
-                out[s * t_len + t][1] = argmax(x, tr.sign);
+                out[s * t_len + t][1] = peak(x, tr.sign);
             }
         }
         lap(clock, &mut secs.kf);
@@ -379,12 +368,12 @@ mod tests {
         };
         let jac: Vec<usize> = y
             .chunks(n)
-            .map(|f| argmax(&product(&h_jac, f), 1.0))
+            .map(|f| peak(&product(&h_jac, f), 1.0))
             .collect();
         assert_eq!(est.jac.unwrap(), jac);
         let mut kf_states = vec![0usize; r * t];
         kf.filter_batch(&y, r, t, &mut kf_states, |ti, x, share| {
-            share[ti] = argmax(x, 1.0)
+            share[ti] = peak(x, 1.0)
         })
         .unwrap();
         assert_eq!(est.kf.unwrap(), kf_states);
