@@ -194,3 +194,40 @@ def test_fused_pass_refuses_bad_input_by_name(setup):
         args = (kw.pop("paths", paths), kw.pop("snr", 20.0), kw.pop("seeds", seeds))
         with pytest.raises(ValueError, match=name):
             _core.track_simulated(setup.dictionary, setup.v0, *args, **kw)
+
+
+def test_a_non_empty_out_is_refused_and_force_replaces_it_whole(tmp_path):
+    """Reference: the directory's own listing and bytes before and after. A second run into a
+    non-empty --out exits non-zero with one line and leaves it as it was; --force replaces
+    it whole (the old file is gone, the new outputs are there, nothing staged is left)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep me")
+    args = ("experiment", "--reps", "1", "--frames", "20", "--snr", "60", "--no-progress")
+    r = _cli(*args, "--out", str(out))
+    assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "--force" in r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["mine.txt"]
+    assert (out / "mine.txt").read_text() == "keep me"
+    r = _cli(*args, "--out", str(out), "--force")
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert "mine.txt" not in names and "results.csv" in names
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_staged_output_leaves_nothing_when_the_command_fails(tmp_path):
+    """A failure half-way through writing: the earlier run's directory is untouched and the
+    staging directory is removed (``cli/output.py``)."""
+    from eittrack_rs.cli.output import staged_output
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.csv").write_text("old")
+    with pytest.raises(RuntimeError, match="half-way"):
+        with staged_output(str(out), force=True) as stage:
+            with open(os.path.join(stage, "results.csv"), "w") as f:
+                f.write("new")
+            raise RuntimeError("half-way")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert (out / "results.csv").read_text() == "old"
