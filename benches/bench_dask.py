@@ -13,12 +13,12 @@ trip, measured on the same cluster). Prints a markdown table and the load averag
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import time
 
 from eittrack_rs import experiment as ex
 from eittrack_rs.experiment.cells import SETUP_KEY
+from eittrack_rs.experiment.distributed import connect
 
 
 def _noop(x):
@@ -42,8 +42,6 @@ def main():
     p.add_argument("--workers", default="1,2")
     p.add_argument("--chunk-size", type=int, default=None)
     a = p.parse_args()
-    from dask.distributed import Client, LocalCluster
-
     cfg = ex.Config(
         reps=a.reps,
         frames=a.frames,
@@ -59,17 +57,7 @@ def main():
     rows = [("in-process", "-", f"{t_here:.1f}", "-", f"{here.tasks.busy_seconds:.1f}", "-", "-")]
     for n in (int(w) for w in a.workers.split(",")):
         t0 = time.perf_counter()
-        with (
-            LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-                env={"RAYON_NUM_THREADS": "1"},
-            ) as cluster,
-            Client(cluster) as client,
-        ):
+        with connect(workers=n) as client:
             t1 = time.perf_counter()
             res = ex.run(cfg, client, chunk_size=a.chunk_size)
             t2 = time.perf_counter()

@@ -21,6 +21,7 @@ import pytest
 
 from eittrack_rs import experiment as ex
 from eittrack_rs.cli import main
+from eittrack_rs.experiment.distributed import connect
 from eittrack_rs.experiment.tasks import Store, chunks
 
 dd = pytest.importorskip("dask.distributed")
@@ -31,16 +32,8 @@ SMALL = dict(reps=5, frames=20, snrs=(80.0, 20.0), methods=ALL)
 
 @pytest.fixture(scope="module")
 def client():
-    with (
-        dd.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            env={"RAYON_NUM_THREADS": "1"},
-        ) as cluster,
-        dd.Client(cluster) as c,
-    ):
+    # The command's own local cluster: two single-threaded worker processes.
+    with connect(workers=2) as c:
         yield c
 
 

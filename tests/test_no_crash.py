@@ -35,7 +35,7 @@ def _run_child(*args: str) -> subprocess.CompletedProcess:
         capture_output=True,
         text=True,
         timeout=600,
-        env={**os.environ, "RAYON_NUM_THREADS": "2"},
+        env={**os.environ, "EITTRACK_NUM_THREADS": "2"},
     )
 
 

@@ -92,7 +92,7 @@ def connect(scheduler: str | None = None, workers: int | None = None):
             processes=True,
             dashboard_address=None,
             silence_logs=logging.ERROR,
-            env={"RAYON_NUM_THREADS": "1"},
+            env={"EITTRACK_NUM_THREADS": "1"},
         ) as cluster,
         dd.Client(cluster) as client,
     ):
