@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 from checks import raises_named
@@ -221,6 +223,21 @@ def test_batch_is_a_list_of_single_calls(small):
         assert res.info["step"] == one.info["step"]
 
 
+def test_the_model_is_built_once_per_mesh(small):
+    """et.track keeps the state mesh and dictionary of the last meshes it saw, compared by
+    content (an equal mesh unpickled elsewhere shares it); another contrast is another
+    model. A kept model gives the same result and reports no building time."""
+    _, y, _ = small
+    mesh = et.ring_disk_mesh(5)
+    first = et.track(y, mesh, state_mesh=None, step=0.2)
+    again = et.track(y, pickle.loads(pickle.dumps(mesh)), state_mesh=None, step=0.2)
+    assert first.info["seconds"]["state mesh and dictionary"] > 0
+    assert again.info["seconds"]["state mesh and dictionary"] == 0
+    np.testing.assert_array_equal(first.centers, again.centers)
+    other = et.track(y, mesh, state_mesh=None, step=0.2, contrast="insulating")
+    assert other.info["seconds"]["state mesh and dictionary"] > 0
+
+
 def test_bad_input_is_named(small):
     mesh, y, _ = small
     raises_named(ValueError, "y", et.track, y[:, :10], mesh)
@@ -246,37 +263,63 @@ def test_bad_input_is_named(small):
 
 @pytest.fixture(scope="module")
 def experiment_frames():
-    """The paper's setup, 2 repetitions x 30 frames at 20 dB (the emissions are least sharp
-    there, so today's forward-backward is fastest)."""
-    cfg = ex.Config(reps=2, frames=30, snrs=(20.0,), methods=("hmm-likelihood",))
+    """The paper's setup, 2 repetitions x 30 frames at 20 dB (the posterior there is broader
+    than the search mesh's elements, so et.track stays on it) and at 60 dB (it refines)."""
+    cfg = ex.Config(reps=2, frames=30, snrs=(20.0, 60.0), methods=("hmm-likelihood",))
     setup = ex.build_setup(cfg)
     paths = ex.simulate_paths(setup, cfg, 0, cfg.reps)
-    y = ex.simulate_frames(setup, paths, 20.0, ex.noise_seeds(0, cfg.reps, 0))
+    y = {snr: ex.simulate_frames(setup, paths, snr, ex.noise_seeds(0, cfg.reps, k))
+         for k, snr in enumerate(cfg.snrs)}  # fmt: skip
     return cfg, setup, y
 
 
 def test_experiment_method_is_et_track_with_its_defaults(experiment_frames):
     """``hmm-likelihood`` in the experiment gives et.track(y_r, inverse mesh)'s centres for
     every repetition, bit for bit: the same calls."""
-    cfg, setup, y = experiment_frames
+    cfg, setup, frames = experiment_frames
+    y = frames[20.0]
     p = method_params("hmm-likelihood", cfg, setup, 20.0)
     got = locate("hmm-likelihood", Frames(y, setup), setup, p)
     for r in range(cfg.reps):
         np.testing.assert_array_equal(got[r], et.track(y[r], setup.inverse_mesh).centers)
 
 
-def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames):
+@pytest.mark.parametrize("snr, refined", [(20.0, False), (60.0, True)])
+def test_resolution_follows_the_search_posterior(experiment_frames, snr, refined):
+    """The final pass stays on the search mesh (one level coarser) exactly when the
+    posterior there is at least RESOLVED_SPREAD of its element sizes wide; it is then the
+    same pass as et.track on that mesh with the chosen step, and the result says which
+    mesh its path and posterior index."""
+    _, setup, frames = experiment_frames
+    mesh = setup.inverse_mesh
+    fine, levels = et.auto_state_mesh(mesh)
+    search = mesh.refined(levels - 1)
+    res = et.track(frames[snr][0], mesh, return_posterior=True)
+    h = auto.element_size(search)
+    assert (res.info["search_spread"] >= auto.RESOLVED_SPREAD * h) == (not refined)
+    final = fine if refined else search
+    assert res.info["state_mesh_elements"] == final.n_elements == res.state_mesh.n_elements
+    assert res.info["state_mesh_levels"] == (levels if refined else levels - 1)
+    assert res.posterior.shape == (30, final.n_elements)
+    np.testing.assert_array_equal(res.state_mesh.centroids, final.centroids)
+    if not refined:
+        same = et.track(frames[snr][0], mesh, state_mesh=search, step=res.info["step"])
+        np.testing.assert_array_equal(same.centers, res.centers)
+
+
+@pytest.mark.parametrize("snr", [20.0, 60.0])
+def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
     """OnlineTracker(emission="likelihood") calibrated on the frames it then tracks: the same
-    automatic state mesh, step, noise and mismatch as et.track, and with lag >= T its
-    smoothed estimates are et.track's posterior means (another order of the same sums:
-    1e-9)."""
+    automatic state mesh (on both sides of the resolution rule), step, noise and mismatch as
+    et.track, and with lag >= T its smoothed estimates are et.track's posterior means
+    (another order of the same sums: 1e-9)."""
     cfg, setup, y = experiment_frames
-    seq = y[0]
+    seq = y[snr][0]
     off = et.track(seq, setup.inverse_mesh)
     tr = et.OnlineTracker(
         setup.inverse_mesh, emission="likelihood", estimate="posterior_mean", lag=len(seq)
     ).calibrate(seq)
-    assert tr.state_mesh.n_elements == off.info["state_mesh_elements"]
+    np.testing.assert_array_equal(tr.state_mesh.centroids, off.state_mesh.centroids)
     assert tr.step_ == off.info["step"]
     assert (tr.noise_var, tr.mismatch_var) == (off.info["noise_var"], off.info["mismatch_var"])
     for yt in seq:
@@ -286,7 +329,8 @@ def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames):
 
 
 def test_online_likelihood_needs_calibration_or_numbers(experiment_frames):
-    _, setup, y = experiment_frames
+    _, setup, frames = experiment_frames
+    y = frames[20.0]
     with pytest.raises(ValueError, match="calibrate"):
         et.OnlineTracker(setup.inverse_mesh, emission="likelihood").update(y[0][0])
     tr = et.OnlineTracker(

@@ -94,6 +94,20 @@ def test_viterbi_batch_and_kalman_do_not_depend_on_threads(pyeit_mesh_153, resto
     np.testing.assert_allclose(_core.reconstruct_frames(h, frames), frames @ h.T, rtol=1e-12)
 
 
+def test_et_track_batch_does_not_depend_on_threads(restore_threads):
+    """A batch of sequences runs side by side on the package's threads: each result is the
+    single-thread one, in order (three sequences, so that three threads all get one)."""
+    mesh = et.ring_disk_mesh(4)
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(3, 40, et.Protocol.opposite_adjacent(16).n_meas)) * 1e-3
+
+    def run():
+        out = et.track(y, mesh, state_mesh=None)
+        return tuple(np.concatenate([r.centers.ravel(), r.spread, [r.info["step"]]]) for r in out)
+
+    assert_all_identical(under_each_setting(run))
+
+
 def test_setting_round_trip(restore_threads):
     """get_num_threads reports what was set; None restores the default, the CPUs this
     process may run on (os.sched_getaffinity, where the platform has it)."""

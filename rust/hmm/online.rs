@@ -8,7 +8,7 @@ use crate::error::{ensure_finite, Error, Result};
 use crate::hmm::emission::{self, check_floor, check_variance};
 use crate::hmm::forward_backward::check_log_prior;
 use crate::hmm::scaled::{
-    absorb, combine, first_frame, from_log, mean_and_spread, retreat, scaled_emission,
+    absorb, combine, first_frame, from_log, mean_and_spread, predict, retreat, scaled_emission,
     FrameEmission, FAST,
 };
 use crate::hmm::transition::Transition;
@@ -241,8 +241,7 @@ impl OnlineHmm {
             // With lag 0 the recycled slot is the previous frame itself: its alpha is read
             // into the prediction before the new one overwrites it.
             let prev = self.window.back().map_or(&slot.alpha, |p| &p.alpha);
-            self.trans
-                .propagate_above(prev, &mut self.work, FAST.negligible);
+            predict(FAST, &self.trans, prev, &slot.e, &mut self.work);
             // Online there is no going back: a step that offline would send the
             // sequence to the next tier keeps its own log-space result.
             absorb(
@@ -289,7 +288,8 @@ impl OnlineHmm {
                     top: s.top,
                     log_em: &s.log_em,
                 };
-                retreat(FAST, &self.trans, &next, em, &mut g, &mut beta);
+                let alpha = &self.window[k].alpha;
+                retreat(FAST, &self.trans, &next, em, alpha, &mut g, &mut beta);
             }
             if !all && k != from {
                 continue;

@@ -3,18 +3,23 @@
 //! scales), and the backward messages are normalised to a maximum of 1. No logarithm per
 //! transition entry, no log-sum-exp.
 //!
-//! Exactness. Linear space drops values below 1e-308 of a frame's largest. A sequence is
-//! first run with the sparse products leaving out entries below 1e-60 of the largest
-//! (`FAST`: sharp emissions leave most states there), then, if a check below fails, with
-//! nothing left out (`FULL`), then by the log-space recursions of `forward_backward`, which
-//! carry every reachable state at any magnitude. The checks: a step keeps its linear result
-//! when its scaled mass is at least the tier's `tiny` (then everything left out weighs
-//! under 1e-17 of it); otherwise the step is redone in log space from the same linear
-//! vectors (one logarithm per state). When the mass a frame keeps lies more than
-//! `max_shift` (in log units) below its best emission, states left out earlier could have
-//! mattered, and when the forward and backward messages overlap by less than `tiny` the
-//! posterior could rest on them: the sequence goes to the next tier. On the likelihood
-//! emissions of simulated data nearly every sequence stays `FAST`.
+//! Exactness. The sparse products leave out the entries of a message below `negligible`
+//! times its largest (sharp emissions leave most states there) and count the mass left out.
+//! Each column of the transition sums to 1, so a forward step's normaliser c is short by at
+//! most that mass, and a backward step's overlap with the forward message likewise: a step
+//! whose mass left out exceeds [`PRUNE_TOL`] of what it keeps is redone with nothing left
+//! out. The relative errors of the steps add up, so a sequence's log-likelihood and
+//! marginals are exact to `T * PRUNE_TOL`.
+//!
+//! Linear space also drops values below 1e-308 of a frame's largest. A step keeps its linear
+//! result when its scaled mass is at least the tier's `tiny`; otherwise it is redone in log
+//! space from the same linear vectors (one logarithm per state). When the mass a frame keeps
+//! lies more than `max_shift` (in log units) below its best emission, states lost to
+//! underflow earlier could have mattered, and when the forward and backward messages overlap
+//! by less than `tiny` the posterior could rest on them: the sequence goes to the next tier
+//! (`FAST`, then `FULL`), then to the log-space recursions of `forward_backward`, which carry
+//! every reachable state at any magnitude. On the likelihood emissions of simulated data
+//! nearly every sequence stays `FAST`.
 
 use crate::error::Result;
 use crate::hmm::forward_backward::{self as logspace, check_log_prior};
@@ -22,20 +27,26 @@ use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{check_log_table, infeasible};
 use rayon::prelude::*;
 
+/// A step whose sparse product left out more than this fraction of the mass it kept is
+/// redone in full: 500 frames keep the sequence's relative error under 1e-10.
+pub(crate) const PRUNE_TOL: f64 = 1e-13;
+
 /// What the sparse products leave out, and the checks that keep that harmless.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Tier {
     /// Entries below this times the largest are left out of the products.
-    pub(crate) negligible: f64,
+    negligible: f64,
     /// A step's scaled mass (or the forward-backward overlap) below this fails the check.
     tiny: f64,
     /// The largest log-distance between a frame's best emission and the mass kept.
     max_shift: f64,
 }
 
-/// 1e13 states times 1e-60 is 1e-17 of 1e-30; exp(60) * 1e-60 * 1e8 states is below 1e-17.
+/// Entries below 1e-18 of the largest leave at most 1e-14 of a message's mass out for
+/// 1e4 states, well under [`PRUNE_TOL`] of any step that keeps 1e-1 of it (most do; the
+/// others are checked and redone); exp(60) * 1e-308 * 1e13 states is below 1e-17.
 pub(crate) const FAST: Tier = Tier {
-    negligible: 1e-60,
+    negligible: 1e-18,
     tiny: 1e-30,
     max_shift: 60.0,
 };
@@ -98,6 +109,20 @@ pub(crate) fn first_frame(log_prior: &[f64], log_em: &[f64], alpha: &mut [f64]) 
     Ok(from_log(alpha)?.0)
 }
 
+/// The prediction `pred` = P alpha for the frame whose scaled emission is `e`: the sparse
+/// product leaving out the tier's negligible entries, redone in full when what it left out
+/// could weigh more than [`PRUNE_TOL`] of the frame's normaliser sum(pred * e).
+pub(crate) fn predict(tier: Tier, trans: &Transition, alpha: &[f64], e: &[f64], pred: &mut [f64]) {
+    let dropped = trans.propagate_above(alpha, pred, tier.negligible);
+    if dropped > 0.0 && dropped > PRUNE_TOL * dot(pred, e) {
+        trans.propagate_above(alpha, pred, 0.0);
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
 /// One forward step from the prediction `pred` = P alpha_(t-1) and the frame's scaled
 /// emission `e` (with its shift `top` and log-emission `log_em`): alpha_t into `alpha`,
 /// normalised. Returns (log p(y_t | y_<t), exact), `exact` false when states lost to
@@ -137,13 +162,16 @@ pub(crate) struct FrameEmission<'a> {
 }
 
 /// One backward step: beta_t (normalised to a maximum of 1) into `beta` from beta_(t+1)
-/// (`next`) and frame t+1's emission `em`; `u` is scratch. Returns false when the result
-/// cannot be trusted (as [`absorb`]).
+/// (`next`) and frame t+1's emission `em`; `u` is scratch. The sparse product is redone in
+/// full when what it left out could weigh more than [`PRUNE_TOL`] of beta_t's overlap with
+/// the forward message `alpha` (alpha_t; each column sums to 1, so the overlap is short by at
+/// most the mass left out). Returns false when the result cannot be trusted (as [`absorb`]).
 pub(crate) fn retreat(
     tier: Tier,
     trans: &Transition,
     next: &[f64],
     em: FrameEmission<'_>,
+    alpha: &[f64],
     u: &mut [f64],
     beta: &mut [f64],
 ) -> bool {
@@ -164,7 +192,10 @@ pub(crate) fn retreat(
             *o = (*o - kept).exp();
         }
     }
-    trans.propagate_back(u, beta, tier.negligible);
+    let dropped = trans.propagate_back(u, beta, tier.negligible);
+    if dropped > 0.0 && dropped > PRUNE_TOL * dot(alpha, beta) {
+        trans.propagate_back(u, beta, 0.0);
+    }
     let mb = beta.iter().copied().fold(0.0, f64::max);
     if !(mb > 0.0 && mb.is_finite()) {
         return false;
@@ -255,7 +286,7 @@ fn scaled_forward(
         } else {
             (0, 0)
         };
-        trans.propagate_above(&alpha[prev..prev + m], &mut s.pred, tier.negligible);
+        predict(tier, trans, &alpha[prev..prev + m], &s.e, &mut s.pred);
         let (l, exact) = absorb(tier, &s.pred, &s.e, top, le, &mut alpha[cur..cur + m])?;
         if !exact {
             return Ok(None);
@@ -365,10 +396,11 @@ fn scaled_backward(tier: Tier, log_emission: &[f64], trans: &Transition, post: &
             top,
             log_em: le,
         };
-        if !retreat(tier, trans, &next, em, &mut s.pred, &mut beta) {
+        let alpha = &mut post[t * m..(t + 1) * m];
+        if !retreat(tier, trans, &next, em, alpha, &mut s.pred, &mut beta) {
             return false;
         }
-        if combine(tier, &mut post[t * m..(t + 1) * m], &beta).is_none() {
+        if combine(tier, alpha, &beta).is_none() {
             return false;
         }
     }
@@ -476,6 +508,44 @@ mod tests {
             }
             assert!((log_likelihood(&le, &trans, &lp).unwrap() - ll).abs() < 1e-8 * ll.abs());
         }
+    }
+
+    /// A state far below the others carries the next frame's whole emission: the pruned
+    /// product would lose it, so the step is redone in full; where the same state does not
+    /// matter, the pruned product is kept.
+    #[test]
+    fn pruned_prediction_is_redone_when_what_it_left_out_matters() {
+        let mesh = ring_disk(6, 16).unwrap();
+        let trans = GaussianKernel::new(&mesh, 0.2)
+            .unwrap()
+            .transition(0.03, 3.0)
+            .unwrap();
+        let m = trans.n_states();
+        let moved = |j: usize| {
+            let (mut p, mut out) = (vec![0.0; m], vec![0.0; m]);
+            p[j] = 1.0;
+            trans.propagate(&p, &mut out);
+            out
+        };
+        let (near, far) = (moved(0), moved(m - 1));
+        // The emission lives where only the far state can go.
+        let e: Vec<f64> = near
+            .iter()
+            .zip(&far)
+            .map(|(&a, &b)| f64::from(u8::from(a == 0.0 && b > 0.0)))
+            .collect();
+        assert!(e.iter().sum::<f64>() > 0.0);
+        let (mut alpha, mut full, mut pred) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+        alpha[0] = 1.0;
+        alpha[m - 1] = 1e-19; // below FAST's floor
+        trans.propagate(&alpha, &mut full);
+        predict(FAST, &trans, &alpha, &e, &mut pred);
+        assert_eq!(pred, full, "the far state's mass must be kept");
+        let ones = vec![1.0; m];
+        predict(FAST, &trans, &alpha, &ones, &mut pred);
+        assert!(pred != full, "a harmless omission keeps the pruned product");
+        let gap: f64 = full.iter().zip(&pred).map(|(a, b)| a - b).sum();
+        assert!((0.0..=1e-18).contains(&gap));
     }
 
     /// A far jump at a sharpness no double can carry in linear space: the sequence goes to

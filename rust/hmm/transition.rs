@@ -265,27 +265,29 @@ impl Transition {
     }
 
     /// [`Self::propagate`] for a non-negative p, leaving out the entries below `negligible`
-    /// times its largest (0: only exact zeros).
-    pub fn propagate_above(&self, p: &[f64], next: &mut [f64], negligible: f64) {
+    /// times its largest (0: only exact zeros). Returns the sum of the entries left out: each
+    /// column sums to 1, so the result is short of the exact one by that much in total.
+    pub fn propagate_above(&self, p: &[f64], next: &mut [f64], negligible: f64) -> f64 {
         product(
             negligible,
             (&self.row_ptr, &self.row_idx, &self.row_val),
             (&self.col_ptr, &self.col_idx, &self.col_val),
             p,
             next,
-        );
+        )
     }
 
     /// next = P^T u: next_j = sum_i P(i | j) u_i (the backward message), for a
-    /// non-negative u, leaving out the entries below `negligible` times its largest.
-    pub fn propagate_back(&self, u: &[f64], next: &mut [f64], negligible: f64) {
+    /// non-negative u, leaving out the entries below `negligible` times its largest. Returns
+    /// the sum of the entries left out.
+    pub fn propagate_back(&self, u: &[f64], next: &mut [f64], negligible: f64) -> f64 {
         product(
             negligible,
             (&self.col_ptr, &self.col_idx, &self.col_val),
             (&self.row_ptr, &self.row_idx, &self.row_val),
             u,
             next,
-        );
+        )
     }
 
     /// The stationary distribution: in closed form for the built-in rules (their weights are
@@ -379,16 +381,23 @@ type Compressed<'a> = (&'a [usize], &'a [usize], &'a [f64]);
 /// out = A x for a non-negative x, from A's rows (`rows`) or, when most of x is negligible
 /// (below `negligible` times its largest, or exactly 0), from its columns (`cols`),
 /// visiting only the columns of the entries that count: sharp emissions leave most states
-/// far below the largest.
+/// far below the largest. Returns the sum of the entries of x left out (0 from the rows).
 fn product(
     negligible: f64,
     rows: Compressed<'_>,
     cols: Compressed<'_>,
     x: &[f64],
     out: &mut [f64],
-) {
+) -> f64 {
     let floor = negligible * x.iter().copied().fold(0.0, f64::max);
-    let counted = x.iter().filter(|&&v| v > floor).count();
+    let (mut counted, mut dropped) = (0, 0.0);
+    for &v in x {
+        if v > floor {
+            counted += 1;
+        } else {
+            dropped += v;
+        }
+    }
     if 3 * counted < x.len() {
         out.fill(0.0);
         let (ptr, idx, val) = cols;
@@ -400,12 +409,14 @@ fn product(
                 }
             }
         }
+        dropped
     } else {
         let (ptr, idx, val) = rows;
         for (i, o) in out.iter_mut().enumerate() {
             let r = ptr[i]..ptr[i + 1];
             *o = sparse_dot(&idx[r.clone()], &val[r], x);
         }
+        0.0
     }
 }
 

@@ -42,7 +42,7 @@ def locate(method: str, frames: Frames, setup: Setup, params: dict) -> np.ndarra
         # Exactly et.track with its defaults on the inverse mesh: the automatic state mesh,
         # and each sequence's step, noise and mismatch from its own frames.
         tracker = setup.auto_tracker()
-        return np.stack([tracker.track(seq).centers for seq in frames.y])
+        return np.stack([res.centers for res in tracker.track_many(frames.y)])
     sm = setup.state_mesh(params["cfg"])
     trans = _core.Transition.gaussian(sm, params["step"], 3.0)
     log_prior = np.log(trans.stationary())

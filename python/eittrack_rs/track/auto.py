@@ -26,7 +26,12 @@ places that run the HMM recursions.
 
 from __future__ import annotations
 
+import hashlib
+import pickle
+import threading
 import time
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,7 +43,7 @@ from .._validate import choice, positive_scalar, real_array
 from ..model.mesh import Mesh, as_mesh
 from ..model.protocol import as_protocol
 from .hmm import first_state_prior
-from .likelihood import LikelihoodEmission
+from .likelihood import LikelihoodEmission, noise_variance
 from .result import TrackResult
 
 #: The state count the automatic state mesh aims at (nearest refinement, log scale).
@@ -51,10 +56,15 @@ STEP_LO_ELEMENTS = 0.5
 #: The upper bound, as a fraction of the domain's diameter: a target crossing a tenth of the
 #: domain per frame and axis is beyond what a frame rate resolves.
 STEP_HI_DOMAIN = 0.1
-#: Relative precision of the step (Brent's tolerance on log(step)).
-STEP_LOG_TOL = 0.03
+#: Relative precision of the step (Brent's tolerance on log(step)): the errors of the
+#: paper's experiment agree to 4 decimals between 0.03 and 0.2 (docs/likelihood.md), and
+#: each halving of it costs one or two more passes.
+STEP_LOG_TOL = 0.1
 #: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
 CUTOFF = 3.0
+#: The final pass stays on the search mesh when the posterior there has a median spread of
+#: at least this many of its element sizes (:func:`resolved`).
+RESOLVED_SPREAD = 0.75
 
 
 # ------------------------------------------------------------------ the reusable rules
@@ -230,17 +240,16 @@ class AutoTracker:
         # The step search's neighbour lists (a Rust object) are rebuilt on first use.
         return {**self.__dict__, "_kernel": None}
 
-    def search_step(self, y: np.ndarray, le: np.ndarray, p0=None) -> tuple[float, int]:
-        """The maximum-likelihood step of frames ``y`` (their log-emissions ``le`` on the
-        state mesh), searched on :attr:`search`'s mesh: (step, likelihood evaluations)."""
+    def search_step(self, le_search: np.ndarray, p0_search=None) -> tuple[float, int]:
+        """The maximum-likelihood step of a sequence from its log-emissions on
+        :attr:`search`'s mesh (and the first state's prior there): (step, likelihood
+        evaluations)."""
         bounds = step_bounds(self.state_mesh)
-        coarse = self.search is not self.emission
         s, _, n_evals = estimate_step_ml(
-            self.search.log_emission(y) if coarse else le,
+            le_search,
             self.search.state_mesh,
             bounds=bounds,
-            # A prior over the state mesh has no counterpart on a coarser one.
-            prior=None if coarse else p0,
+            prior=p0_search,
             kernel=self.kernel(bounds),
         )
         return s, n_evals
@@ -255,47 +264,72 @@ class AutoTracker:
     def n_meas(self) -> int:
         return self.emission.protocol.n_meas
 
-    def track(self, y: np.ndarray, *, step="auto", prior=None, return_posterior=False):
-        """One sequence (T, n_meas), already validated."""
+    @property
+    def coarse(self) -> bool:
+        """Whether the step search (and possibly the final pass) runs one level coarser."""
+        return self.search is not self.emission
+
+    def fit(self, y: np.ndarray, *, step="auto", prior=None, adapt=True, keep=False) -> Fit:
+        """The choices for one sequence (T, n_meas), already validated, and the final pass's
+        posterior. ``adapt``: with an automatic state mesh, stay on the search mesh when its
+        posterior is broader than its elements (:func:`resolved`)."""
         times = {"state mesh and dictionary": self.build_seconds}
         t0 = time.perf_counter()
-        le = self.emission.log_emission(y)
+        p0 = first_state_prior(prior, self.state_mesh.n_elements)
+        noise = noise_variance(y) if self.emission.noise_var is None else None
+        le_s, noise, mismatch_s = self.search.emission(y, noise)
+        p0_s = parent_prior(p0) if self.coarse else p0
         t1 = time.perf_counter()
         times["emission"] = t1 - t0
-        p0 = first_state_prior(prior, self.state_mesh.n_elements)
-        bounds = step_bounds(self.state_mesh)
         if isinstance(step, str):
             choice("step", step, ("auto",))
-            s, n_evals = self.search_step(y, le, p0)
+            s, n_evals = self.search_step(le_s, p0_s)
         else:
             s, n_evals = positive_scalar("step", step), 0
         t2 = time.perf_counter()
         times["step search"] = t2 - t1
-        trans, lp = gaussian_model(self.state_mesh, s)
-        mean, spread, ll, post = posterior_moments(
-            le, trans, log_first(p0, lp), self.state_mesh.centroids, return_posterior
-        )
-        times["forward-backward"] = time.perf_counter() - t2
+        fit = Fit(self.search, s, n_evals, p0_s, noise, mismatch_s, times)
+        if self.coarse:
+            fit.posterior = fit.smooth(le_s, keep)
+            fit.search_spread = float(np.median(fit.posterior[1]))
+            t2 = _lap(times, "forward-backward, search mesh", t2)
+            if adapt and resolved(fit.search_spread, self.search.state_mesh):
+                return fit
+            le, _, mismatch = self.emission.emission(y, noise)
+            t2 = _lap(times, "emission, state mesh", t2)
+            fit.emission, fit.p0, fit.mismatch = self.emission, p0, mismatch
+        else:
+            le = le_s
+        fit.posterior = fit.smooth(le, keep)
+        _lap(times, "forward-backward", t2)
+        return fit
+
+    def track(self, y: np.ndarray, *, step="auto", prior=None, return_posterior=False):
+        """One sequence (T, n_meas), already validated."""
+        fit = self.fit(y, step=step, prior=prior, keep=return_posterior)
+        mean, spread, ll, post = fit.posterior
+        sm = fit.emission.state_mesh
+        bounds = step_bounds(self.state_mesh)
+        levels = self.levels
+        if levels is not None and fit.emission is self.search and self.coarse:
+            levels -= 1
         info = {
-            "state_mesh_elements": self.state_mesh.n_elements,
-            "state_mesh_levels": self.levels,
-            "step": s,
-            "step_auto": n_evals > 0,
+            "state_mesh_elements": sm.n_elements,
+            "state_mesh_levels": levels,
+            "search_spread": fit.search_spread,
+            "step": fit.step,
+            "step_auto": fit.n_evals > 0,
             "step_bounds": bounds,
-            "step_at_bound": bool(n_evals > 0 and np.isclose(bounds, s).any()),
-            "step_evaluations": n_evals,
+            "step_at_bound": bool(fit.n_evals > 0 and np.isclose(bounds, fit.step).any()),
+            "step_evaluations": fit.n_evals,
             "step_search_elements": self.search.state_mesh.n_elements,
-            "noise_var": self.emission.noise_var_,
-            "mismatch_var": self.emission.mismatch_var_,
-            "seconds": times,
+            "noise_var": fit.noise,
+            "mismatch_var": fit.mismatch,
+            "seconds": fit.times,
         }
         # The most probable state per frame is the posterior's argmax when kept; otherwise the
         # state nearest to the mean (no second pass over the marginals).
-        path = (
-            np.argmax(post, axis=1)
-            if post is not None
-            else nearest_state(self.state_mesh.centroids, mean)
-        )
+        path = np.argmax(post, axis=1) if post is not None else nearest_state(sm.centroids, mean)
         return TrackResult(
             path=path.astype(np.int64),
             centers=mean,
@@ -303,7 +337,66 @@ class AutoTracker:
             posterior=post,
             spread=spread,
             info=info,
+            state_mesh=sm,
         )
+
+    def track_many(self, seqs, **kw) -> list[TrackResult]:
+        """:meth:`track` on each sequence of ``seqs`` (B, T, n_meas), in order; with
+        ``get_num_threads() > 1``, sequences run side by side on that many threads (the
+        kernels release the GIL; each sequence's result does not depend on the others)."""
+        n = min(_core.get_num_threads(), len(seqs))
+        if n <= 1:
+            return [self.track(s, **kw) for s in seqs]
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            return list(pool.map(lambda s: self.track(s, **kw), seqs))
+
+
+def _lap(times: dict, name: str, since: float) -> float:
+    now = time.perf_counter()
+    times[name] = now - since
+    return now
+
+
+@dataclass
+class Fit:
+    """What :meth:`AutoTracker.fit` chose for a sequence: the emission (and so the state
+    mesh) of the final pass, the step, the first state's prior on that mesh, the
+    variances, seconds per stage, and the final pass's (mean, spread, log-likelihood,
+    marginals or None)."""
+
+    emission: LikelihoodEmission
+    step: float
+    n_evals: int
+    p0: np.ndarray | None
+    noise: float
+    mismatch: float
+    times: dict
+    posterior: tuple | None = None
+    #: The median posterior spread on the search mesh (None without a coarser search).
+    search_spread: float | None = None
+
+    def transition(self):
+        """The Gaussian transition of the step on the final mesh, and its log prior."""
+        trans, lp = gaussian_model(self.emission.state_mesh, self.step)
+        return trans, log_first(self.p0, lp)
+
+    def smooth(self, le: np.ndarray, keep: bool) -> tuple:
+        trans, lp = self.transition()
+        return posterior_moments(le, trans, lp, self.emission.state_mesh.centroids, keep)
+
+
+def resolved(spread: float, mesh) -> bool:
+    """Whether a state mesh already resolves a posterior of this (median) spread: the spread
+    is at least :data:`RESOLVED_SPREAD` element sizes, so that the position's quantisation
+    to an element (variance h^2 / 6 for a square cell of side h) is at most 30% of the
+    posterior variance and a finer mesh has little left to gain."""
+    return spread >= RESOLVED_SPREAD * element_size(mesh)
+
+
+def parent_prior(p0):
+    """A prior over a refined mesh as one over the mesh it was refined from: the children of
+    element k are elements 4k .. 4k + 3 (``Mesh.refined``)."""
+    return None if p0 is None else p0.reshape(-1, 4).sum(axis=1)
 
 
 def nearest_state(positions: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -355,7 +448,7 @@ def track(
     arr = real_array("y", y)
     if arr.ndim not in (2, 3):
         raise ValueError(f"y: expected (T, n_meas) or (B, T, n_meas) frames, got shape {arr.shape}")
-    tracker = AutoTracker.build(mesh, protocol=protocol, contrast=contrast, state_mesh=state_mesh)
+    tracker, built = cached_tracker(mesh, protocol, contrast, state_mesh)
     seqs = arr if arr.ndim == 3 else arr[None]
     n = tracker.n_meas
     if seqs.shape[2] != n or seqs.shape[1] == 0:
@@ -363,6 +456,36 @@ def track(
             f"y: expected {n} columns (one per measurement) and at least one frame, "
             f"got shape {arr.shape}"
         )
-    kw = dict(step=step, prior=prior, return_posterior=return_posterior)
-    out = [tracker.track(s, **kw) for s in seqs]
+    out = tracker.track_many(seqs, step=step, prior=prior, return_posterior=return_posterior)
+    out[0].info["seconds"]["state mesh and dictionary"] = built
+    for res in out[1:]:
+        res.info["seconds"]["state mesh and dictionary"] = 0.0
     return out if arr.ndim == 3 else out[0]
+
+
+#: How many (mesh, protocol, contrast, state mesh) models ``et.track`` keeps built.
+CACHED_TRACKERS = 4
+_TRACKERS: OrderedDict = OrderedDict()
+_TRACKERS_LOCK = threading.Lock()
+
+
+def cached_tracker(mesh, protocol, contrast, state_mesh) -> tuple[AutoTracker, float]:
+    """The :class:`AutoTracker` of these arguments, built on first use and kept for the
+    next calls with equal ones (compared by content: their pickles), and the seconds spent
+    building it in this call (0 when kept). A tracker's ``fit`` does not change it, so
+    threads may share one."""
+    m = as_mesh(mesh)
+    prot = as_protocol(protocol, m.n_electrodes)
+    sm = state_mesh if state_mesh is None or isinstance(state_mesh, str) else as_mesh(state_mesh)
+    key = hashlib.sha1(pickle.dumps((m, prot, contrast, sm))).digest()
+    with _TRACKERS_LOCK:
+        if key in _TRACKERS:
+            _TRACKERS.move_to_end(key)
+            return _TRACKERS[key], 0.0
+    t0 = time.perf_counter()
+    tracker = AutoTracker.build(m, protocol=prot, contrast=contrast, state_mesh=sm)
+    with _TRACKERS_LOCK:
+        _TRACKERS[key] = tracker
+        while len(_TRACKERS) > CACHED_TRACKERS:
+            _TRACKERS.popitem(last=False)
+    return tracker, time.perf_counter() - t0

@@ -106,10 +106,17 @@ class LikelihoodEmission:
             raise ValueError("state_mesh: an element has no effect on any measurement")
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
 
-    def emission(self, y: np.ndarray) -> tuple[np.ndarray, float, float]:
+    def emission(
+        self, y: np.ndarray, noise: float | None = None
+    ) -> tuple[np.ndarray, float, float]:
         """(log-emissions (T, M), noise, mismatch) for frames ``y`` (T, n_meas), C-contiguous:
-        the noise from the spectrum unless fixed, the rest in Rust (one matrix product)."""
-        noise = self.noise_var if self.noise_var is not None else noise_variance(y)
+        the noise fixed at construction, else ``noise`` (the same frames' estimate, made once
+        for several state meshes), else from the spectrum; the rest in Rust (one matrix
+        product)."""
+        if self.noise_var is not None:
+            noise = self.noise_var
+        elif noise is None:
+            noise = noise_variance(y)
         le, mismatch = _core.profiled_emission(y, self.directions_, float(noise), self.mismatch_var)
         return le, float(noise), float(mismatch)
 

@@ -9,7 +9,7 @@ import numpy as np
 from .. import _core
 from .._validate import choice, frames, positive_scalar, real_array
 from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
-from .auto import AutoTracker, gaussian_model
+from .auto import AutoTracker
 from .hmm import first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
 from .paper_emission import DEFAULT_FLOOR
@@ -93,6 +93,11 @@ class OnlineTracker:
             )
             self.auto_step = self.auto_step and transition is None
             fixed = None if self.auto_step else step
+            self._fixed_step = fixed
+            # calibrate() may keep the search mesh (as et.track does) unless a transition
+            # over the state mesh was given.
+            self._adapt = auto_mesh and transition is None
+            self._prior_arg = prior
             self.state_mesh = self._auto.state_mesh
             self._trans = (
                 None
@@ -145,15 +150,20 @@ class OnlineTracker:
     def calibrate(self, y) -> OnlineTracker:
         """Fixes the likelihood emission's variances (noise and mismatch) from recorded frames
         (T, n_meas) and, with ``step="auto"``, the motion step by maximum likelihood of those
-        frames (``estimate_step_ml``, as ``et.track``). Starts a new sequence."""
+        frames (``estimate_step_ml``), and with ``state_mesh="auto"`` its resolution: the
+        choices ``et.track`` makes for those frames. Starts a new sequence."""
         if self.emission != "likelihood":
             raise ValueError("emission: calibrate() sets the likelihood emission's variances")
         yv = frames("y", y, self.protocol.n_meas)
-        le = self._lik.log_emission(yv)
-        self.noise_var, self.mismatch_var = self._lik.noise_var_, self._lik.mismatch_var_
-        if self.auto_step:
-            self.step_ = self._auto.search_step(yv, le, self._first)[0]
-            self._trans = gaussian_model(self.state_mesh, self.step_)[0]
+        step = "auto" if self.auto_step else self._fixed_step
+        fit = self._auto.fit(yv, step=step, prior=self._prior_arg, adapt=self._adapt)
+        self.noise_var, self.mismatch_var = fit.noise, fit.mismatch
+        self._lik, self._first = fit.emission, fit.p0
+        self.state_mesh = fit.emission.state_mesh
+        self._weights, self._centroids = self._lik.directions_, self.state_mesh.centroids
+        if self._adapt or self.auto_step:
+            self.step_ = fit.step
+            self._trans = fit.transition()[0]
         self._build()
         return self
 

@@ -27,6 +27,8 @@ class TrackResult:
         else None.
     info : the choices ``et.track`` made (state-mesh size and levels, step, noise and
         mismatch variances, seconds per stage), else None.
+    state_mesh : the mesh whose elements ``path`` and ``posterior`` index, from ``et.track``
+        (its automatic state mesh depends on the frames); else None.
     """
 
     path: np.ndarray
@@ -37,6 +39,7 @@ class TrackResult:
     posterior: np.ndarray | None = None
     spread: np.ndarray | None = None
     info: dict | None = None
+    state_mesh: object = None
 
 
 def contrast_sign(contrast: str) -> float:
