@@ -51,9 +51,10 @@ pub(crate) const FAST: Tier = Tier {
     max_shift: 60.0,
 };
 
-/// Only underflow (1e-308) drops values; exp(600) * 1e-308 * 1e13 states is below 1e-17.
+/// Wider margins against underflow (exp(600) * 1e-308 * 1e13 states is below 1e-17); the
+/// products leave out what `FAST`'s do, under the same per-step check.
 const FULL: Tier = Tier {
-    negligible: 0.0,
+    negligible: FAST.negligible,
     tiny: 1e-200,
     max_shift: 600.0,
 };

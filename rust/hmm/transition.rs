@@ -3,22 +3,25 @@
 use crate::error::{Error, Result};
 use crate::hmm::gaussian::GaussianKernel;
 use crate::mesh::Mesh;
+use std::sync::OnceLock;
 
 /// Column sums must equal 1 within this tolerance.
 pub const COLUMN_SUM_TOL: f64 = 1e-9;
 
 /// A validated transition matrix, stored both by column (where a state goes) and by row
-/// (where a state comes from, with log-probabilities, for Viterbi's max-product).
+/// (where a state comes from), with log-probabilities for Viterbi's max-product and the
+/// log-space recursions computed on first use (the scaled recursions never need them, and
+/// they cost a logarithm per entry).
 #[derive(Debug, Clone)]
 pub struct Transition {
     n: usize,
     col_ptr: Vec<usize>,
     col_idx: Vec<usize>,
     col_val: Vec<f64>,
-    col_log: Vec<f64>,
+    col_log: OnceLock<Vec<f64>>,
     row_ptr: Vec<usize>,
     row_idx: Vec<usize>,
-    row_log: Vec<f64>,
+    row_log: OnceLock<Vec<f64>>,
     row_val: Vec<f64>,
     /// The stationary distribution when it is known in closed form: for matrices built from
     /// symmetric weights w(i, j) normalised per column it is proportional to the column
@@ -127,10 +130,8 @@ impl Transition {
                 next[i] += 1;
             }
         }
-        let row_log = row_val.iter().map(|p| p.ln()).collect();
-        let col_log = col_val.iter().map(|p| p.ln()).collect();
         Transition {
-            col_log,
+            col_log: OnceLock::new(),
             closed_form: None,
             n,
             col_ptr,
@@ -138,7 +139,7 @@ impl Transition {
             col_val,
             row_ptr,
             row_idx,
-            row_log,
+            row_log: OnceLock::new(),
             row_val,
         }
     }
@@ -235,7 +236,10 @@ impl Transition {
     /// Sources j of state i, with log P(i | j), sources ascending.
     pub fn incoming(&self, i: usize) -> (&[usize], &[f64]) {
         let r = self.row_ptr[i]..self.row_ptr[i + 1];
-        (&self.row_idx[r.clone()], &self.row_log[r])
+        (
+            &self.row_idx[r.clone()],
+            &logs(&self.row_log, &self.row_val)[r],
+        )
     }
     /// Sources j of state i, with P(i | j).
     pub fn incoming_prob(&self, i: usize) -> (&[usize], &[f64]) {
@@ -245,7 +249,10 @@ impl Transition {
     /// Destinations i of state j, with log P(i | j).
     pub fn outgoing_log(&self, j: usize) -> (&[usize], &[f64]) {
         let r = self.col_ptr[j]..self.col_ptr[j + 1];
-        (&self.col_idx[r.clone()], &self.col_log[r])
+        (
+            &self.col_idx[r.clone()],
+            &logs(&self.col_log, &self.col_val)[r],
+        )
     }
     /// Destinations i of state j, with P(i | j).
     pub fn outgoing(&self, j: usize) -> (&[usize], &[f64]) {
@@ -373,6 +380,10 @@ impl Transition {
              give log_prior explicitly",
         ))
     }
+}
+
+fn logs<'a>(cell: &'a OnceLock<Vec<f64>>, values: &[f64]) -> &'a [f64] {
+    cell.get_or_init(|| values.iter().map(|p| p.ln()).collect())
 }
 
 /// A sparse matrix as (pointers, indices, values), by rows or by columns.
