@@ -1,5 +1,11 @@
 """Assertion helpers shared by the test modules."""
 
+import os
+import signal
+import threading
+import time
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 
@@ -17,3 +23,28 @@ def raises_named(exc, name: str, fn, *args, **kwargs):
     msg = str(info.value)
     assert msg.startswith(f"{name}:"), f"message does not lead with {name!r}: {msg!r}"
     return msg
+
+
+@contextmanager
+def killing_a_busy_worker(client, when, timeout: float = 120):
+    """While the block runs, SIGKILLs the process of a Dask worker that is running a task, once
+    ``when()`` is true; yields the list of the killed pid (empty if the block ended first)."""
+    killed, done = [], threading.Event()
+
+    def kill_one():
+        deadline = time.monotonic() + timeout
+        while not killed and not done.is_set() and time.monotonic() < deadline:
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy and when():
+                pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            time.sleep(0.01)
+
+    t = threading.Thread(target=kill_one)
+    t.start()
+    try:
+        yield killed
+    finally:
+        done.set()
+        t.join()

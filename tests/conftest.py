@@ -1,4 +1,5 @@
-"""Shared fixtures: pyEIT meshes and protocols at fixed seeds (session-scoped, built once).
+"""Shared fixtures: pyEIT meshes and protocols at fixed seeds (session-scoped, built once),
+and the Dask cluster of the distributed tests.
 
 pyEIT's distmesh draws from numpy's *global* RNG, so each mesh is built right after
 ``np.random.seed(seed)``; the global state is restored afterwards so that no test depends on
@@ -70,3 +71,15 @@ def pyeit_protocol_adjacent():
     """pyEIT ``protocol.create(16, 1, 1, "std")``: adjacent drive, 208 rows."""
     protocol = pytest.importorskip("pyeit.eit.protocol")
     return protocol.create(16, dist_exc=1, step_meas=1, parser_meas="std")
+
+
+@pytest.fixture(scope="module")
+def client():
+    """The command's own local cluster (``distributed.connect``): two single-threaded worker
+    processes, started once per module that asks for it (and stopped after it, so that no
+    other test runs beside idle workers)."""
+    pytest.importorskip("dask.distributed")
+    from eittrack_rs.experiment.distributed import connect
+
+    with connect(workers=2) as c:
+        yield c

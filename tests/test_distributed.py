@@ -10,31 +10,21 @@ worker or the order of completion would show as a difference in the last bit.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
-import threading
-import time
 
 import numpy as np
 import pytest
+from checks import killing_a_busy_worker
 
 from eittrack_rs import experiment as ex
 from eittrack_rs.cli import main
-from eittrack_rs.experiment.distributed import connect
 from eittrack_rs.experiment.tasks import Store, chunks
 
 dd = pytest.importorskip("dask.distributed")
 
 ALL = ("jac", "kf", "hmm", "hmm-likelihood", "hmm-likelihood-viterbi")
 SMALL = dict(reps=5, frames=20, snrs=(80.0, 20.0), methods=ALL)
-
-
-@pytest.fixture(scope="module")
-def client():
-    # The command's own local cluster: two single-threaded worker processes.
-    with connect(workers=2) as c:
-        yield c
 
 
 @pytest.fixture(scope="module")
@@ -103,22 +93,8 @@ def test_a_worker_killed_mid_run_costs_a_retry_not_the_run(client, reference, tm
     way: the scheduler reschedules its tasks on the other worker (and the nanny restarts it)."""
     cfg = ex.Config(**SMALL)
     store = Store(str(tmp_path / "cells"), cfg)
-    killed = []
-
-    def kill_one():
-        deadline = time.monotonic() + 120
-        while not killed and time.monotonic() < deadline:
-            busy = [w for w, keys in client.processing().items() if keys]
-            if store.saved >= 2 and busy:
-                pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
-                os.kill(pid, signal.SIGKILL)
-                killed.append(pid)
-            time.sleep(0.01)
-
-    t = threading.Thread(target=kill_one)
-    t.start()
-    res = ex.run(cfg, client, chunk_size=1, store=store)
-    t.join()
+    with killing_a_busy_worker(client, lambda: store.saved >= 2) as killed:
+        res = ex.run(cfg, client, chunk_size=1, store=store)
     assert killed, "no worker was killed: the run ended first"
     assert res.rows == reference.rows
     client.wait_for_workers(2, timeout=60)

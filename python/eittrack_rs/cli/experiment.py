@@ -128,7 +128,7 @@ def add_experiment_parser(sub) -> None:
         "--chunk-size",
         type=positive_int,
         default=None,
-        help="repetitions per task (default: by method, see docs/scale-out.md); "
+        help="repetitions per task (default: by method and scenario, see docs/scale-out.md); "
         "the results do not depend on it",
     )
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -142,8 +142,6 @@ def add_experiment_parser(sub) -> None:
 
 
 def cmd_experiment(args) -> int:
-    from ..experiment import report
-
     cfg = Config(
         reps=5 if args.quick else args.reps,
         frames=100 if args.quick else args.frames,
@@ -158,11 +156,10 @@ def cmd_experiment(args) -> int:
         tune_reps=min(args.tune_reps, 5) if args.quick else args.tune_reps,
     )
     check_replaceable(args.out, args.force)
-    if args.scenario == "multi":
-        return _multi(cfg, args)
+    run, write = _scenario(args.scenario)
     store = _store(args, cfg)
     try:
-        res = _run(args, cfg, store)
+        res = _run(args, cfg, store, run)
     except KeyboardInterrupt:
         print(
             f"eittrack experiment: interrupted; {store.loaded + store.saved} finished tasks "
@@ -176,7 +173,7 @@ def cmd_experiment(args) -> int:
     # The final files appear together (staged, then renamed); only then are the finished
     # tasks dropped, so an interruption at any point leaves one of the two.
     with staged_output(args.out, args.force) as stage:
-        paths = report.write_all(res, stage)
+        paths = write(res, stage)
         with open(os.path.join(stage, "summary.md")) as fh:
             summary = fh.read()
     store.remove()
@@ -185,6 +182,21 @@ def cmd_experiment(args) -> int:
         print(f"resumed {store.loaded} of {res.tasks.tasks} tasks from {store.path}")
     print("wrote " + ", ".join(os.path.basename(p) for p in paths) + f" to {args.out}")
     return 0
+
+
+def _scenario(name: str) -> tuple:
+    """``(run, write)`` of a scenario: ``run(cfg, client, progress=, chunk_size=, store=)``
+    returns results with ``timings`` and ``tasks``; ``write(results, out)`` writes every
+    output file into ``out`` (summary.md among them) and returns their paths."""
+    if name == "multi":
+        from ..experiment.multi import run_multi
+        from ..experiment.multi_report import write_multi
+
+        return run_multi, write_multi
+    from ..experiment.report import write_all
+    from ..experiment.run import run
+
+    return run, write_all
 
 
 def _store(args, cfg: Config):
@@ -200,12 +212,11 @@ def _store(args, cfg: Config):
                 "continue it or --force to discard it"
             )
         shutil.rmtree(path)
-    return Store(path, cfg)
+    return Store(path, cfg, args.scenario)
 
 
-def _run(args, cfg: Config, store):
+def _run(args, cfg: Config, store, run):
     from ..experiment.distributed import connect
-    from ..experiment.run import run
 
     t0 = time.perf_counter()
     with connect(args.scheduler, args.workers) as client:
@@ -217,23 +228,3 @@ def _run(args, cfg: Config, store):
         res.timings["dask cluster start"] = t1 - t0
     res.timings["total run"] = time.perf_counter() - t0
     return res
-
-
-def _multi(cfg: Config, args) -> int:
-    from ..experiment.multi import run_multi, sample_trajectory
-    from ..experiment.multi_report import write_multi
-
-    if args.workers or args.scheduler or args.resume or args.chunk_size:
-        raise ValueError(
-            "--scenario multi: runs in-process only so far (no --workers, --scheduler, "
-            "--resume or --chunk-size)"
-        )
-    setup, rows = run_multi(cfg, progress=not args.no_progress)
-    sample = sample_trajectory(setup, len(cfg.snrs) // 2)
-    with staged_output(args.out, args.force) as stage:
-        paths = write_multi(cfg, rows, sample, stage)
-        with open(os.path.join(stage, "summary.md")) as fh:
-            summary = fh.read()
-    print(summary)
-    print("wrote " + ", ".join(os.path.basename(p) for p in paths) + f" to {args.out}")
-    return 0

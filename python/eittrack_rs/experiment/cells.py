@@ -98,5 +98,5 @@ def group_tasks(
             fn=evaluate,
             args=(snr_index, members, seed, r0, r1 - r0, fused, r0 == 0),
         )
-        for r0, r1 in chunks(reps, chunk_size(cfg, heavy, size))
+        for r0, r1 in chunks(reps, chunk_size(cfg, "likelihood" if heavy else "paper", size))
     ]

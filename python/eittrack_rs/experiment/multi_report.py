@@ -1,9 +1,14 @@
 """Files of ``eittrack experiment --scenario multi``: results.csv, summary.md, boxplots.png
-(GOSPA per SNR and method), trajectory.png (one colour per track identity)."""
+(GOSPA per SNR and method), trajectory.png (one colour per track identity), config.json.
+
+results.csv holds only what the seed determines (a run on any cluster, chunking or resume
+writes the same bytes); the seconds per sequence go to summary.md, the run's timings to
+summary.md and config.json."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 
@@ -11,6 +16,7 @@ import numpy as np
 
 from .config import config_dict
 from .metrics import SequenceMetrics
+from .report import timings_section
 
 FIELDS = list(SequenceMetrics.__dataclass_fields__)
 
@@ -19,7 +25,8 @@ def _mean(rows, key):
     return float(np.mean([r[4][key] for r in rows])) if rows else float("nan")
 
 
-def summary(cfg, rows) -> str:
+def summary(res) -> str:
+    cfg, rows = res.config, res.rows
     snrs = sorted({r[1] for r in rows}, reverse=True)
     methods = list(dict.fromkeys(r[2] for r in rows if r[3] is None))
     out = [
@@ -59,6 +66,10 @@ def summary(cfg, rows) -> str:
                     f"| {s:g} | {d:g} | {_mean(sel, 'gospa'):.4f} | "
                     f"{_mean(sel, 'count_right'):.3f} |"
                 )
+    if res.jac_params:
+        tuned = ", ".join(f"{s:g} dB ({f:g}, {lam:g})" for s, (f, lam) in res.jac_params.items())
+        out += ["", f"jac-peaks (frac, lambda) tuned per SNR on seed {cfg.tune_seed}: {tuned}."]
+    out += ["", *timings_section(res.timings, res.tasks)]
     return "\n".join(out) + "\n"
 
 
@@ -112,29 +123,37 @@ def trajectory(truth_pos, truth_ids, result, path: str, title: str) -> None:
     plt.close(fig)
 
 
-def write_multi(cfg, rows, sample, out: str) -> list:
-    paths = []
-    p = os.path.join(out, "results.csv")
-    with open(p, "w", newline="") as fh:
+def write_csv(res, path: str) -> str:
+    """One row per (cell, repetition), without the per-sequence seconds (they differ run to
+    run)."""
+    with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["rep", "snr", "method", "separation", *FIELDS, "seconds"])
-        for rep, snr, m, d, met, sec in rows:
-            w.writerow([rep, snr, m, "" if d is None else d, *[met[k] for k in FIELDS], sec])
-    paths.append(p)
+        w.writerow(["rep", "snr", "method", "separation", *FIELDS])
+        for rep, snr, m, d, met, _seconds in res.rows:
+            w.writerow([rep, snr, m, "" if d is None else d, *[met[k] for k in FIELDS]])
+    return path
+
+
+def write_multi(res, out: str) -> list:
+    paths = [write_csv(res, os.path.join(out, "results.csv"))]
     p = os.path.join(out, "summary.md")
     with open(p, "w") as fh:
-        fh.write(summary(cfg, rows))
+        fh.write(summary(res))
     paths.append(p)
     p = os.path.join(out, "boxplots.png")
-    boxplots(rows, p)
+    boxplots(res.rows, p)
     paths.append(p)
-    if sample is not None:
-        p = os.path.join(out, "trajectory.png")
-        pos, ids, result, title = sample
-        trajectory(pos, ids, result, p, title)
-        paths.append(p)
+    p = os.path.join(out, "trajectory.png")
+    pos, ids, result, title = res.sample
+    trajectory(pos, ids, result, p, title)
+    paths.append(p)
     p = os.path.join(out, "config.json")
+    meta = {
+        "jac_peaks_params": {f"{s:g}": list(fl) for s, fl in res.jac_params.items()},
+        "timings_s": res.timings,
+        "tasks": dataclasses.asdict(res.tasks),
+    }
     with open(p, "w") as fh:
-        json.dump({**config_dict(cfg), "scenario": "multi"}, fh, indent=2)
+        json.dump({**config_dict(res.config), "scenario": "multi", **meta}, fh, indent=2)
     paths.append(p)
     return paths

@@ -105,21 +105,24 @@ def write_summary(res: Results, path: str) -> str:
             lines += ["", "Chosen parameters:", ""]
             for key, p in res.params[v].items():
                 lines.append(f"- {key}: " + ", ".join(f"{k} = {p[k]:.3g}" for k in sorted(p)))
-    lines += ["", "## Timings (s)", ""]
-    lines += [f"- {k}: {t:.3f}" for k, t in res.timings.items()]
-    st = res.tasks
-    where = f"on {st.workers} Dask workers" if st.workers else "in-process"
-    lines += [
-        "",
-        f"Tasks: {st.tasks} {where} ({st.resumed} resumed), {st.busy_seconds:.3f} s of compute "
-        f"summed over them, {st.wall_seconds:.3f} s wall.",
-    ]
+    lines += ["", *timings_section(res.timings, res.tasks)]
     if res.thread_seconds:
         parts = ", ".join(f"{k} {t:.3f}" for k, t in res.thread_seconds.items())
         lines += ["", f"Inside the fused pass, thread-seconds summed over threads: {parts}."]
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
     return path
+
+
+def timings_section(timings: dict, stats) -> list[str]:
+    """A summary's timings (seconds by part) and what the task layer did (:class:`.Stats`)."""
+    return [
+        "## Timings (s)",
+        "",
+        *(f"- {k}: {t:.3f}" for k, t in timings.items()),
+        "",
+        stats.describe(),
+    ]
 
 
 def write_config(res: Results, path: str) -> str:

@@ -21,7 +21,7 @@ from .config import PAPER_METHODS, Config
 from .methods import method_params
 from .setup import Setup, build_setup
 from .simulation import simulate_paths
-from .tasks import Stats, Store, config_json, digest, execute, share_setup
+from .tasks import Stats, Store, config_json, digest, execute, progress_bar, share_setup
 from .tuning import tune
 
 
@@ -94,8 +94,6 @@ def run(
     ``store`` (a :class:`.tasks.Store`) saves each finished task and skips those it holds.
     The paper's methods run fused with the simulation (:func:`locate_paper`); the others
     on stored frames (:func:`locate`)."""
-    from tqdm.auto import tqdm
-
     cfg.validate()
     warming = []  # held until the end: Dask forgets a task nobody holds
     if client is not None:
@@ -105,11 +103,11 @@ def run(
     setup = build_setup(cfg)
     share_setup(cfg, setup)
     timings = dict(setup.timings)
-    stats = Stats(workers=len(client.scheduler_info()["workers"]) if client is not None else 0)
+    stats = Stats.on(client)
     variants = {
         "paper": {(m, s): method_params(m, cfg, setup, s) for m in cfg.methods for s in cfg.snrs}
     }
-    bar = tqdm(total=0, desc="experiment", disable=not progress, unit="task")
+    bar = progress_bar(progress, "experiment")
     if cfg.tune:
         t0 = time.perf_counter()
         variants["tuned"] = tune(
@@ -124,8 +122,6 @@ def run(
         group = group_tasks(cfg, "eval", k, members, cfg.seed, cfg.reps, fused, chunk_size)
         tasks += group
         owner += [(k, members)] * len(group)
-    bar.total += len(tasks)
-    bar.refresh()
     errors, done, thread_s = {}, {}, {}
     for (k, members), res in zip(owner, execute(cfg, tasks, client, bar, store, stats)):
         s = cfg.snrs[k]

@@ -84,21 +84,22 @@ def config_json(cfg) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=repr))
 
 
-#: Frames per task: a paper-method pass costs about a microsecond per frame, so 50,000 frames
-#: make tens of milliseconds against Dask's millisecond per task; the likelihood methods cost
-#: ~100x more per frame, so fewer frames keep a task to a few seconds (what a lost worker
-#: costs). Measured figures: docs/scale-out.md.
-FRAMES_PER_TASK = {"paper": 50_000, "likelihood": 1_000}
+#: Frames per task, by the cost of a frame: a paper-method pass costs about a microsecond per
+#: frame, so 50,000 frames make tens of milliseconds against Dask's millisecond per task; the
+#: likelihood methods cost ~100x more per frame, so fewer frames keep a task to a few seconds
+#: (what a lost worker costs); the multi-target scenario's track_multi costs ~5 ms of one core
+#: per frame (2.4 s per 500-frame sequence), several times the likelihood methods, so 500 frames
+#: keep its tasks to a few seconds too. Measured figures: docs/scale-out.md.
+FRAMES_PER_TASK = {"paper": 50_000, "likelihood": 1_000, "multi": 500}
 
 
-def chunk_size(cfg: Config, heavy: bool, override: int | None = None) -> int:
-    """Repetitions per task: ``override`` if given, else the rule of :data:`FRAMES_PER_TASK`."""
+def chunk_size(cfg: Config, rule: str, override: int | None = None) -> int:
+    """Repetitions per task: ``override`` if given, else ``FRAMES_PER_TASK[rule]`` frames."""
     if override is not None:
         if override < 1:
             raise ValueError(f"chunk_size: expected at least 1, got {override}")
         return override
-    per = FRAMES_PER_TASK["likelihood" if heavy else "paper"]
-    return max(1, math.ceil(per / cfg.frames))
+    return max(1, math.ceil(FRAMES_PER_TASK[rule] / cfg.frames))
 
 
 def chunks(reps: int, size: int) -> list[tuple[int, int]]:
@@ -140,6 +141,19 @@ class Stats:
     wall_seconds: float = 0.0
     workers: int = 0
 
+    @classmethod
+    def on(cls, client) -> Stats:
+        """A run's stats on the cluster of ``client`` (None: in-process)."""
+        return cls(workers=len(client.scheduler_info()["workers"]) if client is not None else 0)
+
+    def describe(self) -> str:
+        """One sentence for a summary."""
+        where = f"on {self.workers} Dask workers" if self.workers else "in-process"
+        return (
+            f"Tasks: {self.tasks} {where} ({self.resumed} resumed), {self.busy_seconds:.3f} s "
+            f"of compute summed over them, {self.wall_seconds:.3f} s wall."
+        )
+
     def as_timings(self) -> dict:
         return {
             "tasks run": self.tasks - self.resumed,
@@ -153,11 +167,12 @@ class Stats:
 class Store:
     """A resume directory: one file per finished task, written by the driver as results come
     back (workers need no shared file system), each atomically (a temporary file renamed).
-    ``config.json`` records the configuration the tasks belong to; a directory written for
-    another configuration is refused rather than mixed in."""
+    ``config.json`` records the configuration and the scenario the tasks belong to; a
+    directory written for another is refused rather than mixed in."""
 
     path: str
     cfg: Config
+    scenario: str = "single"
     saved: int = 0
     loaded: int = 0
     _names: set = field(default_factory=set)
@@ -166,7 +181,7 @@ class Store:
         cells = os.path.join(self.path, "cells")
         os.makedirs(cells, exist_ok=True)
         meta = os.path.join(self.path, "config.json")
-        want = config_json(self.cfg)
+        want = {**config_json(self.cfg), "scenario": self.scenario}
         if os.path.exists(meta):
             with open(meta) as f:
                 have = json.load(f)
@@ -206,6 +221,13 @@ def _atomic_write(path: str, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def progress_bar(show: bool, desc: str):
+    """A run's tqdm bar, counting finished tasks (:func:`execute` adds its tasks to it)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=0, desc=desc, disable=not show, unit="task")
+
+
 def execute(
     cfg: Config,
     tasks: list[Task],
@@ -216,10 +238,14 @@ def execute(
 ) -> list:
     """The tasks' results, in the tasks' order: those in ``store`` loaded, the others run
     in-process (``client`` None) or on the Dask cluster of ``client``, each saved to
-    ``store`` as it finishes. ``progress`` (a tqdm bar) advances by one per finished task."""
+    ``store`` as it finishes. ``progress`` (:func:`progress_bar`) grows by the tasks and
+    advances by one per finished task."""
     if len({t.key for t in tasks}) != len(tasks):
         raise ValueError("tasks: keys must be unique")
     stats = stats if stats is not None else Stats()
+    if progress is not None:
+        progress.total += len(tasks)
+        progress.refresh()
     t0 = time.perf_counter()
     results: list = [None] * len(tasks)
     todo = []
@@ -248,3 +274,18 @@ def execute(
     stats.tasks += len(tasks)
     stats.wall_seconds += time.perf_counter() - t0
     return results
+
+
+def execute_groups(
+    cfg: Config,
+    groups: dict,
+    client=None,
+    progress=None,
+    store: Store | None = None,
+    stats: Stats | None = None,
+) -> dict:
+    """:func:`execute` on the tasks of every group at once (``{name: [Task, ...]}``); each
+    group's results, in its tasks' order."""
+    flat = [t for g in groups.values() for t in g]
+    done = iter(execute(cfg, flat, client, progress, store, stats))
+    return {name: [next(done) for _ in g] for name, g in groups.items()}

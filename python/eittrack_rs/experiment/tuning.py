@@ -8,7 +8,7 @@ from .cells import group_tasks
 from .config import LAM_GRID, LIKELIHOOD_METHODS, NOISE_RATIO_GRID, Config, default_params
 from .methods import method_params
 from .setup import Setup
-from .tasks import Stats, Store, execute
+from .tasks import Stats, Store, execute_groups
 
 
 def grid(method: str, cfg: Config, setup: Setup, snr: float) -> list[dict]:
@@ -36,28 +36,21 @@ def tune(
     (SNR, method) grid is a group of tasks (chunks of the tuning repetitions, every grid point
     on the same frames), run as :func:`.tasks.execute` runs them."""
     grids = {(m, s): grid(m, cfg, setup, s) for m in cfg.methods for s in cfg.snrs}
-    tasks, owner = [], []
+    groups = {}
     for k, s in enumerate(cfg.snrs):
         for m in cfg.methods:
-            g = grids[(m, s)]
-            if len(g) > 1:
+            if len(g := grids[(m, s)]) > 1:
                 members = tuple((m, p) for p in g)
-                group = group_tasks(
+                groups[(m, s)] = group_tasks(
                     cfg, "tune", k, members, cfg.tune_seed, cfg.tune_reps, False, chunk_size
                 )
-                tasks += group
-                owner += [(m, s)] * len(group)
-    if progress is not None:
-        progress.total += len(tasks)
-        progress.refresh()
-    parts = {}
-    for key, res in zip(owner, execute(cfg, tasks, client, progress, store, stats)):
-        parts.setdefault(key, []).append(res["errors"])
+    parts = execute_groups(cfg, groups, client, progress, store, stats)
     chosen = {}
     for key, g in grids.items():
         if len(g) == 1:
             chosen[key] = g[0]
         else:
-            scores = [np.concatenate([e[j] for e in parts[key]]).mean() for j in range(len(g))]
+            errors = [res["errors"] for res in parts[key]]
+            scores = [np.concatenate([e[j] for e in errors]).mean() for j in range(len(g))]
             chosen[key] = g[int(np.argmin(scores))]
     return chosen
