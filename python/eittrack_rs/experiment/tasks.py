@@ -154,14 +154,6 @@ class Stats:
             f"of compute summed over them, {self.wall_seconds:.3f} s wall."
         )
 
-    def as_timings(self) -> dict:
-        return {
-            "tasks run": self.tasks - self.resumed,
-            "tasks resumed": self.resumed,
-            "task compute, summed over workers": self.busy_seconds,
-            "tasks, wall": self.wall_seconds,
-        }
-
 
 @dataclass
 class Store:
