@@ -8,6 +8,7 @@ pub mod forward_backward;
 pub mod gaussian;
 pub mod online;
 pub mod scaled;
+mod sparse;
 pub mod transition;
 pub mod viterbi;
 pub mod viterbi_lanes;

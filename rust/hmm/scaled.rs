@@ -23,6 +23,7 @@
 
 use crate::error::Result;
 use crate::hmm::forward_backward::{self as logspace, check_log_prior};
+use crate::hmm::sparse;
 use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{check_log_table, infeasible};
 use rayon::prelude::*;
@@ -301,6 +302,9 @@ fn scaled_forward(
 /// memory.
 pub fn log_likelihood(log_emission: &[f64], trans: &Transition, log_prior: &[f64]) -> Result<f64> {
     check(log_emission, trans, log_prior)?;
+    if let Some(ll) = sparse::log_likelihood(log_emission, trans, log_prior)? {
+        return Ok(ll);
+    }
     let mut alpha = vec![0.0; trans.n_states()];
     for tier in [FAST, FULL] {
         if let Some(ll) = scaled_forward(tier, log_emission, trans, log_prior, &mut alpha, false)? {
@@ -345,6 +349,9 @@ pub fn posterior(
                 positions.len()
             ),
         ));
+    }
+    if let Some(p) = sparse::posterior(log_emission, trans, log_prior, positions, marginals)? {
+        return Ok(p);
     }
     let mut post = vec![0.0; log_emission.len()];
     let mut ll = None;

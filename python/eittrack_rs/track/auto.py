@@ -62,6 +62,9 @@ STEP_HI_DOMAIN = 0.1
 STEP_LOG_TOL = 0.1
 #: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
 CUTOFF = 3.0
+#: The state mesh's neighbour lists are built for this many times the first step's
+#: truncation radius, so that the next sequences' steps (within 25%) reuse them.
+KERNEL_MARGIN = 1.25
 #: The final pass stays on the search mesh when the posterior there has a median spread of
 #: at least this many of its element sizes (:func:`resolved`).
 RESOLVED_SPREAD = 0.75
@@ -210,6 +213,8 @@ class AutoTracker:
     #: coarser for an automatic state mesh).
     search: LikelihoodEmission | None = None
     _kernel: object = field(default=None, repr=False)
+    #: The final pass's neighbour lists on the state mesh, kept for the next sequences.
+    _state_kernel: object = field(default=None, repr=False)
 
     @classmethod
     def build(cls, mesh, *, protocol=None, contrast="conductive", state_mesh="auto"):
@@ -237,8 +242,8 @@ class AutoTracker:
         return cls(m, sm, levels, lik, time.perf_counter() - t0, search)
 
     def __getstate__(self) -> dict:
-        # The step search's neighbour lists (a Rust object) are rebuilt on first use.
-        return {**self.__dict__, "_kernel": None}
+        # The neighbour lists (Rust objects) are rebuilt on first use.
+        return {**self.__dict__, "_kernel": None, "_state_kernel": None}
 
     def search_step(self, le_search: np.ndarray, p0_search=None) -> tuple[float, int]:
         """The maximum-likelihood step of a sequence from its log-emissions on
@@ -259,6 +264,23 @@ class AutoTracker:
         if self._kernel is None:
             self._kernel = step_kernel(self.search.state_mesh, bounds)
         return self._kernel
+
+    def kernel_for(self, lik: LikelihoodEmission, step: float):
+        """Neighbour lists of ``lik``'s state mesh that serve ``step``: the step search's
+        on the search mesh, else the state mesh's, built with :data:`KERNEL_MARGIN` and
+        kept (rebuilt only for a larger step): finding 2,448 states' neighbours costs more
+        than weighing them."""
+        radius = CUTOFF * step
+        if lik is self.search:
+            k = self.kernel(step_bounds(self.state_mesh))
+            if k.radius >= radius:
+                return k
+        k = self._state_kernel
+        if k is None or k.radius < radius:
+            k = _core.GaussianKernel(lik.state_mesh, radius * KERNEL_MARGIN)
+            if lik is self.emission:
+                self._state_kernel = k
+        return k
 
     @property
     def n_meas(self) -> int:
@@ -289,6 +311,7 @@ class AutoTracker:
         t2 = time.perf_counter()
         times["step search"] = t2 - t1
         fit = Fit(self.search, s, n_evals, p0_s, noise, mismatch_s, times)
+        fit.kernel = self.kernel_for(self.search, s)
         if self.coarse:
             fit.posterior = fit.smooth(le_s, keep)
             fit.search_spread = float(np.median(fit.posterior[1]))
@@ -298,6 +321,7 @@ class AutoTracker:
             le, _, mismatch = self.emission.emission(y, noise)
             t2 = _lap(times, "emission, state mesh", t2)
             fit.emission, fit.p0, fit.mismatch = self.emission, p0, mismatch
+            fit.kernel = self.kernel_for(self.emission, s)
         else:
             le = le_s
         fit.posterior = fit.smooth(le, keep)
@@ -374,10 +398,12 @@ class Fit:
     posterior: tuple | None = None
     #: The median posterior spread on the search mesh (None without a coarser search).
     search_spread: float | None = None
+    #: Neighbour lists of the final mesh that serve the step (``AutoTracker.kernel_for``).
+    kernel: object = None
 
     def transition(self):
         """The Gaussian transition of the step on the final mesh, and its log prior."""
-        trans, lp = gaussian_model(self.emission.state_mesh, self.step)
+        trans, lp = gaussian_model(self.emission.state_mesh, self.step, self.kernel)
         return trans, log_first(self.p0, lp)
 
     def smooth(self, le: np.ndarray, keep: bool) -> tuple:

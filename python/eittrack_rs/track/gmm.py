@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._blas import single_threaded
+
 
 def min_frames(n_components: int) -> int:
     """Fewer frames than this and the mixture is not fitted (each component needs a few)."""
@@ -34,5 +36,6 @@ def log_evidence(y: np.ndarray, n_components: int = 2, seed: int = 0) -> np.ndar
     g = GaussianMixture(
         n_components=n_components, covariance_type="diag", random_state=seed, reg_covar=1e-6
     )
-    g.fit(z)
-    return g.score_samples(z) - np.log(scale).sum()
+    with single_threaded():
+        g.fit(z)
+        return g.score_samples(z) - np.log(scale).sum()

@@ -29,6 +29,7 @@ import numpy as np
 from scipy import integrate, optimize
 
 from .. import _core
+from .._blas import single_threaded
 from .._validate import choice, frames
 from ..model.forward import ForwardModel
 from ..model.mesh import as_mesh
@@ -55,6 +56,11 @@ def marchenko_pastur_quantile(q: float, gamma: float) -> float:
 
 def noise_variance(y: np.ndarray, quantile: float = NOISE_QUANTILE) -> float:
     """The per-channel measurement-noise variance from the frames' covariance spectrum."""
+    with single_threaded():
+        return _noise_variance(y, quantile)
+
+
+def _noise_variance(y: np.ndarray, quantile: float) -> float:
     t, n = y.shape
     yc = y - y.mean(axis=0)
     if t - 1 < n:
