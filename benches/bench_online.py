@@ -6,6 +6,8 @@ Python call per frame, one core (the kernel is serial).
    Gaussian motion model of ``--step``, fixed lag ``--lag``, variances from ``calibrate``
    on the frames: real frames from the experiment's simulation (``build_setup``,
    ``simulate_paths``, ``simulate_frames`` at ``--snr``), repeated to ``--frames``.
+3. The same with ``et.track``'s choices: the automatic state mesh, step and resolution
+   from ``calibrate`` on the first 500 frames.
 
 The rate is measured over the second half of the frames as well, to show that the cost of
 a frame does not grow with the frames already tracked.
@@ -75,6 +77,15 @@ def main(argv=None):
     print(
         f"likelihood emission, {sm.n_elements} states, step {args.step}, lag {args.lag}, "
         f"{args.snr:g} dB: {r:,.0f} frames/s (second half {r2:,.0f})"
+    )
+    auto = et.OnlineTracker(
+        setup.inverse_mesh, lag=args.lag, emission="likelihood", estimate="posterior_mean"
+    ).calibrate(y[:500])
+    r, r2 = rate(auto, y)
+    print(
+        f"likelihood emission, et.track's choices ({auto.state_mesh.n_elements} states, step "
+        f"{auto.step_:.3f}), lag {args.lag}, {args.snr:g} dB: {r:,.0f} frames/s "
+        f"(second half {r2:,.0f})"
     )
 
 

@@ -359,8 +359,9 @@ def test_animate_writes_a_gif_of_every_frame(tmp_path, data):
 @pytest.mark.skipif(not HAS_TRACK, reason="et.track (track/auto.py) is not merged yet")
 def test_default_method_is_et_track_with_its_spread(tmp_path, data, model):
     """No --method: ``et.track`` with its defaults; positions and spread equal the library's
-    on the exact frames to the printed decimals, the spread positive; info.json holds the
-    choices it made (``TrackResult.info``)."""
+    on the exact frames to the printed decimals, the spread non-negative and not all zero
+    (a frame whose posterior sits on one state, all others below 1e-18 of it, has spread 0
+    to the double); info.json holds the choices it made (``TrackResult.info``)."""
     from eittrack_rs.track.auto import track
 
     mesh, protocol, _ = model
@@ -371,7 +372,7 @@ def test_default_method_is_et_track_with_its_spread(tmp_path, data, model):
     ref = track(data["y"], mesh, protocol=protocol, contrast="insulating")
     np.testing.assert_allclose(rows[:, 1:3], ref.centers, atol=2e-6)
     np.testing.assert_allclose(rows[:, 6], ref.spread, atol=2e-6)
-    assert (rows[:, 6] > 0).all()
+    assert (rows[:, 6] >= 0).all() and (rows[:, 6] > 0).mean() > 0.5
     info = json.loads((out / "info.json").read_text())
     assert set(info) == set(ref.info)
 
