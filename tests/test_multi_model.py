@@ -112,3 +112,50 @@ def test_identity_switches_are_counted():
     assert m.switches == 1
     assert m.switches_per_100 == pytest.approx(100 / 10)
     assert m.count_right == 1.0
+
+
+def test_identity_switch_definition_on_hand_made_cases():
+    """A switch is a change of the label assigned (GOSPA pair) to a true target between
+    consecutive frames where it is assigned: a gap with no estimate is no switch when the
+    same label comes back; a duplicate estimate nearer than the track's own in alternate
+    frames is a switch each time the pairing flips (the tracker's duplicates, not the
+    metric, make those)."""
+    pos = [np.array([[0.0, 0.0]])] * 4
+    ids = [np.array([3])] * 4
+    gap = [np.array([[0.01, 0.0]]), np.zeros((0, 2)), np.array([[0.02, 0.0]])]
+    gap.append(np.array([[0.0, 0.01]]))
+    labels = [np.array([5]), np.zeros(0, int), np.array([5]), np.array([5])]
+    m = sequence_metrics(pos, ids, gap, labels)
+    assert m.switches == 0 and m.count_right == 0.75
+    near = np.array([[0.05, 0.0], [0.0, 0.02]])
+    far = np.array([[0.0, 0.02], [0.05, 0.0]])
+    est = [near, far, near, far]
+    labs = [np.array([1, 2])] * 4
+    # Frames alternate which of labels 1, 2 is nearer: 2, 1, 2, 1 -> three switches.
+    assert sequence_metrics(pos, ids, est, labs).switches == 3
+
+
+def test_local_correction_is_orthonormal_and_absorbs_a_neighbour():
+    """Each state's correction is orthonormal and orthogonal to its own direction, and a
+    neighbouring state's response leaves less residual with it than with the direction
+    alone (what a second, spurious target would otherwise fit)."""
+    from eittrack_rs.track.multi_model import local_corrections
+
+    mesh = et.disk_mesh(16, h0=0.15, seed=0)
+    d = mesh_directions(mesh)
+    c = mesh.centroids
+    near = ((c[:, None] - c[None]) ** 2).sum(-1) < 0.2**2
+    corr = local_corrections(d, near, 3)
+    i = int(np.argmin((c**2).sum(1)))
+    q = np.vstack([d[i], corr[i]])
+    np.testing.assert_allclose(q @ q.T, np.eye(4), atol=1e-10)
+    j = int(np.flatnonzero(near[i] & (np.arange(len(c)) != i))[0])
+    alone = 1 - (d[j] @ d[i]) ** 2
+    with_corr = 1 - ((q @ d[j]) ** 2).sum()
+    assert with_corr < 0.5 * alone
+
+
+def mesh_directions(mesh):
+    fwd = et.ForwardModel(mesh)
+    dd = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)
+    return dd / np.linalg.norm(dd, axis=1)[:, None]

@@ -162,7 +162,7 @@ def decode(
                 changed = True
         # The mismatch of the tracks (held to the motion model) is larger than that of the
         # unconstrained per-frame fit the sweeps started from: judge the next sweep by it.
-        rho2_new, dof_new = model.mismatch(y, model.fit(y, states.T)[0], sigma2)
+        rho2_new, dof_new = model.mismatch(y, model.fit(y, states.T), sigma2)
         if not np.isclose(rho2_new, rho2, rtol=0.1):
             changed = True
         rho2, dof = rho2_new, dof_new

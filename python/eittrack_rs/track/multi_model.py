@@ -32,13 +32,19 @@ MISMATCH_QUANTILE = 0.5
 #: Two targets closer than this (disk radii) are one: the states around another track's are
 #: closed to it, so that no second track fits the first's model mismatch.
 MIN_SEPARATION = 0.25
+#: A target's local correction (docs/multi-target.md, "A target's local correction"): the
+#: leading ``correction_dim`` directions, off its own, of the states within
+#: CORRECTION_RADIUS (disk radii) of its state: its sub-element position and shape.
+CORRECTION_RADIUS = 0.15
 
 
 class JointLikelihood:
     """The K-target likelihood on ``state_mesh``: the single-element directions (to scan all
     states for one more target) and the joint model (to fit a set exactly)."""
 
-    def __init__(self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0):
+    def __init__(
+        self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0, correction_dim=0
+    ):
         self.emission = LikelihoodEmission(
             state_mesh, protocol=protocol, contrast=contrast, sigma0=sigma0
         )
@@ -56,15 +62,25 @@ class JointLikelihood:
         d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
         #: (M, M) states closer than MIN_SEPARATION: two targets there would be one.
         self.near = d2 < MIN_SEPARATION**2
+        #: (M, correction_dim, n) each state's local correction, orthonormal and off its own
+        #: direction.
+        #: Opt-in (0 by default): it helps only once the mismatch is estimated without the
+        #: spectrum's noise bias (docs/multi-target.md).
+        self.correction = local_corrections(
+            self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
+        )
 
     def fit(self, y: np.ndarray, states: np.ndarray):
-        """Non-negative least-squares amplitudes of the joint model of ``states`` (T, K),
-        -1 = no target, for frames ``y`` (T, n). Returns (signal (T, n), basis (T, K, n)):
-        the fitted voltages and an orthonormal basis of each frame's contributions."""
+        """The joint model of ``states`` (T, K), -1 = no target, fitted to frames ``y``
+        (T, n): non-negative amplitudes (NNLS) of the targets' contributions, then each
+        target's local correction (least squares, off the contributions' span). Returns
+        (signal (T, n), basis (T, K (1 + correction_dim), n)): the fitted voltages and an
+        orthonormal basis of everything fitted."""
         t, k = states.shape
         n = y.shape[1]
+        width = k * (1 + self.correction.shape[1])
         signal = np.zeros((t, n))
-        basis = np.zeros((t, k, n))
+        basis = np.zeros((t, width, n))
         if k == 0 or (states < 0).all():
             return signal, basis
         c = self.joint.contributions_batch(
@@ -75,15 +91,19 @@ class JointLikelihood:
             if live.size == 0:
                 continue
             a, _ = nnls(c[ti, live].T, y[ti])
-            signal[ti] = a @ c[ti, live]
-            basis[ti, : live.size] = _orthonormal(c[ti, live])
+            rows = np.concatenate([c[ti, live], *self.correction[states[ti, live]]])
+            q = _orthonormal(rows)
+            q_corr = q[live.size :]
+            fitted = a @ c[ti, live]
+            signal[ti] = fitted + ((y[ti] - fitted) @ q_corr.T) @ q_corr
+            basis[ti, : len(q)] = q
         return signal, basis
 
     def noise(self, y: np.ndarray) -> float:
         return noise_variance(y)
 
     def greedy_fit(self, y: np.ndarray, k: int) -> np.ndarray:
-        """(T, n) the fit of ``k`` targets per frame, added one at a time (each the state that
+        """:meth:`fit` of ``k`` targets per frame, added one at a time (each the state that
         explains most of the residual, at least ``MIN_SEPARATION`` from the others) and
         refitted jointly. With k = max_targets it holds every target there is, and the
         mismatch is measured on its residual (lower, by what the spare targets absorb, than
@@ -96,7 +116,7 @@ class JointLikelihood:
             present[self.blocked(states[:, :j])] = -np.inf
             states[:, j] = present.argmax(axis=1)
             signal, basis = self.fit(y, states[:, : j + 1])
-        return signal
+        return signal, basis
 
     def blocked(self, states: np.ndarray) -> np.ndarray:
         """(T, M) the states closer than MIN_SEPARATION to a target of ``states`` (T, K)."""
@@ -106,28 +126,37 @@ class JointLikelihood:
             out[live] |= self.near[o[live]]
         return out
 
-    def mismatch(self, y: np.ndarray, signal: np.ndarray, sigma2: float) -> tuple[float, float]:
-        """(rho^2, n_m) from the residual of a fit ``signal`` (T, n) of frames ``y``.
+    def mismatch(self, y: np.ndarray, fit, sigma2: float) -> tuple[float, float]:
+        """(rho^2, n_m) from the residual of ``fit`` = (signal (T, n), basis (T, p, n)), a
+        :meth:`fit` of frames ``y``.
 
-        rho^2 is the mean over the frames with a signal of the excess residual
-        (|r_t|^2 - n sigma^2) / |s_t|^2. n_m, the mismatch's effective number of independent
+        rho^2 is the median over the frames with a signal of the excess residual
+        (|r_t|^2 - (n - p_t) sigma^2) / |s_t|^2, p_t the directions fitted in frame t (the
+        noise they absorb is not mismatch). n_m, the mismatch's effective number of independent
         channels, is the participation ratio (sum lambda)^2 / sum lambda^2 of the residual
         covariance (each frame scaled by its signal) less the noise floor: a target's
         mismatch is a smooth pattern in a few directions, not n independent errors
         (n_m = n when there is none to measure)."""
+        signal, basis = fit
         s2 = np.einsum("ij,ij->i", signal, signal)
         on = np.flatnonzero(s2 > self.n_meas * sigma2)
         if on.size < 2:
             return 0.0, float(self.n_meas)
         r = y[on] - signal[on]
-        ratio = (np.einsum("ij,ij->i", r, r) - self.n_meas * sigma2) / s2[on]
+        p = (np.abs(basis[on]).max(axis=2) > 0).sum(axis=1)
+        ratio = (np.einsum("ij,ij->i", r, r) - (self.n_meas - p) * sigma2) / s2[on]
         rho2 = max(float(np.quantile(ratio, MISMATCH_QUANTILE)), 0.0)
-        rb = r / np.sqrt(s2[on])[:, None]
-        noise = sigma2 * float((1.0 / s2[on]).sum())
+        return rho2, self.mismatch_dof(r, s2[on], sigma2)
+
+    def mismatch_dof(self, r: np.ndarray, s2: np.ndarray, sigma2: float) -> float:
+        """n_m from residuals ``r`` (F, n) of frames with signal energies ``s2`` (F,): the
+        participation ratio of the signal-normalised residual covariance less the noise."""
+        rb = r / np.sqrt(s2)[:, None]
+        noise = sigma2 * float((1.0 / s2).sum())
         lam = np.maximum(np.linalg.eigvalsh(rb.T @ rb) - noise, 0.0)
         if lam.sum() <= 0:
-            return rho2, float(self.n_meas)
-        return rho2, float(np.clip(lam.sum() ** 2 / (lam**2).sum(), 1.0, self.n_meas))
+            return float(self.n_meas)
+        return float(np.clip(lam.sum() ** 2 / (lam**2).sum(), 1.0, self.n_meas))
 
     def log_lik(self, resid2, signal2, sigma2: float, rho2: float, dof: float):
         """log N(residual; 0, v I), v = sigma^2 + mu, mu = rho^2 |s|^2 / n (without 2 pi),
@@ -158,6 +187,22 @@ class JointLikelihood:
         gain = np.minimum(gain, r2[:, None])
         present = self.log_lik(r2[:, None] - gain, s2[:, None] + gain, sigma2, rho2, dof)
         return present, self.log_lik(r2, s2, sigma2, rho2, dof)
+
+
+def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.ndarray:
+    """(M, dim, n): per state i, the leading ``dim`` right singular vectors of the unit
+    directions of the states ``near[i]``, each first taken off direction i (a target off
+    the state's centroid, or of another shape, responds in their span)."""
+    m, n = directions.shape
+    out = np.zeros((m, dim, n))
+    for i in range(m if dim else 0):
+        u = directions[i]
+        nb = directions[near[i]]
+        nb = nb - np.outer(nb @ u, u)
+        _, sv, vt = np.linalg.svd(nb, full_matrices=False)
+        keep = min(dim, int((sv > 1e-9 * max(sv[0], 1e-300)).sum()))
+        out[i, :keep] = vt[:keep]
+    return out
 
 
 def _orthonormal(c: np.ndarray) -> np.ndarray:
