@@ -119,3 +119,22 @@ def test_online_multi_bad_input_and_lag(small_setup):
     for t, o in enumerate(outs[2:]):
         frame, centers, labels = o
         assert frame == t and centers.shape == (len(labels), 2) and len(labels) <= 3
+
+
+def test_noise_estimate_is_not_biased_by_moving_targets(small_setup):
+    """sigma^2 from the measurements no conductivity change reaches (``noise_complement``)
+    matches the simulated noise of a multi-target sequence to within 4 standard errors of
+    its chi-square sampling, sqrt(2 / (T (n - r))) relative; the spectrum's estimate
+    (``likelihood.noise_variance``) is off by more on the same frames. The complement holds
+    no signal: every target's response is orthogonal to it to rounding."""
+    from eittrack_rs.track.likelihood import noise_variance
+
+    s, m = small_setup, small_setup.model
+    sc, y = sequence(s, 3, 0, 0)
+    clean = s.joint.contributions_batch(np.ascontiguousarray(sc.elements), s.cfg.target).sum(1)
+    true = float(((s.v0[None] + clean) ** 2).mean(axis=1).mean() / 10 ** (s.cfg.snrs[0] / 10))
+    dof = len(y) * len(m.noise_basis)
+    assert len(m.noise_basis) > 0
+    assert abs(m.noise(y) / true - 1) < 4 * np.sqrt(2 / dof)
+    assert abs(noise_variance(y) / true - 1) > 4 * np.sqrt(2 / dof)
+    assert np.abs(clean @ m.noise_basis.T).max() < 1e-9 * np.abs(clean).max()

@@ -12,8 +12,9 @@ has a noise part and a model-mismatch part that grows with the signal,
 
 because the mismatch (state mesh != surface, target != element) is a fraction of each
 target's response: a frame with no target has none, one with three has more. sigma^2 is the
-Marchenko-Pastur estimate of ``likelihood.noise_variance``; rho^2 the pooled relative
-residual of the current fit, both from the data only.
+frames' mean energy outside the span of every noise-free voltage change (which reciprocity
+makes a fixed subspace of the measurements, :func:`noise_complement`); rho^2 the pooled
+relative residual of the current fit, both from the data only.
 """
 
 from __future__ import annotations
@@ -58,6 +59,8 @@ class JointLikelihood:
         self.target = float(sigma0) * ratio
         self.centroids = self.state_mesh.centroids
         self.n_meas = self.protocol.n_meas
+        #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
+        self.noise_basis = noise_complement(self.directions)
         self.n_states = m
         d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
         #: (M, M) states closer than MIN_SEPARATION: two targets there would be one.
@@ -100,7 +103,15 @@ class JointLikelihood:
         return signal, basis
 
     def noise(self, y: np.ndarray) -> float:
-        return noise_variance(y)
+        """sigma^2 = sum_t |P y_t|^2 / (T (n - r)), P the projector on ``noise_basis``: the
+        targets, wherever they are, put nothing there, so the estimate has no signal bias
+        (the spectrum's lower quantiles, ``likelihood.noise_variance``, are lifted by targets
+        that move over the whole domain); relative standard error sqrt(2 / (T (n - r))).
+        Without such a complement (a protocol with no redundant measurement) the spectrum's
+        estimate is all there is."""
+        if len(self.noise_basis) == 0:
+            return noise_variance(y)
+        return float(np.mean((y @ self.noise_basis.T) ** 2))
 
     def greedy_fit(self, y: np.ndarray, k: int) -> np.ndarray:
         """:meth:`fit` of ``k`` targets per frame, added one at a time (each the state that
@@ -187,6 +198,18 @@ class JointLikelihood:
         gain = np.minimum(gain, r2[:, None])
         present = self.log_lik(r2[:, None] - gain, s2[:, None] + gain, sigma2, rho2, dof)
         return present, self.log_lik(r2, s2, sigma2, rho2, dof)
+
+
+def noise_complement(directions: np.ndarray) -> np.ndarray:
+    """(n - r, n): an orthonormal basis of the complement of the span of the single-element
+    responses ``directions`` (M, n), r their numerical rank. Every noise-free voltage change
+    lies in that span, whatever the conductivity: the measurements are linear in the
+    (symmetric, reciprocal) transfer matrix between the electrodes, which has fewer degrees
+    of freedom than a redundant protocol has measurements (16 electrodes, opposite drive,
+    adjacent measurements: r = 76 of n = 192). The elements' responses reach all of it."""
+    _, sv, vt = np.linalg.svd(directions, full_matrices=True)
+    r = int((sv > sv[0] * max(directions.shape) * np.finfo(float).eps).sum())
+    return np.ascontiguousarray(vt[r:])
 
 
 def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.ndarray:
