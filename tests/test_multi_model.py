@@ -159,3 +159,22 @@ def mesh_directions(mesh):
     fwd = et.ForwardModel(mesh)
     dd = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)
     return dd / np.linalg.norm(dd, axis=1)[:, None]
+
+
+def test_joint_likelihood_comparison_does_not_depend_on_units():
+    """Scaling the frames by c (every energy and sigma^2 by c^2) leaves the log-likelihood
+    differences between hypotheses unchanged, with mismatch (composite weight < 1) and a
+    grid of ratios; weighting the noise's own normalisation broke this and missed targets
+    at small voltages."""
+    from eittrack_rs.track.multi_model import JointLikelihood
+
+    lik = JointLikelihood.__new__(JointLikelihood)
+    lik.n_meas = 192
+    resid2 = np.array([192.0, 250.0, 900.0])
+    signal2 = np.array([0.0, 5000.0, 4000.0])
+    grid = np.array([0.0, 0.01, 0.05])
+    for c2 in (1.0, 1e-12):
+        ll = lik.log_lik(resid2 * c2, signal2 * c2, 1.0 * c2, grid, 20.0)
+        if c2 == 1.0:
+            ref = ll - ll[0]
+        np.testing.assert_allclose(ll - ll[0], ref, rtol=1e-9)

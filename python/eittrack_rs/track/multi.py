@@ -52,7 +52,8 @@ class MultiTrackResult:
     labels : list of T int arrays (k_t,), a track identity that stays with a target.
     tracks : {identity: (frames (n,) int, positions (n, 2))}.
     states : (K, T) int, each track slot's state-mesh element per frame, -1 when absent.
-    step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, rho^2, n_m.
+    step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, the
+    grid (G,) of rho^2 the likelihood averages over, n_m.
     """
 
     counts: np.ndarray
@@ -62,7 +63,7 @@ class MultiTrackResult:
     states: np.ndarray
     step: float = 0.0
     noise_var: float = 0.0
-    mismatch_ratio: float = 0.0
+    mismatch_ratio: np.ndarray = field(default_factory=lambda: np.zeros(1))
     mismatch_dof: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -143,6 +144,10 @@ def decode(
     trans, log_prior = chain(step)
     penalty = PENALTY * np.log(model.n_meas)
     sigma2 = model.noise(y)
+    # The mismatch is measured once, on the per-frame fit of max_targets targets, which holds
+    # every target there is: on the tracks' fit a missed target reads as mismatch, the
+    # ratio grid's upper end rises and explains away more targets (a feedback that took a
+    # coarse state mesh's count right from 0.97 to 0.58).
     rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
     states = np.full((max_targets, t), -1, dtype=np.int64)
     for _ in range(MAX_SWEEPS):
@@ -160,12 +165,6 @@ def decode(
             if not np.array_equal(new, states[j]):
                 states[j] = new
                 changed = True
-        # The mismatch of the tracks (held to the motion model) is larger than that of the
-        # unconstrained per-frame fit the sweeps started from: judge the next sweep by it.
-        rho2_new, dof_new = model.mismatch(y, model.fit(y, states.T), sigma2)
-        if not np.isclose(rho2_new, rho2, rtol=0.1):
-            changed = True
-        rho2, dof = rho2_new, dof_new
         if refine_step:
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):

@@ -28,8 +28,10 @@ from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
 
 #: Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
 MIN_RESIDUAL_NORM2 = 1e-6
-#: The quantile of the frames' relative residuals taken as rho^2 (docs/multi-target.md).
-MISMATCH_QUANTILE = 0.5
+#: The mismatch ratio's grid: the G mid-quantiles (g + 1/2) / G of the frames' relative
+#: residuals, over which each frame's likelihood is averaged (docs/multi-target.md). Eight
+#: resolve a spread of ~30x (0.4-13 % of the response energy) by factors of ~1.6.
+MISMATCH_GRID = 8
 #: Two targets closer than this (disk radii) are one: the states around another track's are
 #: closed to it, so that no second track fits the first's model mismatch.
 MIN_SEPARATION = 0.25
@@ -44,7 +46,7 @@ class JointLikelihood:
     states for one more target) and the joint model (to fit a set exactly)."""
 
     def __init__(
-        self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0, correction_dim=0
+        self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0, correction_dim=3
     ):
         self.emission = LikelihoodEmission(
             state_mesh, protocol=protocol, contrast=contrast, sigma0=sigma0
@@ -67,8 +69,8 @@ class JointLikelihood:
         self.near = d2 < MIN_SEPARATION**2
         #: (M, correction_dim, n) each state's local correction, orthonormal and off its own
         #: direction.
-        #: Opt-in (0 by default): it helps only once the mismatch is estimated without the
-        #: spectrum's noise bias (docs/multi-target.md).
+        #: Without it a second state fits what of a target's response its own direction
+        #: misses, and a spurious target is counted (docs/multi-target.md).
         self.correction = local_corrections(
             self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
         )
@@ -138,25 +140,29 @@ class JointLikelihood:
         return out
 
     def mismatch(self, y: np.ndarray, fit, sigma2: float) -> tuple[float, float]:
-        """(rho^2, n_m) from the residual of ``fit`` = (signal (T, n), basis (T, p, n)), a
-        :meth:`fit` of frames ``y``.
+        """(rho^2 grid (G,), n_m) from the residual of ``fit`` = (signal (T, n), basis
+        (T, p, n)), a :meth:`fit` of frames ``y``.
 
-        rho^2 is the median over the frames with a signal of the excess residual
-        (|r_t|^2 - (n - p_t) sigma^2) / |s_t|^2, p_t the directions fitted in frame t (the
-        noise they absorb is not mismatch). n_m, the mismatch's effective number of independent
-        channels, is the participation ratio (sum lambda)^2 / sum lambda^2 of the residual
-        covariance (each frame scaled by its signal) less the noise floor: a target's
-        mismatch is a smooth pattern in a few directions, not n independent errors
-        (n_m = n when there is none to measure)."""
+        The grid is the G mid-quantiles of the frames' excess residual
+        (|r_t|^2 - (n - p_t) sigma^2) / |s_t|^2 over the frames with a signal, p_t the
+        directions fitted in frame t (the noise they absorb is not mismatch): the mismatch
+        fraction depends on where in its state element, and of what shape, each target is,
+        which no frame tells, so the likelihood averages over its empirical distribution
+        (a frame whose mismatch is large is then explained by a large ratio, not by a
+        spurious target fitting it; one median under-states it for half the frames). n_m,
+        the mismatch's effective number of independent channels, is the participation
+        ratio (sum lambda)^2 / sum lambda^2 of the residual covariance (each frame scaled by
+        its signal) less the noise floor: a target's mismatch is a smooth pattern in a few
+        directions, not n independent errors (n_m = n when there is none to measure)."""
         signal, basis = fit
         s2 = np.einsum("ij,ij->i", signal, signal)
         on = np.flatnonzero(s2 > self.n_meas * sigma2)
         if on.size < 2:
-            return 0.0, float(self.n_meas)
+            return np.zeros(1), float(self.n_meas)
         r = y[on] - signal[on]
         p = (np.abs(basis[on]).max(axis=2) > 0).sum(axis=1)
         ratio = (np.einsum("ij,ij->i", r, r) - (self.n_meas - p) * sigma2) / s2[on]
-        rho2 = max(float(np.quantile(ratio, MISMATCH_QUANTILE)), 0.0)
+        rho2 = np.maximum(np.quantile(ratio, (np.arange(MISMATCH_GRID) + 0.5) / MISMATCH_GRID), 0)
         return rho2, self.mismatch_dof(r, s2[on], sigma2)
 
     def mismatch_dof(self, r: np.ndarray, s2: np.ndarray, sigma2: float) -> float:
@@ -169,15 +175,29 @@ class JointLikelihood:
             return float(self.n_meas)
         return float(np.clip(lam.sum() ** 2 / (lam**2).sum(), 1.0, self.n_meas))
 
-    def log_lik(self, resid2, signal2, sigma2: float, rho2: float, dof: float):
-        """log N(residual; 0, v I), v = sigma^2 + mu, mu = rho^2 |s|^2 / n (without 2 pi),
-        tempered by the frame's share of independent information
+    def log_lik(self, resid2, signal2, sigma2: float, rho2, dof: float):
+        """The frame's log-likelihood under the scale mixture of the mismatch ratio: the mean
+        over the grid ``rho2`` (G,) of the likelihood at each, log (1/G) sum_g L(rho_g^2)
+        (docs/multi-target.md; one value is a mixture of one)."""
+        out = None
+        for r in np.atleast_1d(rho2):
+            x = self._log_lik_at(resid2, signal2, sigma2, float(r), dof)
+            out = x if out is None else np.logaddexp(out, x)
+        return out - np.log(np.size(rho2))
+
+    def _log_lik_at(self, resid2, signal2, sigma2: float, rho2: float, dof: float):
+        """log N(residual; 0, v I), v = sigma^2 + mu, mu = rho^2 |s|^2 / n, relative to the
+        noise alone's normalisation (without (n/2) log(2 pi sigma^2), the same for every
+        hypothesis), tempered by the frame's share of independent information
         w = (sigma^2 + mu) / (sigma^2 + mu n / n_m): a composite likelihood that counts the
-        mismatch's n channels as the n_m they are worth (1 when there is no mismatch)."""
+        mismatch's n channels as the n_m they are worth (1 when there is no mismatch). The
+        weight multiplies the part that differs between hypotheses only: weighting
+        -(n/2) log v itself would make the comparison depend on the units of y (at v << 1 it
+        rewards a low weight, i.e. a missed target, by up to (1 - w) (n/2) |log v|)."""
         mu = rho2 * signal2 / self.n_meas
         v = sigma2 + mu
         w = v / (sigma2 + mu * (self.n_meas / dof))
-        return w * (-resid2 / (2.0 * v) - 0.5 * self.n_meas * np.log(v))
+        return w * (-resid2 / (2.0 * v) - 0.5 * self.n_meas * np.log(v / sigma2))
 
     def one_more(self, y, signal, basis, sigma2: float, rho2: float, dof: float):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,

@@ -50,7 +50,7 @@ class OnlineMultiTracker:
         birth: float = BIRTH,
         death: float = DEATH,
         noise_var: float | None = None,
-        mismatch_ratio: float = 0.0,
+        mismatch_ratio=0.0,
         mismatch_dof: float | None = None,
         model: JointLikelihood | None = None,
     ):
@@ -64,7 +64,9 @@ class OnlineMultiTracker:
             model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
         self.model = model
         self.birth, self.death = birth, death
-        self.noise_var, self.mismatch_ratio = noise_var, float(mismatch_ratio)
+        self.noise_var = noise_var
+        #: rho^2: one value or the grid of ``MultiTrackResult.mismatch_ratio``.
+        self.mismatch_ratio = np.atleast_1d(np.asarray(mismatch_ratio, dtype=float))
         self.mismatch_dof = float(mismatch_dof or model.n_meas)
         self.set_step(step)
         self.reset()
