@@ -110,22 +110,26 @@ pub(crate) fn check_variance(arg: &str, var: f64) -> Result<()> {
     }
 }
 
-/// S = y d^T (T x M) for frames `y` (T x n) and unit dictionary rows `d` (M x n).
+/// The projections d_i . y_t of frames `y` (T x n) on unit dictionary rows `d` (M x n),
+/// as a (T x M) row-major table: written as S^T = d y^T (M x T, column-major, the same
+/// memory) by one product, so the table is the product's own buffer.
 fn projections(
     y: faer::MatRef<'_, f64>,
     d: faer::MatRef<'_, f64>,
     par: faer::Par,
-) -> Result<faer::Mat<f64>> {
+) -> Result<Vec<f64>> {
     if y.ncols() != d.ncols() {
         return Err(Error::arg(
             "y",
             format!("expected {} columns, got {}", d.ncols(), y.ncols()),
         ));
     }
-    let mut s = faer::Mat::<f64>::zeros(y.nrows(), d.nrows());
-    faer::linalg::matmul::matmul(s.as_mut(), faer::Accum::Replace, y, d.transpose(), 1.0, par);
+    let (t, m) = (y.nrows(), d.nrows());
+    let mut out = vec![0.0; t * m];
+    let st = faer::MatMut::from_column_major_slice_mut(&mut out, m, t);
+    faer::linalg::matmul::matmul(st, faer::Accum::Replace, d, y.transpose(), 1.0, par);
     crate::simd::clear_upper_everywhere();
-    Ok(s)
+    Ok(out)
 }
 
 /// [`profiled`] for every frame of `y` (T x n) and row of `d` (M x n): (T x M) row-major.
@@ -136,16 +140,16 @@ pub fn profiled_log_likelihood(
     par: faer::Par,
 ) -> Result<Vec<f64>> {
     check_variance("variance", var)?;
-    let s = projections(y, d, par)?;
-    Ok(table(&s, 0.5 / var))
+    let mut s = projections(y, d, par)?;
+    table(&mut s, 0.5 / var);
+    Ok(s)
 }
 
-fn table(s: &faer::Mat<f64>, inv_two_var: f64) -> Vec<f64> {
-    let mut out = Vec::with_capacity(s.nrows() * s.ncols());
-    for r in 0..s.nrows() {
-        out.extend((0..s.ncols()).map(|c| profiled(s[(r, c)], inv_two_var)));
+/// The projections, in place, as [`profiled`] log-likelihoods.
+fn table(s: &mut [f64], inv_two_var: f64) {
+    for x in s.iter_mut() {
+        *x = profiled(*x, inv_two_var);
     }
-    out
 }
 
 /// The likelihood emission of a sequence with its variance v = noise + mismatch: the
@@ -180,14 +184,16 @@ pub fn profiled_emission(
             format!("expected at least one frame of measurements, got shape ({t}, {n})"),
         ));
     }
-    let s = projections(y, d, par)?;
+    let mut s = projections(y, d, par)?;
+    let m = d.nrows();
     let mismatch = match mismatch {
         Some(v) => v,
         None => {
             let resid: f64 = (0..t)
                 .map(|r| {
-                    let best = (0..s.ncols())
-                        .map(|c| profiled(s[(r, c)], 1.0))
+                    let best = s[r * m..(r + 1) * m]
+                        .iter()
+                        .map(|&x| profiled(x, 1.0))
                         .fold(0.0, f64::max);
                     (0..n).map(|k| y[(r, k)] * y[(r, k)]).sum::<f64>() - best
                 })
@@ -202,5 +208,6 @@ pub fn profiled_emission(
             "the frames carry no signal and no noise (all identical): no variance to use",
         ));
     }
-    Ok((table(&s, 0.5 / var), mismatch))
+    table(&mut s, 0.5 / var);
+    Ok((s, mismatch))
 }

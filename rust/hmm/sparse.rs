@@ -132,7 +132,7 @@ fn forward(
             c += a;
         }
         let d_prev = f.dropped[t - 1];
-        if !(c >= TINY) || d_prev > PRUNE_TOL * c {
+        if c.is_nan() || c < TINY || d_prev > PRUNE_TOL * c {
             return Ok(None);
         }
         f.log_likelihood += top + c.ln();
@@ -195,7 +195,7 @@ pub(crate) fn posterior(
         gamma.clear();
         gamma.extend(alpha.iter().zip(&beta).map(|(a, b)| a * b));
         let s: f64 = gamma.iter().sum();
-        if !(s >= TINY) || f.dropped[t] * beta_bound > PRUNE_TOL * s {
+        if s.is_nan() || s < TINY || f.dropped[t] * beta_bound > PRUNE_TOL * s {
             return Ok(None);
         }
         gamma.iter_mut().for_each(|g| *g /= s);

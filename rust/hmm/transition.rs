@@ -19,10 +19,10 @@ pub struct Transition {
     col_idx: Vec<usize>,
     col_val: Vec<f64>,
     col_log: OnceLock<Vec<f64>>,
-    row_ptr: Vec<usize>,
-    row_idx: Vec<usize>,
+    /// The rows, transposed from the columns on first use (the active-state recursions
+    /// read only the columns).
+    rows: OnceLock<Rows>,
     row_log: OnceLock<Vec<f64>>,
-    row_val: Vec<f64>,
     /// The stationary distribution when it is known in closed form: for matrices built from
     /// symmetric weights w(i, j) normalised per column it is proportional to the column
     /// totals (detailed balance).
@@ -110,26 +110,6 @@ impl Transition {
 
     /// From validated columns: transposes them to rows, sources in ascending order.
     fn build(n: usize, col_ptr: Vec<usize>, col_idx: Vec<usize>, col_val: Vec<f64>) -> Self {
-        // Transpose to rows, keeping the source indices in ascending order.
-        let mut count = vec![0usize; n + 1];
-        for &i in &col_idx {
-            count[i + 1] += 1;
-        }
-        for i in 0..n {
-            count[i + 1] += count[i];
-        }
-        let row_ptr = count.clone();
-        let mut next = count;
-        let nnz = col_idx.len();
-        let (mut row_idx, mut row_val) = (vec![0; nnz], vec![0.0; nnz]);
-        for j in 0..n {
-            for k in col_ptr[j]..col_ptr[j + 1] {
-                let i = col_idx[k];
-                row_idx[next[i]] = j;
-                row_val[next[i]] = col_val[k];
-                next[i] += 1;
-            }
-        }
         Transition {
             col_log: OnceLock::new(),
             closed_form: None,
@@ -137,11 +117,36 @@ impl Transition {
             col_ptr,
             col_idx,
             col_val,
-            row_ptr,
-            row_idx,
+            rows: OnceLock::new(),
             row_log: OnceLock::new(),
-            row_val,
         }
+    }
+
+    /// The rows: the columns transposed, source indices ascending.
+    fn rows(&self) -> &Rows {
+        self.rows.get_or_init(|| {
+            let n = self.n;
+            let mut count = vec![0usize; n + 1];
+            for &i in &self.col_idx {
+                count[i + 1] += 1;
+            }
+            for i in 0..n {
+                count[i + 1] += count[i];
+            }
+            let ptr = count.clone();
+            let mut next = count;
+            let nnz = self.col_idx.len();
+            let (mut idx, mut val) = (vec![0; nnz], vec![0.0; nnz]);
+            for j in 0..n {
+                for k in self.col_ptr[j]..self.col_ptr[j + 1] {
+                    let i = self.col_idx[k];
+                    idx[next[i]] = j;
+                    val[next[i]] = self.col_val[k];
+                    next[i] += 1;
+                }
+            }
+            Rows { ptr, idx, val }
+        })
     }
 
     /// The paper's rule: P = (S + I)(D + I)^-1, i.e. from state j to itself or any of its
@@ -235,16 +240,15 @@ impl Transition {
     }
     /// Sources j of state i, with log P(i | j), sources ascending.
     pub fn incoming(&self, i: usize) -> (&[usize], &[f64]) {
-        let r = self.row_ptr[i]..self.row_ptr[i + 1];
-        (
-            &self.row_idx[r.clone()],
-            &logs(&self.row_log, &self.row_val)[r],
-        )
+        let rows = self.rows();
+        let r = rows.ptr[i]..rows.ptr[i + 1];
+        (&rows.idx[r.clone()], &logs(&self.row_log, &rows.val)[r])
     }
     /// Sources j of state i, with P(i | j).
     pub fn incoming_prob(&self, i: usize) -> (&[usize], &[f64]) {
-        let r = self.row_ptr[i]..self.row_ptr[i + 1];
-        (&self.row_idx[r.clone()], &self.row_val[r])
+        let rows = self.rows();
+        let r = rows.ptr[i]..rows.ptr[i + 1];
+        (&rows.idx[r.clone()], &rows.val[r])
     }
     /// Destinations i of state j, with log P(i | j).
     pub fn outgoing_log(&self, j: usize) -> (&[usize], &[f64]) {
@@ -261,7 +265,7 @@ impl Transition {
     }
     pub fn max_in_degree(&self) -> usize {
         (0..self.n)
-            .map(|i| self.row_ptr[i + 1] - self.row_ptr[i])
+            .map(|i| self.rows().ptr[i + 1] - self.rows().ptr[i])
             .max()
             .unwrap_or(0)
     }
@@ -277,7 +281,7 @@ impl Transition {
     pub fn propagate_above(&self, p: &[f64], next: &mut [f64], negligible: f64) -> f64 {
         product(
             negligible,
-            (&self.row_ptr, &self.row_idx, &self.row_val),
+            self.rows().as_compressed(),
             (&self.col_ptr, &self.col_idx, &self.col_val),
             p,
             next,
@@ -291,7 +295,7 @@ impl Transition {
         product(
             negligible,
             (&self.col_ptr, &self.col_idx, &self.col_val),
-            (&self.row_ptr, &self.row_idx, &self.row_val),
+            self.rows().as_compressed(),
             u,
             next,
         )
@@ -379,6 +383,20 @@ impl Transition {
             "the stationary distribution did not converge (is the chain reducible?); \
              give log_prior explicitly",
         ))
+    }
+}
+
+/// A matrix's rows: where each state comes from.
+#[derive(Debug, Clone)]
+struct Rows {
+    ptr: Vec<usize>,
+    idx: Vec<usize>,
+    val: Vec<f64>,
+}
+
+impl Rows {
+    fn as_compressed(&self) -> Compressed<'_> {
+        (&self.ptr, &self.idx, &self.val)
     }
 }
 

@@ -13,12 +13,14 @@ The rules (measured in ``docs/likelihood.md``, "et.track"):
   logarithmic scale, at most :data:`MAX_LEVELS`. A count of states over the domain is a
   target element size relative to the domain: ``h ~ sqrt(area / TARGET_STATES)``.
 - step (:func:`estimate_step_ml`): Brent's bounded search on ``log(step)`` between
-  :func:`step_bounds`, ``STEP_LO_ELEMENTS`` state-mesh element sizes and
+  :func:`step_bounds`, ``STEP_LO_ELEMENTS`` element sizes of the mesh searched on and
   ``STEP_HI_DOMAIN`` times the domain's diameter, maximising the forward-algorithm
   likelihood of the frames. With an automatic state mesh of ``levels >= 1`` the search runs
   on the mesh one refinement coarser (a quarter of the states, a sixteenth of the
   transition's entries): the step is a length, and measured on the paper's setup it comes
   out within 5% of the fine mesh's, with the same errors to 3 decimals, at 3-4x less cost.
+- resolution (:func:`resolved`): the final pass stays on that coarser mesh when its
+  posterior is broader than :data:`RESOLVED_SPREAD` of its elements.
 
 The two kernel calls (:func:`sequence_log_likelihood`, :func:`posterior_moments`) are the only
 places that run the HMM recursions.
@@ -33,6 +35,7 @@ import time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy import optimize
@@ -249,7 +252,7 @@ class AutoTracker:
         """The maximum-likelihood step of a sequence from its log-emissions on
         :attr:`search`'s mesh (and the first state's prior there): (step, likelihood
         evaluations)."""
-        bounds = step_bounds(self.state_mesh)
+        bounds = self.bounds
         s, _, n_evals = estimate_step_ml(
             le_search,
             self.search.state_mesh,
@@ -272,7 +275,7 @@ class AutoTracker:
         than weighing them."""
         radius = CUTOFF * step
         if lik is self.search:
-            k = self.kernel(step_bounds(self.state_mesh))
+            k = self.kernel(self.bounds)
             if k.radius >= radius:
                 return k
         k = self._state_kernel
@@ -281,6 +284,13 @@ class AutoTracker:
             if lik is self.emission:
                 self._state_kernel = k
         return k
+
+    @cached_property
+    def bounds(self) -> tuple[float, float]:
+        """The step search's range (:func:`step_bounds`) on the mesh it runs on: a step below
+        half of its elements keeps nearly all the mass on the element there, so the search
+        cannot tell such steps apart."""
+        return step_bounds(self.search.state_mesh)
 
     @property
     def n_meas(self) -> int:
@@ -333,7 +343,7 @@ class AutoTracker:
         fit = self.fit(y, step=step, prior=prior, keep=return_posterior)
         mean, spread, ll, post = fit.posterior
         sm = fit.emission.state_mesh
-        bounds = step_bounds(self.state_mesh)
+        bounds = self.bounds
         levels = self.levels
         if levels is not None and fit.emission is self.search and self.coarse:
             levels -= 1
