@@ -162,6 +162,27 @@ def test_workers_2_from_the_shell_writes_the_in_process_results_csv(tmp_path):
     ).read_bytes()
 
 
+def test_a_script_that_imports_the_package_first_still_gets_one_thread_per_worker(tmp_path):
+    """A spawned worker re-imports the script that started the cluster: with eittrack-rs
+    imported at its top, the worker reads its thread setting before the nanny's environment
+    variables exist. connect() pins every worker's pool anyway (experiment/dask_plugin.py);
+    without that the workers here report the machine's core count (2 and more) and share
+    the cores four threads to two."""
+    script = tmp_path / "driver.py"
+    script.write_text(
+        "import eittrack_rs as et\n"
+        "from eittrack_rs.experiment.distributed import connect\n"
+        "if __name__ == '__main__':\n"
+        "    with connect(workers=1) as client:\n"
+        "        print(sorted(client.run(et.get_num_threads).values()))\n"
+    )
+    p = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "[1]"
+
+
 def test_an_unreachable_scheduler_is_one_line_and_an_error_not_a_hang(tmp_path):
     """The timeout only guards against a hang; the connection gives up after 5 s."""
     p = _shell(

@@ -92,8 +92,17 @@ def connect(scheduler: str | None = None, workers: int | None = None):
             processes=True,
             dashboard_address=None,
             silence_logs=logging.ERROR,
-            env={"EITTRACK_NUM_THREADS": "1"},
         ) as cluster,
         dd.Client(cluster) as client,
     ):
+        pin_threads(client, 1)
         yield client
+
+
+def pin_threads(client, n: int = 1) -> None:
+    """Sets the Rust thread pool of every worker of ``client``'s cluster, present and
+    future, to ``n`` threads (``experiment/dask_plugin.py`` says why an environment
+    variable given to a ``LocalCluster`` does not do it)."""
+    from .dask_plugin import PinThreads
+
+    client.register_plugin(PinThreads(n))
