@@ -12,7 +12,7 @@
 //! d_t * max(beta_t) of c_t * sum_(A_t) alpha_t beta_t; the same tolerance applies, with
 //! beta_t off A_t bounded by max_i u_(t+1)(i) / max beta_t (a mixture of u).
 //!
-//! Anything the checks refuse, a frame whose active states reach half of all states, or a
+//! Anything the checks refuse, a frame with more than a quarter of the states active, or a
 //! normaliser below `TINY`, returns None: the caller runs the dense tiers instead.
 
 use crate::error::Result;
@@ -23,6 +23,12 @@ use crate::hmm::transition::Transition;
 const NEGLIGIBLE: f64 = 1e-18;
 /// A normaliser below this is left to the dense tiers and their underflow handling.
 const TINY: f64 = 1e-30;
+
+/// Whether `active` of `m` states are too many: scattering their columns then costs more
+/// than the dense recursions' gathers over every row.
+fn crowded(active: usize, m: usize) -> bool {
+    4 * active > m
+}
 
 /// The filtered distributions on their active states, frame by frame.
 struct Filtered {
@@ -92,7 +98,7 @@ fn forward(
     let all: Vec<usize> = (0..m).collect();
     let d = keep_active(&all, &a0, &mut f);
     f.dropped.push(d);
-    if 2 * (f.off[1] - f.off[0]) > m {
+    if crowded(f.off[1] - f.off[0], m) {
         return Ok(None);
     }
     let mut w = Work {
@@ -121,9 +127,6 @@ fn forward(
                 w.pred[i] += pij * a;
             }
         }
-        if 2 * w.rows.len() > m {
-            return Ok(None);
-        }
         cur.clear();
         let mut c = 0.0;
         for &i in &w.rows {
@@ -145,6 +148,9 @@ fn forward(
             f.off[0] = 0;
         }
         let d = keep_active(&w.rows, &cur, &mut f);
+        if crowded(f.off[f.off.len() - 1] - f.off[f.off.len() - 2], m) {
+            return Ok(None);
+        }
         f.dropped.push(d);
         f.top.push(top);
     }
