@@ -461,6 +461,29 @@ pub fn log_likelihood_batch(
     per_sequence(log_emission, b, |le| log_likelihood(le, trans, log_prior))
 }
 
+/// A posterior against reference marginals (T x M) and log-likelihood: marginals, means
+/// and spreads to 1e-10, the log-likelihood to 1e-8 relative.
+#[cfg(test)]
+pub(crate) fn assert_same_posterior(
+    p: &Posterior,
+    reference: &[f64],
+    ll: f64,
+    pos: &[f64],
+    m: usize,
+) {
+    assert!((p.log_likelihood - ll).abs() < 1e-8 * ll.abs().max(1.0));
+    let got = p.marginals.as_ref().expect("marginals");
+    for (a, b) in got.iter().zip(reference) {
+        assert!((a - b).abs() < 1e-10, "{a} vs {b}");
+    }
+    for (t, row) in reference.chunks(m).enumerate() {
+        let (c, s) = mean_and_spread(row, pos);
+        assert!((c[0] - p.means[2 * t]).abs() < 1e-10);
+        assert!((c[1] - p.means[2 * t + 1]).abs() < 1e-10);
+        assert!((s - p.spread[t]).abs() < 1e-10);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -498,16 +521,7 @@ mod tests {
             let m = trans.n_states();
             let (reference, ll) = logspace::marginals(&le, &trans, &lp, true).unwrap();
             let p = posterior(&le, &trans, &lp, &pos, true).unwrap();
-            assert!((p.log_likelihood - ll).abs() < 1e-8 * ll.abs().max(1.0));
-            let got = p.marginals.unwrap();
-            for (a, b) in got.iter().zip(&reference) {
-                assert!((a - b).abs() < 1e-10, "{a} vs {b}");
-            }
-            for (t, row) in reference.chunks(m).enumerate() {
-                let (c, s) = mean_and_spread(row, &pos);
-                assert!((c[0] - p.means[2 * t]).abs() < 1e-10);
-                assert!((s - p.spread[t]).abs() < 1e-10);
-            }
+            assert_same_posterior(&p, &reference, ll, &pos, m);
             let f = filtered(&le, &trans, &lp).unwrap();
             let g = logspace::marginals(&le, &trans, &lp, false).unwrap();
             assert!((f.1 - g.1).abs() < 1e-8 * g.1.abs().max(1.0));

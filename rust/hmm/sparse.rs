@@ -258,6 +258,7 @@ mod tests {
     use super::*;
     use crate::hmm::forward_backward as logspace;
     use crate::hmm::gaussian::GaussianKernel;
+    use crate::hmm::scaled::assert_same_posterior;
     use crate::mesh::ring_disk;
 
     /// A target walking around a ring, seen with emissions of sharpness `sharp`.
@@ -294,17 +295,7 @@ mod tests {
             let p = posterior(&le, &trans, &lp, &pos, true)
                 .unwrap()
                 .expect("sparse path");
-            assert!((p.log_likelihood - ll).abs() < 1e-9 * ll.abs().max(1.0));
-            let got = p.marginals.unwrap();
-            for (a, b) in got.iter().zip(&reference) {
-                assert!((a - b).abs() < 1e-10, "{a} vs {b}");
-            }
-            for (t, row) in reference.chunks(m).enumerate() {
-                let (c, s) = mean_and_spread(row, &pos);
-                assert!((c[0] - p.means[2 * t]).abs() < 1e-10);
-                assert!((c[1] - p.means[2 * t + 1]).abs() < 1e-10);
-                assert!((s - p.spread[t]).abs() < 1e-10);
-            }
+            assert_same_posterior(&p, &reference, ll, &pos, m);
             let l = log_likelihood(&le, &trans, &lp)
                 .unwrap()
                 .expect("sparse path");
