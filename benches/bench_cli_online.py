@@ -12,6 +12,7 @@ another. Reports
   its position line (median, 99th percentile, max), and whether the command kept up.
 
     python benches/bench_cli_online.py [--frames 20000] [--rate 1000] [--h0 0.1] [--lag 0]
+        [--calibrated 500]   # the likelihood tracker, calibrated on the first 500 frames
 """
 
 from __future__ import annotations
@@ -56,6 +57,13 @@ def main(argv=None):
     ap.add_argument("--rate", type=float, default=None, help="pace the frames (frames/s)")
     ap.add_argument("--h0", type=float, default=0.1, help="the command's --h0")
     ap.add_argument("--lag", type=int, default=0)
+    ap.add_argument(
+        "--calibrated",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the likelihood tracker, --calibration on the first N frames (default: hmm)",
+    )
     args = ap.parse_args(argv)
     f, r = frames(args.frames, args.h0)
     lines = ["".join(f"{v:.7g}," for v in row)[:-1] + "\n" for row in f]
@@ -64,6 +72,11 @@ def main(argv=None):
         np.savetxt(ref, r[None], delimiter=",")
         cmd = [sys.executable, "-m", "eittrack_rs", "track", "-", "--online", "--method"]
         cmd += ["hmm", "--contrast", "insulating", "--reference", ref, "--h0", str(args.h0)]
+        if args.calibrated:
+            cal = os.path.join(d, "cal.csv")
+            np.savetxt(cal, f[: args.calibrated], delimiter=",")
+            cmd[cmd.index("hmm")] = "track"
+            cmd += ["--calibration", cal]
         cmd += ["--lag", str(args.lag)]
         t_start = time.perf_counter()
         proc = subprocess.Popen(

@@ -200,6 +200,14 @@ def _bad_inputs(d, data) -> dict:
         "--animate with --online": (["-", "--online", "--animate", *ref], "--animate"),
         "--max-targets with hmm": ([d / "frames.csv", "--max-targets", "2", "--method", "hmm",
                                     *ref], "--max-targets"),
+        "--calibration offline": ([d / "frames.csv", "--calibration", d / "frames.csv", *ref],
+                                  "--calibration"),
+        "--calibration with hmm": (["-", "--online", "--method", "hmm", "--calibration",
+                                    d / "frames.csv", *ref], "--calibration"),
+        "--calibration not a row file": (["-", "--online", "--calibration", good["mat"][0],
+                                          *ref], "--calibration"),
+        "--calibration too narrow": (["-", "--online", "--calibration", d / "narrow.csv",
+                                      *ref], "--calibration"),
     }  # fmt: skip
 
 
@@ -296,6 +304,29 @@ def test_online_equals_the_offline_marginals(tmp_path, data, model, lag, width):
     np.testing.assert_array_equal(rows[:, 0], np.arange(T))
     np.testing.assert_array_equal(rows[:, 3].astype(np.int64), best)
     np.testing.assert_allclose(rows[:, 1:3], mesh.centroids[best], atol=1e-6)
+
+
+def test_online_with_calibration_is_et_track_at_full_lag(tmp_path, data, model):
+    """``- --online --calibration CAL`` with CAL the very frames then streamed and a lag of
+    T: the likelihood tracker calibrated on them makes et.track's choices, and its smoothed
+    estimates are et.track's posterior means (1e-9 in the library, so equal to the printed
+    6 decimals); the element column indexes the tracker's state mesh."""
+    from eittrack_rs.track.auto import track
+
+    mesh, protocol, _ = model
+    np.savetxt(tmp_path / "ref.csv", data["ref"][None], delimiter=",")
+    np.savetxt(tmp_path / "cal.csv", data["frames"], delimiter=",")
+    proc = eittrack(
+        "-", "--online", "--contrast", "insulating", "--lag", T,
+        "--calibration", tmp_path / "cal.csv", "--reference", tmp_path / "ref.csv",
+        stdin=csv_lines(data["frames"]),
+    )  # fmt: skip
+    rows = online_rows(proc)
+    ref = track(data["y"], mesh, protocol=protocol, contrast="insulating")
+    np.testing.assert_array_equal(rows[:, 0], np.arange(T))
+    np.testing.assert_allclose(rows[:, 1:3], ref.centers, atol=1e-6)
+    assert rows[:, 3].max() < ref.state_mesh.n_elements
+    assert ref.state_mesh.n_elements > mesh.n_elements
 
 
 def _nan_in_a_kept_channel(data) -> str:

@@ -15,8 +15,9 @@ order) from the program reading the positions; a consumer that wants to go on re
 tracker. Blank lines and ``#`` comments are skipped. Ctrl-C ends it like the end of input
 (the window flushed), with exit status 130.
 
-The tracker is the paper-emission ``OnlineTracker`` on the model mesh (see
-:func:`online_tracker`).
+The tracker (:func:`online_tracker`) is the likelihood ``OnlineTracker`` calibrated on the
+recorded frames of ``--calibration`` (et.track's choices for them; the positions are
+posterior means), else the paper-emission ``OnlineTracker`` on the model mesh.
 """
 
 from __future__ import annotations
@@ -28,7 +29,14 @@ import numpy as np
 
 from ..io import calibrate, eidors_adjacent_slots
 from ..io.calibration import relative_change
-from ..io.files import N_ELECTRODES, N_SLOTS, parse_csv_line, read_reference, to_protocol
+from ..io.files import (
+    N_ELECTRODES,
+    N_SLOTS,
+    parse_csv_line,
+    read_reference,
+    read_rows,
+    to_protocol,
+)
 
 
 class _Stream:
@@ -62,13 +70,24 @@ class _Stream:
         return relative_change(f if self.part == "real" else np.abs(f), self._rr, self._v0)
 
 
-def online_tracker(args, mesh, protocol):
-    """The tracker behind ``--online``: the paper-emission ``OnlineTracker`` for both
-    ``--method track`` and ``hmm`` until the likelihood ``OnlineTracker`` can set itself up
-    (automatic state mesh, ``calibrate(frames)``) from what a pipe offers."""
+def online_tracker(args, mesh, protocol, fwd, ref):
+    """The tracker behind ``--online``: with ``--calibration``, the likelihood
+    ``OnlineTracker`` (automatic state mesh) calibrated on those frames, calibrated against
+    the stream's reference; otherwise the paper-emission ``OnlineTracker``."""
     from ..model.reconstruction import DEFAULT_LAM
     from ..track import OnlineTracker
 
+    if args.calibration is not None:
+        frames = read_rows(args.calibration, "--calibration")
+        tracker = OnlineTracker(
+            mesh,
+            protocol=protocol,
+            lag=args.lag,
+            contrast=args.contrast,
+            emission="likelihood",
+            estimate="posterior_mean",
+        )
+        return tracker.calibrate(calibrate(frames, ref.frame, fwd, part=args.part))
     lam = DEFAULT_LAM if args.lam is None else args.lam
     return OnlineTracker(mesh, protocol=protocol, lag=args.lag, lam=lam, contrast=args.contrast)
 
@@ -83,7 +102,7 @@ def run_online(args, mesh, protocol, fwd, stdin=None, stdout=None) -> int:
     ref = read_reference(args.reference)
     ref.check_divisible(args.part)
     stream = _Stream(ref, fwd, args.part)
-    tracker = online_tracker(args, mesh, protocol)
+    tracker = online_tracker(args, mesh, protocol, fwd, ref)
     try:
         stdout.write("frame,x,y,element\n")
         stdout.flush()

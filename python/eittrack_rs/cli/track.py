@@ -109,6 +109,17 @@ def add_track_parser(sub) -> None:
         "frame t arrives, the last LAG at the end of input (default 0: filtered estimates)",
     )
     t.add_argument(
+        "--calibration",
+        default=None,
+        metavar="CAL",
+        help="with --online and --method track: a .npy or .csv file of recorded frames (one "
+        "per row, as on standard input, the same --reference) from which the likelihood "
+        "tracker takes et.track's choices for them (state-mesh resolution, step, noise and "
+        "mismatch: OnlineTracker.calibrate); the positions are then posterior means and "
+        "element indexes that tracker's state mesh. Without it, --online tracks with the "
+        "paper's emission (it has nothing to calibrate)",
+    )
+    t.add_argument(
         "--max-targets",
         type=positive_int,
         default=None,
@@ -139,6 +150,11 @@ def _check_options(args) -> None:
         raise ValueError(
             f"--method: {args.method} has no online form; with --online choose "
             f"{' or '.join(ONLINE_METHODS)}"
+        )
+    if args.calibration is not None and not (args.online and args.method == "track"):
+        raise ValueError(
+            "--calibration: sets up the online likelihood tracker; only with "
+            "--online and --method track"
         )
     if args.max_targets is not None and (args.online or args.method != "track"):
         raise ValueError(

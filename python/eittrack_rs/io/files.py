@@ -44,6 +44,7 @@ __all__ = [
     "parse_csv_line",
     "read_frames",
     "read_reference",
+    "read_rows",
 ]
 
 
@@ -186,6 +187,19 @@ def channel_slot(k: int, width: int) -> str:
     return f"file slot {slot}: stimulation {stim}, measurement {meas}"
 
 
+def read_rows(path: str, option: str) -> np.ndarray:
+    """Frames (T, 208) in protocol order from a ``.npy`` / ``.csv`` file of one frame per
+    row (``option`` names the argument in errors)."""
+    ext = file_kind(path, option)
+    if ext not in ROW_FILES:
+        raise ValueError(
+            f"{option}: {path!r} is a {ext} file; expected frames one per row "
+            f"({', '.join(ROW_FILES)})"
+        )
+    x = _load_rows(path, ext, option)
+    return to_protocol(x, f"{option}: file {path!r}", rows_are_frames=True)
+
+
 def read_reference(path: str, option: str = "--reference") -> Reference:
     """The reference frame of a ``.npy`` / ``.csv`` file holding one row."""
     ext = file_kind(path, option)
@@ -257,8 +271,7 @@ def read_frames(
                 f"--frames: {path!r} is a {ext} file holding the frames itself (one per row); "
                 "--frames names a variable of a .mat or .npz file"
             )
-        y = to_protocol(_load_rows(path, ext, "FILE"), f"FILE: file {path!r}", rows_are_frames=True)
-        return y, read_reference(reference)
+        return read_rows(path, "FILE"), read_reference(reference)
     data = _load_variables(path, ext, "FILE")
     if frames is None:
         names = sorted(k for k in data if not k.startswith("__"))
