@@ -138,3 +138,29 @@ def test_noise_estimate_is_not_biased_by_moving_targets(small_setup):
     assert abs(m.noise(y) / true - 1) < 4 * np.sqrt(2 / dof)
     assert abs(noise_variance(y) / true - 1) > 4 * np.sqrt(2 / dof)
     assert np.abs(clean @ m.noise_basis.T).max() < 1e-9 * np.abs(clean).max()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_blocked_viterbi_is_the_plain_viterbi(mesh, seed):
+    """The branch-and-bound Viterbi (``_core.BlockedTransition``, as ``decode`` builds it)
+    gives the plain Viterbi's path and score, to the bit, on the birth/death chain with
+    peaked log-emissions (large gaps between states, as the joint likelihood's) and with
+    rounded ones (many exact ties)."""
+    from eittrack_rs import _core
+    from eittrack_rs.track.multi import CUTOFF, birth_death_transition, viterbi_blocks
+
+    rng = np.random.default_rng(seed)
+    step = (0.06, 0.12)[seed % 2]
+    trans, log_prior = birth_death_transition(
+        _core.Transition.gaussian(mesh, step, CUTOFF), 0.01, 0.005
+    )
+    blocked = viterbi_blocks(trans, mesh.centroids)
+    m = mesh.n_elements + 1
+    peaked = -200.0 * rng.random((60, m)) ** 4
+    rounded = np.round(-5.0 * rng.random((60, m)))
+    for le in (peaked, rounded):
+        le[rng.random(le.shape) < 0.05] = -np.inf
+        path, score = blocked.viterbi(le, log_prior)
+        ref_path, ref_score = _core.viterbi(le, trans, log_prior)
+        np.testing.assert_array_equal(path, ref_path)
+        assert score == ref_score

@@ -11,4 +11,5 @@ pub mod scaled;
 mod sparse;
 pub mod transition;
 pub mod viterbi;
+pub mod viterbi_blocks;
 pub mod viterbi_lanes;

@@ -204,6 +204,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyForwardModel>()?;
     m.add_class::<multi::PyJointModel>()?;
     m.add_class::<sequences::PyTransition>()?;
+    m.add_class::<sequences::PyBlockedTransition>()?;
     m.add_class::<sequences::PyGaussianKernel>()?;
     m.add_class::<filters::PyKalmanFilter>()?;
     m.add_class::<filters::PyOnlineHmm>()?;

@@ -179,6 +179,56 @@ pub fn viterbi<'py>(
     ))
 }
 
+/// A transition regrouped by blocks of source states for `viterbi` by branch and bound
+/// (`hmm::viterbi_blocks`): the same paths as `viterbi`, faster on peaked messages.
+#[pyclass(name = "BlockedTransition", module = "eittrack_rs._core", frozen)]
+pub struct PyBlockedTransition {
+    inner: crate::hmm::viterbi_blocks::BlockedTransition,
+}
+
+#[pymethods]
+impl PyBlockedTransition {
+    /// `blocks` (n_states,) int64: each state's block, in 0..n_states.
+    #[new]
+    fn new(
+        py: Python<'_>,
+        transition: PyRef<'_, PyTransition>,
+        blocks: PyReadonlyArray1<'_, i64>,
+    ) -> PyResult<Self> {
+        let labels = index_vec(&blocks, "blocks")?;
+        let tr = &transition.inner;
+        let inner =
+            py.detach(|| crate::hmm::viterbi_blocks::BlockedTransition::new(tr, &labels))?;
+        Ok(PyBlockedTransition { inner })
+    }
+
+    #[getter]
+    fn n_states(&self) -> usize {
+        self.inner.n_states()
+    }
+
+    /// `viterbi(log_emission, transition, log_prior)`: the same path and log-probability.
+    fn viterbi<'py>(
+        &self,
+        py: Python<'py>,
+        log_emission: PyReadonlyArray2<'py, f64>,
+        log_prior: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
+        check_states(
+            "log_emission",
+            log_emission.as_array().ncols(),
+            self.inner.n_states(),
+        )?;
+        let le = slice2(&log_emission, "log_emission")?;
+        let lp = slice1(&log_prior, "log_prior")?;
+        let (path, score) = py.detach(|| self.inner.viterbi(&le, &lp))?;
+        Ok((
+            Array1::from_iter(path.into_iter().map(|v| v as i64)).into_pyarray(py),
+            score,
+        ))
+    }
+}
+
 /// Viterbi paths for B independent sequences sharing one transition and prior:
 /// `log_emission` (B, T, M) -> (paths (B, T), log-probabilities (B,)): groups of sequences
 /// in lockstep on rayon's threads.

@@ -41,6 +41,10 @@ STITCH_GAP = 10
 #: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
 #: (the walk is fast enough that the position is re-estimated every frame).
 PENALTY = 1.5
+#: Side (disk radii) of the square cells that group the states for Viterbi's branch and
+#: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
+#: predecessors lie in cells whose best message cannot win.
+VITERBI_CELL = 0.3
 
 
 @dataclass
@@ -121,6 +125,50 @@ def birth_death_transition(step_transition, birth: float, death: float):
     return core_transition(aug), log_prior
 
 
+def viterbi_blocks(transition, centroids: np.ndarray):
+    """``transition`` on the (M + 1) states above as a ``_core.BlockedTransition``: the
+    absent state one block, the others by the VITERBI_CELL square their centroid is in."""
+    cell = np.floor(centroids / VITERBI_CELL).astype(np.int64)
+    _, labels = np.unique(cell, axis=0, return_inverse=True)
+    blocks = np.concatenate([[0], 1 + labels.ravel()]).astype(np.int64)
+    return _core.BlockedTransition(transition, blocks)
+
+
+def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: float):
+    """(T, M + 1) log-emissions of one slot given the other slots' states ``others``
+    (T, K - 1): column 0 absent, 1 + i a target at i less the penalty, -inf where closed
+    (within MIN_SEPARATION of another slot's target)."""
+    signal, basis = model.fit(y, others)
+    present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
+    le = np.empty((y.shape[0], model.n_states + 1))
+    le[:, 0] = absent
+    le[:, 1:] = present - PENALTY * np.log(model.n_meas)
+    le[:, 1:][model.blocked(others)] = -np.inf
+    return le
+
+
+class SlotEmissions:
+    """Each slot's :func:`slot_emissions`, recomputed only on the frames whose other slots'
+    states changed since that slot's last call: every term is per frame, and a sweep of the
+    coordinate ascent moves the others in a few frames only."""
+
+    def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float):
+        self.y, self.model, self.args = y, model, (sigma2, rho2, dof)
+        self._last: dict = {}  # slot -> (others, emissions)
+
+    def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
+        if j in self._last:
+            old, le = self._last[j]
+            rows = np.flatnonzero((old != others).any(axis=1))
+        else:
+            le = np.empty((self.y.shape[0], self.model.n_states + 1))
+            rows = np.arange(self.y.shape[0])
+        if rows.size:
+            le[rows] = slot_emissions(self.model, self.y[rows], others[rows], *self.args)
+        self._last[j] = (others.copy(), le)
+        return le
+
+
 def decode(
     y: np.ndarray,
     model: JointLikelihood,
@@ -137,30 +185,25 @@ def decode(
     t = y.shape[0]
 
     def chain(s):
-        return birth_death_transition(
+        trans, log_prior = birth_death_transition(
             _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
         )
+        return viterbi_blocks(trans, model.centroids), log_prior
 
     trans, log_prior = chain(step)
-    penalty = PENALTY * np.log(model.n_meas)
     sigma2 = model.noise(y)
     # The mismatch is measured once, on the per-frame fit of max_targets targets, which holds
     # every target there is: on the tracks' fit a missed target reads as mismatch, the
     # ratio grid's upper end rises and explains away more targets (a feedback that took a
     # coarse state mesh's count right from 0.97 to 0.58).
     rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
+    emissions = SlotEmissions(y, model, sigma2, rho2, dof)
     states = np.full((max_targets, t), -1, dtype=np.int64)
     for _ in range(MAX_SWEEPS):
         changed = False
         for j in range(max_targets):
-            others = np.delete(states, j, axis=0).T
-            signal, basis = model.fit(y, others)
-            present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
-            le = np.empty((t, model.n_states + 1))
-            le[:, 0] = absent
-            le[:, 1:] = present - penalty
-            le[:, 1:][model.blocked(others)] = -np.inf
-            path, _ = _core.viterbi(le, trans, log_prior)
+            le = emissions(j, np.delete(states, j, axis=0).T)
+            path, _ = trans.viterbi(le, log_prior)
             new = path - 1
             if not np.array_equal(new, states[j]):
                 states[j] = new

@@ -21,11 +21,12 @@ from .multi import (
     CUTOFF,
     DEATH,
     INITIAL_STEP,
-    PENALTY,
     auto_state_mesh,
     birth_death_transition,
     check_max_targets,
+    slot_emissions,
     track_multi,
+    viterbi_blocks,
 )
 from .multi_model import JointLikelihood
 
@@ -79,7 +80,7 @@ class OnlineMultiTracker:
         trans, self._log_prior = birth_death_transition(
             _core.Transition.gaussian(self.model.state_mesh, s, CUTOFF), self.birth, self.death
         )
-        self._trans = trans
+        self._blocked = viterbi_blocks(trans, self.model.centroids)
         self._p = _to_scipy(trans).tocsr()
 
     def calibrate(self, y) -> None:
@@ -94,7 +95,7 @@ class OnlineMultiTracker:
         self._t = 0
         self._alpha = [None] * k  # filtered log-messages (M + 1,)
         self._state = np.full(k, -1, dtype=np.int64)
-        self._window = deque()  # per frame: (alphas before it, emissions (K, M + 1))
+        self._window = deque()  # per frame: (predicted messages, emissions (K, M + 1))
         self._last = np.full(k, -1, dtype=np.int64)
         self._ident = np.full(k, -1, dtype=np.int64)
         self._next = 0
@@ -113,26 +114,20 @@ class OnlineMultiTracker:
         y = frames("y_t", np.atleast_2d(y_t), m.n_meas)
         if y.shape[0] != 1:
             raise ValueError(f"y_t: expected one frame, got {y.shape[0]}")
-        before = list(self._alpha)
+        # The predicted messages are kept for the window's Viterbi, which starts from them
+        # lag frames later.
+        priors = [self._predict(a) for a in self._alpha]
         emis = np.empty((self.max_targets, m.n_states + 1))
-        pen = PENALTY * np.log(m.n_meas)
         for j in range(self.max_targets):
             others = np.delete(self._state, j)[None, :]
-            signal, basis = m.fit(y, others)
-            present, absent = m.one_more(
-                y, signal, basis, self.noise_var, self.mismatch_ratio, self.mismatch_dof
-            )
-            e = np.empty(m.n_states + 1)
-            e[0] = absent[0]
-            e[1:] = present[0] - pen
-            for o in others[0][others[0] >= 0]:
-                e[1:][m.near[o]] = -np.inf
-            emis[j] = e
-            alpha = self._predict(self._alpha[j]) + e
+            emis[j] = slot_emissions(
+                m, y, others, self.noise_var, self.mismatch_ratio, self.mismatch_dof
+            )[0]
+            alpha = priors[j] + emis[j]
             alpha -= alpha.max()
             self._alpha[j] = alpha
             self._state[j] = int(alpha.argmax()) - 1
-        self._window.append((before, emis))
+        self._window.append((priors, emis))
         self._t += 1
         if len(self._window) <= self.lag:
             return None
@@ -140,9 +135,8 @@ class OnlineMultiTracker:
         le = np.stack([w[1] for w in self._window], axis=1)  # (K, L + 1, M + 1)
         out = np.empty(self.max_targets, dtype=np.int64)
         for j in range(self.max_targets):
-            prior = self._predict(start[j])
-            prior = np.where(np.isfinite(prior), prior, -1e300)
-            path, _ = _core.viterbi(le[j], self._trans, prior)
+            prior = np.where(np.isfinite(start[j]), start[j], -1e300)
+            path, _ = self._blocked.viterbi(le[j], prior)
             out[j] = path[0] - 1
         self._window.popleft()
         return self._emit(self._t - 1 - self.lag, out)
