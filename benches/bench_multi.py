@@ -1,11 +1,11 @@
-"""Multi-target benchmark: ``et.track_multi`` on one 500-frame sequence of the multi scenario
-(rep 0 at 40 dB, up to 3 targets) against the single-target likelihood HMM on the same
-frames and state mesh (``track_hmm(emission="likelihood")``, the step given, so that only
-the decoding is timed: the stand-in for ``et.track`` until that is merged), and
+"""Multi-target benchmark (issue 12's speed targets): ``et.track_multi`` on one 500-frame
+sequence of the multi scenario (rep 0 at 40 dB, up to 3 targets) against ``et.track(y, mesh)``
+(the single-target tracker, on the scenario's forward mesh) on the same frames, and
 ``et.OnlineMultiTracker`` (lag 5) frames per second. Wall and process (CPU) time; BLAS pinned
-to one thread so that the figures are one core's.
+to one thread so that the figures are one core's. Targets: track_multi <= 2 s and <= 20x
+et.track; online >= 500 frames/s.
 
-    OPENBLAS_NUM_THREADS=1 /work/venv/bin/python benches/bench_multi.py
+    /work/venv/bin/python benches/bench_multi.py
 """
 
 from __future__ import annotations
@@ -31,13 +31,10 @@ def main() -> None:
     cfg = Config(reps=1, frames=500, snrs=(40.0,))
     s = build_multi_setup(cfg)
     _, y = sequence(s, 0, 0, 0)
-    sm = s.model.state_mesh
     r, wm, cm = timed(lambda: et.track_multi(y, None, model=s.model))
-    _, ws, cs = timed(
-        lambda: et.track_hmm(y, sm, emission="likelihood", state_mesh=sm, step=r.step)
-    )
-    print(f"track_multi: {wm:.2f} s wall, {cm:.2f} s CPU; counts {sorted(set(r.counts))}")
-    print(f"track_hmm likelihood (single target): {ws:.2f} s wall, {cs:.2f} s CPU")
+    _, ws, cs = timed(lambda: et.track(y, s.forward_mesh))
+    print(f"track_multi: {wm:.2f} s wall, {cm:.2f} s CPU; counts {sorted(set(r.counts.tolist()))}")
+    print(f"et.track (single target): {ws:.2f} s wall, {cs:.2f} s CPU")
     print(f"ratio (CPU): {cm / cs:.1f}x")
     ot = et.OnlineMultiTracker(None, model=s.model, lag=5)
     ot.noise_var, ot.mismatch_ratio, ot.mismatch_dof = r.noise_var, r.mismatch_ratio, r.mismatch_dof
