@@ -23,6 +23,7 @@ import scipy.sparse as sp
 from scipy.optimize import linear_sum_assignment
 
 from .. import _core
+from .._blas import single_threaded
 from .._validate import choice, frames
 from ..model.mesh import as_mesh
 from .hmm import core_transition
@@ -311,7 +312,6 @@ def track_multi(
     refine = isinstance(step, str)
     if refine:
         choice("step", step, ("auto",))
-        s = auto_step(yv, model)
     else:
         s = float(step)
         if not np.isfinite(s) or s <= 0:
@@ -319,9 +319,13 @@ def track_multi(
     for name, p in (("birth", birth), ("death", death)):
         if not 0.0 < p < 1.0:
             raise ValueError(f"{name}: expected a probability in (0, 1), got {p!r}")
-    states, sigma2, rho2, dof, s = decode(
-        yv, model, s, k, birth=birth, death=death, refine_step=refine
-    )
+    # The fits are many small least-squares problems: BLAS's thread team only spins.
+    with single_threaded():
+        if refine:
+            s = auto_step(yv, model)
+        states, sigma2, rho2, dof, s = decode(
+            yv, model, s, k, birth=birth, death=death, refine_step=refine
+        )
     return result_from_states(
         states, model.centroids, s, noise_var=sigma2, mismatch_ratio=rho2, mismatch_dof=dof
     )

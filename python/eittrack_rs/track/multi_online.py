@@ -14,6 +14,7 @@ from collections import deque
 import numpy as np
 
 from .. import _core
+from .._blas import single_threaded
 from .._validate import choice, frames
 from .hmm import _to_scipy
 from .multi import (
@@ -108,6 +109,11 @@ class OnlineMultiTracker:
             return np.log(self._p @ a) + alpha.max()
 
     def update(self, y_t):
+        """Adds one frame; returns the fixed-lag estimate of frame t - lag (None before)."""
+        with single_threaded():  # small fits: BLAS's thread team would only spin
+            return self._update(y_t)
+
+    def _update(self, y_t):
         if self.noise_var is None:
             raise ValueError("noise_var: unknown; pass it or call calibrate(y) first")
         m = self.model
