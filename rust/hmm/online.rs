@@ -12,7 +12,7 @@ use crate::hmm::scaled::{
     FrameEmission, FAST,
 };
 use crate::hmm::transition::Transition;
-use crate::hmm::viterbi::check_log_table;
+use crate::hmm::viterbi::{check_log_table, first_max};
 use std::collections::VecDeque;
 
 /// The longest window accepted: beyond it the buffers (3 M values a frame) would outgrow
@@ -193,13 +193,7 @@ impl OnlineHmm {
     }
 
     fn estimate(&self, frame: usize, p: &[f64]) -> Estimate {
-        let (mut state, mut best) = (0, f64::NEG_INFINITY);
-        for (i, &v) in p.iter().enumerate() {
-            if v > best {
-                best = v;
-                state = i;
-            }
-        }
+        let (state, _) = first_max(p.iter().copied());
         let (mean, spread) = mean_and_spread(p, &self.positions);
         Estimate {
             frame,

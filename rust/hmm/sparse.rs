@@ -145,7 +145,6 @@ fn forward(
             f.idx.clear();
             f.val.clear();
             f.off.truncate(1);
-            f.off[0] = 0;
         }
         let d = keep_active(&w.rows, &cur, &mut f);
         if crowded(f.off[f.off.len() - 1] - f.off[f.off.len() - 2], m) {

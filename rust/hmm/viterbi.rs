@@ -86,6 +86,19 @@ pub fn check_prior_entries(log_prior: &[f64], m: usize) -> Result<()> {
 }
 
 /// The error for a sequence that no state path can explain.
+/// The first index of the largest value and that value (0 and -inf when there is none
+/// above -inf): the decoders' final state, and an estimate's most probable state.
+pub(crate) fn first_max(values: impl IntoIterator<Item = f64>) -> (usize, f64) {
+    let (mut state, mut best) = (0, f64::NEG_INFINITY);
+    for (i, v) in values.into_iter().enumerate() {
+        if v > best {
+            best = v;
+            state = i;
+        }
+    }
+    (state, best)
+}
+
 pub fn infeasible() -> Error {
     Error::infeasible(
         "log_emission",
@@ -147,13 +160,7 @@ fn run<B: BackPointer>(
         }
         std::mem::swap(&mut delta, &mut next);
     }
-    let (mut state, mut best) = (0, f64::NEG_INFINITY);
-    for (i, &v) in delta.iter().enumerate() {
-        if v > best {
-            best = v;
-            state = i;
-        }
-    }
+    let (mut state, best) = first_max(delta.iter().copied());
     if best == f64::NEG_INFINITY {
         return Err(infeasible());
     }

@@ -13,7 +13,7 @@
 
 use crate::error::{Error, Result};
 use crate::hmm::transition::Transition;
-use crate::hmm::viterbi::{check_log_table, check_prior_entries, infeasible};
+use crate::hmm::viterbi::{check_log_table, check_prior_entries, first_max, infeasible};
 
 /// A transition's incoming lists grouped by the block of their sources.
 #[derive(Debug, Clone)]
@@ -118,13 +118,7 @@ impl BlockedTransition {
             }
         }
         let last = &delta[(t_len - 1) * m..];
-        let (mut state, mut best) = (0, f64::NEG_INFINITY);
-        for (i, &v) in last.iter().enumerate() {
-            if v > best {
-                best = v;
-                state = i;
-            }
-        }
+        let (mut state, best) = first_max(last.iter().copied());
         if best == f64::NEG_INFINITY {
             return Err(infeasible());
         }

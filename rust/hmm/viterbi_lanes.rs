@@ -6,7 +6,9 @@
 
 use crate::error::{Error, Result};
 use crate::hmm::transition::Transition;
-use crate::hmm::viterbi::{check_inputs, infeasible, viterbi, with_back_pointer, BackPointer};
+use crate::hmm::viterbi::{
+    check_inputs, first_max, infeasible, viterbi, with_back_pointer, BackPointer,
+};
 use rayon::prelude::*;
 
 /// Sequences per lockstep group: one AVX-512 register of f64 (two AVX2 registers). 16
@@ -172,13 +174,7 @@ impl<'a, B: BackPointer> Lockstep<'a, B> {
             return Ok(());
         }
         for (l, (path, score)) in paths.chunks_mut(t).zip(scores.iter_mut()).enumerate() {
-            let (mut state, mut best) = (0, f64::NEG_INFINITY);
-            for (i, d) in self.delta.iter().enumerate() {
-                if d[l] > best {
-                    best = d[l];
-                    state = i;
-                }
-            }
+            let (mut state, best) = first_max(self.delta.iter().map(|d| d[l]));
             if best == f64::NEG_INFINITY {
                 return Err(l);
             }

@@ -214,19 +214,28 @@ impl PyBlockedTransition {
         log_emission: PyReadonlyArray2<'py, f64>,
         log_prior: PyReadonlyArray1<'py, f64>,
     ) -> PyResult<(Bound<'py, PyArray1<i64>>, f64)> {
-        check_states(
-            "log_emission",
-            log_emission.as_array().ncols(),
-            self.inner.n_states(),
-        )?;
-        let le = slice2(&log_emission, "log_emission")?;
-        let lp = slice1(&log_prior, "log_prior")?;
+        let (le, lp) = hmm_inputs(&log_emission, self.inner.n_states(), &log_prior)?;
         let (path, score) = py.detach(|| self.inner.viterbi(&le, &lp))?;
         Ok((
             Array1::from_iter(path.into_iter().map(|v| v as i64)).into_pyarray(py),
             score,
         ))
     }
+}
+
+/// The log-emission table (.., M) checked against the transition's `n_states`, and it and
+/// the log prior as contiguous slices: the inputs of every HMM kernel.
+fn hmm_inputs<'a, D: numpy::ndarray::Dimension>(
+    log_emission: &'a numpy::PyReadonlyArray<'_, f64, D>,
+    n_states: usize,
+    log_prior: &'a PyReadonlyArray1<'_, f64>,
+) -> PyResult<(Cow<'a, [f64]>, Cow<'a, [f64]>)> {
+    let m = log_emission.shape().last().copied().unwrap_or(0);
+    check_states("log_emission", m, n_states)?;
+    Ok((
+        c_slice(log_emission, "log_emission")?,
+        slice1(log_prior, "log_prior")?,
+    ))
 }
 
 /// Viterbi paths for B independent sequences sharing one transition and prior:
@@ -239,10 +248,8 @@ pub fn viterbi_batch<'py>(
     transition: PyRef<'py, PyTransition>,
     log_prior: PyReadonlyArray1<'py, f64>,
 ) -> PyResult<(Bound<'py, PyArray2<i64>>, Bound<'py, PyArray1<f64>>)> {
-    let (b, t, m) = log_emission.as_array().dim();
-    check_states("log_emission", m, transition.inner.n_states())?;
-    let le = c_slice(&log_emission, "log_emission")?;
-    let lp = slice1(&log_prior, "log_prior")?;
+    let (b, t, _) = log_emission.as_array().dim();
+    let (le, lp) = hmm_inputs(&log_emission, transition.inner.n_states(), &log_prior)?;
     let tr = &transition.inner;
     let mut states = vec![0usize; b * t];
     let mut scores = vec![0.0; b];
@@ -264,9 +271,7 @@ pub fn forward_backward<'py>(
     smooth: bool,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let (t, m) = log_emission.as_array().dim();
-    check_states("log_emission", m, transition.inner.n_states())?;
-    let le = slice2(&log_emission, "log_emission")?;
-    let lp = slice1(&log_prior, "log_prior")?;
+    let (le, lp) = hmm_inputs(&log_emission, transition.inner.n_states(), &log_prior)?;
     let tr = &transition.inner;
     let (post, ll) = py.detach(|| -> Result<_, Error> {
         if smooth {
@@ -325,10 +330,8 @@ pub fn posterior_batch<'py>(
     Option<Bound<'py, PyArray3<f64>>>,
 )> {
     let (b, t, m) = log_emission.as_array().dim();
-    check_states("log_emission", m, transition.inner.n_states())?;
+    let (le, lp) = hmm_inputs(&log_emission, transition.inner.n_states(), &log_prior)?;
     check_positions(&positions, m)?;
-    let le = c_slice(&log_emission, "log_emission")?;
-    let lp = slice1(&log_prior, "log_prior")?;
     let pos = slice2(&positions, "positions")?;
     crate::error::ensure_finite("positions", &pos)?;
     // Checked here too: an empty batch must not let a bad prior through.
@@ -376,10 +379,8 @@ pub fn log_likelihood_batch<'py>(
     transition: PyRef<'py, PyTransition>,
     log_prior: PyReadonlyArray1<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-    let (b, _, m) = log_emission.as_array().dim();
-    check_states("log_emission", m, transition.inner.n_states())?;
-    let le = c_slice(&log_emission, "log_emission")?;
-    let lp = slice1(&log_prior, "log_prior")?;
+    let b = log_emission.as_array().dim().0;
+    let (le, lp) = hmm_inputs(&log_emission, transition.inner.n_states(), &log_prior)?;
     let tr = &transition.inner;
     let lls =
         py.detach(|| crate::threads::run(|_| scaled::log_likelihood_batch(&le, b, tr, &lp)))?;

@@ -187,28 +187,25 @@ def channel_slot(k: int, width: int) -> str:
     return f"file slot {slot}: stimulation {stim}, measurement {meas}"
 
 
+def _row_file(path: str, option: str, holding: str) -> np.ndarray:
+    """The rows of a ``.npy`` / ``.csv`` file; another kind is refused, saying that here the
+    argument is a file ``holding`` something one per row."""
+    ext = file_kind(path, option)
+    if ext not in ROW_FILES:
+        raise ValueError(f"{option}: {path!r} is a {ext} file; {holding} ({', '.join(ROW_FILES)})")
+    return _load_rows(path, ext, option)
+
+
 def read_rows(path: str, option: str) -> np.ndarray:
     """Frames (T, 208) in protocol order from a ``.npy`` / ``.csv`` file of one frame per
     row (``option`` names the argument in errors)."""
-    ext = file_kind(path, option)
-    if ext not in ROW_FILES:
-        raise ValueError(
-            f"{option}: {path!r} is a {ext} file; expected frames one per row "
-            f"({', '.join(ROW_FILES)})"
-        )
-    x = _load_rows(path, ext, option)
+    x = _row_file(path, option, "expected frames one per row")
     return to_protocol(x, f"{option}: file {path!r}", rows_are_frames=True)
 
 
 def read_reference(path: str, option: str = "--reference") -> Reference:
     """The reference frame of a ``.npy`` / ``.csv`` file holding one row."""
-    ext = file_kind(path, option)
-    if ext not in ROW_FILES:
-        raise ValueError(
-            f"{option}: {path!r} is a {ext} file; here the reference is a file holding one "
-            f"frame as one row ({', '.join(ROW_FILES)})"
-        )
-    x = _load_rows(path, ext, option)
+    x = _row_file(path, option, "here the reference is a file holding one frame as one row")
     return _one_frame(x, f"{option}: file {path!r}", rows_are_frames=True)
 
 
