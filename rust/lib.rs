@@ -15,6 +15,7 @@
 
 pub mod dense;
 pub mod error;
+pub mod exp;
 pub mod fem;
 pub mod hmm;
 pub mod kalman;

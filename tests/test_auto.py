@@ -53,12 +53,33 @@ def dense_forward_backward(le: np.ndarray, p: np.ndarray, prior: np.ndarray):
     return np.exp(la + lb - ll), ll
 
 
-def dense_log_emission(y: np.ndarray, state_mesh, variance: float) -> np.ndarray:
-    """((u_i . y_t)_+)^2 / (2 v), the directions from the forward model's dictionary."""
+def projections(y: np.ndarray, state_mesh):
+    """x_ti = u_i . y_t and n_i = |d_i| / area_i, from the forward model's dictionary."""
     fwd = et.ForwardModel(state_mesh)
     d = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)
-    u = d / np.linalg.norm(d, axis=1, keepdims=True)
-    return np.maximum(y @ u.T, 0.0) ** 2 / (2 * variance)
+    norms = np.linalg.norm(d, axis=1)
+    return y @ (d / norms[:, None]).T, norms / state_mesh.areas
+
+
+def dense_log_emission(y: np.ndarray, state_mesh, variance: float, a0: float, s: float):
+    """The Gaussian likelihood of y_t = a d_i + e with a ~ N(a0, s^2) in area units
+    (docs/likelihood.md), up to a per-frame constant: the projection x ~ N(a0 n, v + s^2 n^2)
+    and the rest of y_t noise."""
+    x, n = projections(y, state_mesh)
+    var = variance + (s * n) ** 2
+    return x**2 / (2 * variance) - (x - a0 * n) ** 2 / (2 * var) - 0.5 * np.log(var)
+
+
+def empirical_bayes_amplitude(y: np.ndarray, state_mesh, variance: float):
+    """a0 = median of each frame's best-fit amplitude (x_t)_+ / n at its largest projection,
+    s^2 = (1.4826 MAD)^2 less the mean noise variance of those amplitudes, at least
+    (0.05 a0)^2: the rule as documented, written out in numpy."""
+    x, n = projections(y, state_mesh)
+    k = np.argmax(x, axis=1)
+    a = np.maximum(x[np.arange(len(k)), k], 0.0) / n[k]
+    a0 = np.median(a)
+    sd = 1.4826022185056018 * np.median(np.abs(a - a0))
+    return a0, np.sqrt(max(sd**2 - np.mean(variance / n[k] ** 2), (0.05 * a0) ** 2))
 
 
 def walk_frames(fwd_mesh, snr: float, reps: int, frames: int, seed: int, protocol=None):
@@ -89,13 +110,14 @@ def small():
 
 
 def test_posterior_mean_and_spread_equal_dense_logsumexp_forward_backward(small):
-    """Same emission (the variance et.track estimated, fed to an emission built here from
-    the dictionary), a dense kernel and log-space recursions: the same arithmetic in another
-    order, so 1e-9 (relative for the log-likelihood)."""
+    """Same emission (the variance and amplitude prior et.track estimated, fed to an
+    emission built here from the dictionary), a dense kernel and log-space recursions: the
+    same arithmetic in another order, so 1e-9 (relative for the log-likelihood)."""
     mesh, y, _ = small
     res = et.track(y, mesh, state_mesh=None, step=0.3, return_posterior=True)
     var = res.info["noise_var"] + res.info["mismatch_var"]
-    le = dense_log_emission(y, mesh, var)
+    a0, s = res.info["amplitude"], res.info["amplitude_spread"]
+    le = dense_log_emission(y, mesh, var, a0, s)
     p, pi = dense_gaussian(mesh.centroids, 0.3)
     post, ll = dense_forward_backward(le, p, pi)
     c = mesh.centroids
@@ -108,6 +130,36 @@ def test_posterior_mean_and_spread_equal_dense_logsumexp_forward_backward(small)
     np.testing.assert_array_equal(res.path, np.argmax(post, axis=1))
     assert res.info["step"] == 0.3 and res.info["step_evaluations"] == 0
     assert res.info["state_mesh_elements"] == mesh.n_elements
+    np.testing.assert_allclose((a0, s), empirical_bayes_amplitude(y, mesh, var), rtol=1e-9)
+
+
+def test_two_level_posterior_equals_the_dense_mixture_model(small):
+    """The automatic state mesh: the chain over the cells (the mesh refined once), each
+    cell's emission the area-weighted mixture of its 4 states' (scipy's logsumexp), dense
+    log-space recursions, and the states' posterior the cell's times each state's share of
+    the mixture. The same model computed another way: 1e-9."""
+    mesh, y, _ = small
+    res = et.track(y, mesh, step=0.3, return_posterior=True)
+    fine, levels = et.auto_state_mesh(mesh)
+    cells = mesh.refined(levels - 1)
+    assert res.info["motion_mesh_elements"] == cells.n_elements == fine.n_elements // 4
+    var = res.info["noise_var"] + res.info["mismatch_var"]
+    a0, s = res.info["amplitude"], res.info["amplitude_spread"]
+    np.testing.assert_allclose((a0, s), empirical_bayes_amplitude(y, fine, var), rtol=1e-9)
+    le = dense_log_emission(y, fine, var, a0, s)
+    w = fine.areas.reshape(-1, 4) / cells.areas[:, None]
+    mix = le.reshape(len(y), -1, 4) + np.log(w)[None]
+    lc = logsumexp(mix, axis=2)
+    p, pi = dense_gaussian(cells.centroids, 0.3)
+    gamma, ll = dense_forward_backward(lc, p, pi)
+    post = (gamma[:, :, None] * np.exp(mix - lc[:, :, None])).reshape(len(y), -1)
+    c = fine.centroids
+    mean = post @ c
+    cov_trace = np.array([p_t @ ((c - m_t) ** 2).sum(1) for p_t, m_t in zip(post, mean)])
+    assert np.abs(res.posterior - post).max() < 1e-9
+    assert np.abs(res.centers - mean).max() < 1e-9
+    assert np.abs(res.spread - np.sqrt(cov_trace)).max() < 1e-9
+    assert abs(res.log_likelihood - ll) < 1e-9 * abs(ll)
 
 
 def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(small):
@@ -119,7 +171,7 @@ def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(sm
     mesh, y, _ = small
     res = et.track(y, mesh, state_mesh=None)
     var = res.info["noise_var"] + res.info["mismatch_var"]
-    le = dense_log_emission(y, mesh, var)
+    le = dense_log_emission(y, mesh, var, res.info["amplitude"], res.info["amplitude_spread"])
     lo, hi = res.info["step_bounds"]
     assert (lo, hi) == auto.step_bounds(mesh)
     grid = np.geomspace(lo, hi, 120)
@@ -284,35 +336,12 @@ def test_experiment_method_is_et_track_with_its_defaults(experiment_frames):
         np.testing.assert_array_equal(got[r], et.track(y[r], setup.inverse_mesh).centers)
 
 
-@pytest.mark.parametrize("snr, refined", [(20.0, False), (60.0, True)])
-def test_resolution_follows_the_search_posterior(experiment_frames, snr, refined):
-    """The final pass stays on the search mesh (one level coarser) exactly when the
-    posterior there is at least RESOLVED_SPREAD of its element sizes wide; it is then the
-    same pass as et.track on that mesh with the chosen step, and the result says which
-    mesh its path and posterior index."""
-    _, setup, frames = experiment_frames
-    mesh = setup.inverse_mesh
-    fine, levels = et.auto_state_mesh(mesh)
-    search = mesh.refined(levels - 1)
-    res = et.track(frames[snr][0], mesh, return_posterior=True)
-    h = auto.element_size(search)
-    assert (res.info["search_spread"] >= auto.RESOLVED_SPREAD * h) == (not refined)
-    final = fine if refined else search
-    assert res.info["state_mesh_elements"] == final.n_elements == res.state_mesh.n_elements
-    assert res.info["state_mesh_levels"] == (levels if refined else levels - 1)
-    assert res.posterior.shape == (30, final.n_elements)
-    np.testing.assert_array_equal(res.state_mesh.centroids, final.centroids)
-    if not refined:
-        same = et.track(frames[snr][0], mesh, state_mesh=search, step=res.info["step"])
-        np.testing.assert_array_equal(same.centers, res.centers)
-
-
 @pytest.mark.parametrize("snr", [20.0, 60.0])
 def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
     """OnlineTracker(emission="likelihood") calibrated on the frames it then tracks: the same
-    automatic state mesh (on both sides of the resolution rule), step, noise and mismatch as
-    et.track, and with lag >= T its smoothed estimates are et.track's posterior means
-    (another order of the same sums: 1e-9)."""
+    automatic state mesh and cells, step, noise, mismatch and amplitude prior as et.track
+    (at a low and a high SNR), and with lag >= T its smoothed estimates and spreads are
+    et.track's posterior means and spreads (another order of the same sums: 1e-9)."""
     cfg, setup, y = experiment_frames
     seq = y[snr][0]
     off = et.track(seq, setup.inverse_mesh)
@@ -322,10 +351,12 @@ def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
     np.testing.assert_array_equal(tr.state_mesh.centroids, off.state_mesh.centroids)
     assert tr.step_ == off.info["step"]
     assert (tr.noise_var, tr.mismatch_var) == (off.info["noise_var"], off.info["mismatch_var"])
+    assert tr.amplitude_ == (off.info["amplitude"], off.info["amplitude_spread"])
     for yt in seq:
         tr.update(yt)
-    smooth = np.array([e.center for e in tr.flush()])
-    assert np.abs(smooth - off.centers).max() < 1e-9
+    est = tr.flush()
+    assert np.abs(np.array([e.center for e in est]) - off.centers).max() < 1e-9
+    assert np.abs(np.array([e.spread for e in est]) - off.spread).max() < 1e-9
 
 
 def test_online_likelihood_needs_calibration_or_numbers(experiment_frames):

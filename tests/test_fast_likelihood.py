@@ -206,7 +206,7 @@ def test_online_filtered_estimates_are_the_forward_filter(sim, lag):
 def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
     """``et.OnlineTracker`` with the likelihood emission on a separate state mesh: its
     flushed posterior means are those of the offline kernel on the same emissions
-    (variances from ``calibrate``), 1e-9."""
+    (variances and amplitude prior from ``calibrate``), 1e-9."""
     mesh, lik, data = sim
     y = data[100.0][0][1][:60]
     tr = et.OnlineTracker(
@@ -220,7 +220,17 @@ def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
     for yt in y:
         tr.update(yt)
     est = tr.flush()
-    le, _ = _core.profiled_emission(y, lik.directions_, tr.noise_var, tr.mismatch_var)
+    auto = tr._auto
+    le, within, _, amp = _core.cell_emission(
+        y,
+        lik.directions_,
+        auto.scales,
+        auto.log_weights,
+        1,
+        tr.noise_var,
+        tr.mismatch_var,
+    )
+    assert amp == tr.amplitude_ and np.all(within == 1.0)
     trans = _core.Transition.gaussian(mesh, 0.12, 3.0)
     means, spread, _, _ = _core.posterior_batch(
         le[None], trans, np.log(trans.stationary()), mesh.centroids

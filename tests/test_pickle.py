@@ -231,18 +231,20 @@ def test_online_hmm_state_is_checked_on_unpickling(mesh, frames):
     tr = et.OnlineTracker(mesh, lag=2)
     for yt in frames[:5]:
         tr.update(yt)
-    fn, args, (alphas, emissions, frame, ll) = tr._core.__reduce__()
-    assert alphas.shape == (3, mesh.n_elements) and frame == 5
+    fn, args, (alphas, emissions, within, frame, ll) = tr._core.__reduce__()
+    assert alphas.shape == (3, mesh.n_elements) and within.shape == (3, 0) and frame == 5
     h = fn(*args)
     with pytest.raises(ValueError, match="alphas"):
-        h.__setstate__((alphas[1:], emissions[1:], frame, ll))
+        h.__setstate__((alphas[1:], emissions[1:], within[1:], frame, ll))
     with pytest.raises(ValueError, match="emissions"):
-        h.__setstate__((alphas, emissions[:, :-1], frame, ll))
+        h.__setstate__((alphas, emissions[:, :-1], within, frame, ll))
+    with pytest.raises(ValueError, match="withins"):
+        h.__setstate__((alphas, emissions, np.zeros((3, 4)), frame, ll))
     bad = alphas.copy()
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="alphas"):
-        h.__setstate__((bad, emissions, frame, ll))
-    h.__setstate__((alphas, emissions, frame, ll))
+        h.__setstate__((bad, emissions, within, frame, ll))
+    h.__setstate__((alphas, emissions, within, frame, ll))
     assert h.frames_seen == 5 and h.log_likelihood == ll
 
 

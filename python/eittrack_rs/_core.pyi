@@ -31,6 +31,8 @@ __all__ = [
     "GaussianKernel",
     "BlockedTransition",
     "profiled_emission",
+    "cell_emission",
+    "cell_moments",
     "paper_log_emission",
     "neighbour_state_matrix",
     "profiled_log_likelihood",
@@ -197,6 +199,24 @@ def profiled_log_likelihood(y: _F64, d: _F64, variance: float) -> _F64: ...
 def profiled_emission(
     y: _F64, d: _F64, noise_var: float, mismatch_var: Optional[float] = None
 ) -> tuple[_F64, float]: ...
+def cell_emission(
+    y: _F64,
+    d: _F64,
+    scales: _F64,
+    log_weights: _F64,
+    cell_size: int,
+    noise_var: float,
+    mismatch_var: Optional[float] = None,
+    amplitude: Optional[tuple[float, float]] = None,
+) -> tuple[_F64, _F64, float, Optional[tuple[float, float]]]: ...
+def cell_moments(
+    gamma: _F64,
+    within: _F64,
+    positions: _F64,
+    log_weights: _F64,
+    cell_size: int,
+    marginals: bool = False,
+) -> tuple[_F64, _F64, Optional[_F64]]: ...
 def noisy_frames(
     dictionary: _F64, v0: _F64, paths: _I64, snr_db: float, seeds: NDArray[np.uint64]
 ) -> _F64: ...
@@ -248,12 +268,16 @@ class OnlineHmm:
         floor: float = 1e-12,
         sign: float = 1.0,
         variance: float = 1.0,
+        amplitude: Optional[tuple[float, float]] = None,
+        scales: Optional[_F64] = None,
+        cell_size: int = 1,
+        log_weights: Optional[_F64] = None,
     ) -> OnlineHmm: ...
     def update(self, y: _F64) -> tuple[_Estimate, Optional[_Estimate]]: ...
     def flush(self) -> list[_Estimate]: ...
     def reset(self, log_prior: Optional[_F64] = None) -> None: ...
     def __reduce__(self) -> tuple[Any, ...]: ...
-    def __setstate__(self, state: tuple[_F64, _F64, int, float]) -> None: ...
+    def __setstate__(self, state: tuple[_F64, _F64, _F64, int, float]) -> None: ...
     @property
     def frames_seen(self) -> int: ...
     @property

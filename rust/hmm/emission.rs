@@ -113,7 +113,7 @@ pub(crate) fn check_variance(arg: &str, var: f64) -> Result<()> {
 /// The projections d_i . y_t of frames `y` (T x n) on unit dictionary rows `d` (M x n),
 /// as a (T x M) row-major table: written as S^T = d y^T (M x T, column-major, the same
 /// memory) by one product, so the table is the product's own buffer.
-fn projections(
+pub(crate) fn projections(
     y: faer::MatRef<'_, f64>,
     d: faer::MatRef<'_, f64>,
     par: faer::Par,

@@ -5,6 +5,7 @@
 //! of frames already tracked.
 
 use crate::error::{ensure_finite, Error, Result};
+use crate::hmm::cells::{AmplitudePrior, Cells};
 use crate::hmm::emission::{self, check_floor, check_variance};
 use crate::hmm::forward_backward::check_log_prior;
 use crate::hmm::scaled::{
@@ -20,8 +21,9 @@ use std::collections::VecDeque;
 pub const MAX_LAG: usize = 1_000_000;
 
 /// How a frame becomes log-emissions: the rows of `weights` (M x n) applied to y, then
-/// either the paper's normalised positive part (`Paper`) or the profiled Gaussian
-/// log-likelihood with the given variance (`Likelihood`).
+/// either the paper's normalised positive part (`Paper`) or the Gaussian log-likelihood
+/// with the given variance (`Likelihood`): with the amplitude prior when given
+/// (`hmm::cells`), else profiled.
 pub enum EmissionModel {
     Paper {
         log_pi: Vec<f64>,
@@ -30,6 +32,7 @@ pub enum EmissionModel {
     },
     Likelihood {
         variance: f64,
+        amplitude: Option<AmplitudePrior>,
     },
 }
 
@@ -44,13 +47,15 @@ pub struct Estimate {
 }
 
 /// One frame of the window: its filtered distribution (summing to 1), its emission scaled
-/// to a maximum of 1 with that shift, and its log-emission (for steps redone in log space).
+/// to a maximum of 1 with that shift, its log-emission (for steps redone in log space), and
+/// each state's share of its cell's emission (empty for cells of one state).
 #[derive(Debug, Clone)]
 pub struct Slot {
     pub alpha: Vec<f64>,
     pub e: Vec<f64>,
     pub top: f64,
     pub log_em: Vec<f64>,
+    pub within: Vec<f64>,
 }
 
 pub struct OnlineHmm {
@@ -58,7 +63,9 @@ pub struct OnlineHmm {
     weights: Vec<f64>,
     n_meas: usize,
     model: EmissionModel,
-    /// (M x 2) row-major.
+    /// The chain runs over the cells; emissions and estimates are the states'.
+    cells: Cells,
+    /// (states x 2) row-major.
     positions: Vec<f64>,
     lag: usize,
     log_prior: Vec<f64>,
@@ -66,14 +73,18 @@ pub struct OnlineHmm {
     window: VecDeque<Slot>,
     frame: usize,
     log_likelihood: f64,
-    /// Scratch: projections / prediction, and two backward messages.
+    /// Scratch: prediction and two backward messages (per cell), projections and a
+    /// posterior over the states.
     work: Vec<f64>,
     beta: Vec<f64>,
     next: Vec<f64>,
+    proj: Vec<f64>,
+    fine: Vec<f64>,
 }
 
 impl OnlineHmm {
-    /// `positions` is (M x 2) row-major: the states' centres.
+    /// `trans` over the cells of `cells`; `weights` (states x n) and `positions` (states x 2,
+    /// their centres) row-major; `log_prior` over the cells.
     pub fn new(
         trans: Transition,
         weights: Vec<f64>,
@@ -81,8 +92,19 @@ impl OnlineHmm {
         positions: Vec<f64>,
         lag: usize,
         log_prior: Vec<f64>,
+        cells: Cells,
     ) -> Result<Self> {
-        let m = trans.n_states();
+        let m = cells.n_states();
+        if trans.n_states() != cells.n_cells() {
+            return Err(Error::arg(
+                "transition",
+                format!(
+                    "expected one state per cell ({}), got {}",
+                    cells.n_cells(),
+                    trans.n_states()
+                ),
+            ));
+        }
         if positions.len() != 2 * m {
             return Err(Error::arg(
                 "positions",
@@ -109,7 +131,7 @@ impl OnlineHmm {
                 format!("expected a lag of at most {MAX_LAG} frames, got {lag}"),
             ));
         }
-        check_log_prior(&log_prior, m)?;
+        check_log_prior(&log_prior, cells.n_cells())?;
         match &model {
             EmissionModel::Paper {
                 log_pi,
@@ -127,29 +149,55 @@ impl OnlineHmm {
                 if !(*sign == 1.0 || *sign == -1.0) {
                     return Err(Error::arg("sign", format!("expected +1 or -1, got {sign}")));
                 }
+                if cells.size != 1 {
+                    return Err(Error::arg(
+                        "cell_size",
+                        "the paper's emission lives on the chain's own states: expected 1",
+                    ));
+                }
             }
-            EmissionModel::Likelihood { variance } => check_variance("variance", *variance)?,
+            EmissionModel::Likelihood {
+                variance,
+                amplitude,
+            } => {
+                check_variance("variance", *variance)?;
+                if let Some(a) = amplitude {
+                    if a.n_states() != m {
+                        return Err(Error::arg(
+                            "scales",
+                            format!("expected {m} entries, got {}", a.n_states()),
+                        ));
+                    }
+                }
+            }
         }
         let n_meas = weights.len() / m;
+        let c = cells.n_cells();
         Ok(OnlineHmm {
             trans,
             weights,
             n_meas,
             model,
+            cells,
             positions,
             lag,
             log_prior,
             window: VecDeque::with_capacity((lag + 1).min(1024)),
             frame: 0,
             log_likelihood: 0.0,
-            work: vec![0.0; m],
-            beta: vec![0.0; m],
-            next: vec![0.0; m],
+            work: vec![0.0; c],
+            beta: vec![0.0; c],
+            next: vec![0.0; c],
+            proj: vec![0.0; m],
+            fine: vec![0.0; m],
         })
     }
 
     pub fn n_meas(&self) -> usize {
         self.n_meas
+    }
+    pub fn cells(&self) -> &Cells {
+        &self.cells
     }
     pub fn frames_seen(&self) -> usize {
         self.frame
@@ -173,33 +221,66 @@ impl OnlineHmm {
         Ok(())
     }
 
-    /// The frame's log-emissions into `slot.log_em` (projections in `self.work`).
-    fn log_emission(&mut self, y: &[f64], log_em: &mut [f64]) -> Result<()> {
-        project(&self.weights, y, &mut self.work);
+    /// The frame's cell log-emissions into `slot.log_em` and the states' shares into
+    /// `slot.within` (projections in `self.proj`).
+    fn log_emission(&mut self, y: &[f64], slot: &mut Slot) {
+        project(&self.weights, y, &mut self.proj);
+        let x = &mut self.proj;
         match &self.model {
             EmissionModel::Paper {
                 log_pi,
                 floor,
                 sign,
-            } => emission::log_frame(&self.work, log_em, log_pi, *floor, *sign),
-            EmissionModel::Likelihood { variance } => {
+            } => {
+                // Cells of one state (checked at construction).
+                emission::log_frame(x, &mut slot.log_em, log_pi, *floor, *sign);
+                return;
+            }
+            EmissionModel::Likelihood {
+                amplitude: Some(a), ..
+            } => a.log_emission(x),
+            EmissionModel::Likelihood { variance, .. } => {
                 let inv = 0.5 / variance;
-                for (o, &x) in log_em.iter_mut().zip(&self.work) {
-                    *o = emission::profiled(x, inv);
+                for v in x.iter_mut() {
+                    *v = emission::profiled(*v, inv);
                 }
             }
         }
-        Ok(())
+        if self.cells.size == 1 {
+            slot.log_em.copy_from_slice(x);
+        } else {
+            self.cells.aggregate(x, &mut slot.log_em);
+            slot.within.copy_from_slice(x);
+        }
     }
 
-    fn estimate(&self, frame: usize, p: &[f64]) -> Estimate {
-        let (state, _) = first_max(p.iter().copied());
-        let (mean, spread) = mean_and_spread(p, &self.positions);
+    /// The estimate from a distribution over the cells `p` and the frame's shares.
+    fn estimate(&mut self, frame: usize, p: &[f64], within: &[f64]) -> Estimate {
+        let q = if self.cells.size == 1 {
+            p
+        } else {
+            self.cells.expand(p, within, &mut self.fine);
+            &self.fine
+        };
+        let (state, _) = first_max(q.iter().copied());
+        let (mean, spread) = mean_and_spread(q, &self.positions);
         Estimate {
             frame,
             state,
             mean,
             spread,
+        }
+    }
+
+    fn new_slot(&self) -> Slot {
+        let (c, m) = (self.cells.n_cells(), self.cells.n_states());
+        let fine = if self.cells.size == 1 { 0 } else { m };
+        Slot {
+            alpha: vec![0.0; c],
+            e: vec![0.0; c],
+            top: 0.0,
+            log_em: vec![0.0; c],
+            within: vec![0.0; fine],
         }
     }
 
@@ -213,21 +294,15 @@ impl OnlineHmm {
             ));
         }
         ensure_finite("y", y)?;
-        let m = self.trans.n_states();
         // The oldest frame's buffers are reused once the window is full.
         let mut slot = if self.window.len() > self.lag {
             self.window
                 .pop_front()
                 .ok_or_else(|| Error::arg("lag", "empty window"))?
         } else {
-            Slot {
-                alpha: vec![0.0; m],
-                e: vec![0.0; m],
-                top: 0.0,
-                log_em: vec![0.0; m],
-            }
+            self.new_slot()
         };
-        self.log_emission(y, &mut slot.log_em)?;
+        self.log_emission(y, &mut slot);
         slot.top = scaled_emission(&slot.log_em, &mut slot.e)?;
         let ll = if self.frame == 0 {
             first_frame(&self.log_prior, &slot.log_em, &mut slot.alpha)?
@@ -249,7 +324,7 @@ impl OnlineHmm {
             .0
         };
         self.log_likelihood += ll;
-        let filtered = self.estimate(self.frame, &slot.alpha);
+        let filtered = self.estimate(self.frame, &slot.alpha, &slot.within);
         self.window.push_back(slot);
         self.frame += 1;
         let smoothed = if self.window.len() == self.lag + 1 {
@@ -300,7 +375,9 @@ impl OnlineHmm {
                     g.copy_from_slice(alpha);
                 }
             }
-            emit(self.estimate(first + k, &g));
+            let within = std::mem::take(&mut self.window[k].within);
+            emit(self.estimate(first + k, &g, &within));
+            self.window[k].within = within;
         }
         self.beta = beta;
         self.next = next;
@@ -355,6 +432,8 @@ pub struct OnlineState {
     /// Log-emissions of the same frames (their scaled emissions are recomputed from them,
     /// exactly as `update` computed them).
     pub emissions: Vec<Vec<f64>>,
+    /// The states' shares of their cells in the same frames (empty rows for cells of one).
+    pub withins: Vec<Vec<f64>>,
     /// Frames seen since the last reset.
     pub frame: usize,
     pub log_likelihood: f64,
@@ -384,6 +463,7 @@ impl OnlineHmm {
         OnlineState {
             alphas: self.window.iter().map(|s| s.alpha.clone()).collect(),
             emissions: self.window.iter().map(|s| s.log_em.clone()).collect(),
+            withins: self.window.iter().map(|s| s.within.clone()).collect(),
             frame: self.frame,
             log_likelihood: self.log_likelihood,
         }
@@ -395,6 +475,11 @@ impl OnlineHmm {
     /// non-negative, log-emissions that are NaN or +inf are refused.
     pub fn restore(&mut self, state: OnlineState) -> Result<()> {
         let (m, lag) = (self.trans.n_states(), self.lag);
+        let fine = if self.cells.size == 1 {
+            0
+        } else {
+            self.cells.n_states()
+        };
         let expected = state.frame.min(lag.saturating_add(1));
         for (arg, rows) in [("alphas", &state.alphas), ("emissions", &state.emissions)] {
             if rows.len() != expected {
@@ -414,6 +499,12 @@ impl OnlineHmm {
                     format!("expected rows of {m} states, got {}", r.len()),
                 ));
             }
+        }
+        if state.withins.len() != expected || state.withins.iter().any(|r| r.len() != fine) {
+            return Err(Error::arg(
+                "withins",
+                format!("expected {expected} rows of {fine} shares"),
+            ));
         }
         if let Some(v) = state
             .alphas
@@ -444,7 +535,8 @@ impl OnlineHmm {
             ));
         }
         let mut window = VecDeque::with_capacity(expected);
-        for (alpha, log_em) in state.alphas.into_iter().zip(state.emissions) {
+        let rows = state.alphas.into_iter().zip(state.emissions);
+        for ((alpha, log_em), within) in rows.zip(state.withins) {
             let mut e = vec![0.0; m];
             let top = scaled_emission(&log_em, &mut e)?;
             window.push_back(Slot {
@@ -452,6 +544,7 @@ impl OnlineHmm {
                 e,
                 top,
                 log_em,
+                within,
             });
         }
         self.window = window;
@@ -470,11 +563,15 @@ mod state_tests {
         let mesh = ring_disk(3, 8).unwrap();
         let m = mesh.n_elements();
         let weights = (0..m * 5).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
-        let model = EmissionModel::Likelihood { variance: 2.0 };
+        let model = EmissionModel::Likelihood {
+            variance: 2.0,
+            amplitude: None,
+        };
         let trans = Transition::neighbour(&mesh);
         let prior = vec![-(m as f64).ln(); m];
         let positions = mesh.centroids().into_iter().flatten().collect();
-        OnlineHmm::new(trans, weights, model, positions, lag, prior).unwrap()
+        let cells = Cells::new(1, vec![0.0; m]).unwrap();
+        OnlineHmm::new(trans, weights, model, positions, lag, prior, cells).unwrap()
     }
 
     #[test]

@@ -144,9 +144,12 @@ pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> EstimateTuple {
 #[pymethods]
 impl PyOnlineHmm {
     /// `kind` "paper" (weights = H, with log_pi, floor, sign) or "likelihood" (weights =
-    /// unit dictionary rows, with variance).
+    /// unit dictionary rows, with variance, and the amplitude prior (a0, spread) with the
+    /// rows' responses per unit area `scales`, or None: profiled). `transition` runs over
+    /// cells of `cell_size` states with log-weights `log_weights` (`hmm::cells`; default:
+    /// cells of one state), `weights` and `positions` over the states.
     #[new]
-    #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0))]
+    #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0, amplitude=None, scales=None, cell_size=1, log_weights=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -160,8 +163,26 @@ impl PyOnlineHmm {
         floor: f64,
         sign: f64,
         variance: f64,
+        amplitude: Option<(f64, f64)>,
+        scales: Option<PyReadonlyArray1<'_, f64>>,
+        cell_size: usize,
+        log_weights: Option<PyReadonlyArray1<'_, f64>>,
     ) -> PyResult<Self> {
-        let m = transition.inner.n_states();
+        let cells = match log_weights {
+            Some(w) => {
+                crate::hmm::cells::Cells::new(cell_size, slice1(&w, "log_weights")?.into_owned())?
+            }
+            None if cell_size == 1 => {
+                crate::hmm::cells::Cells::new(1, vec![0.0; transition.inner.n_states()])?
+            }
+            None => {
+                return Err(shape_err(
+                    "log_weights",
+                    "required for cells of more than one state".into(),
+                ))
+            }
+        };
+        let m = cells.n_states();
         let lag = lag.get("lag")?;
         let (wr, wc) = weights.as_array().dim();
         if wr != m || wc == 0 {
@@ -179,9 +200,9 @@ impl PyOnlineHmm {
         }
         let pos_v = slice2(&positions, "positions")?;
         crate::error::ensure_finite("positions", &pos_v)?;
-        // The window holds lag + 1 frames of filtered marginals and emissions (m values
-        // each, plus the two vectors' headers).
-        let frame_bytes = 2 * (8 * m + std::mem::size_of::<Vec<f64>>());
+        // The window holds lag + 1 frames of filtered marginals, emissions and shares (m
+        // values each at most, plus the vectors' headers).
+        let frame_bytes = 3 * (8 * m + std::mem::size_of::<Vec<f64>>());
         crate::error::ensure_fits("lag", lag.saturating_add(1), frame_bytes)?;
         let model = match kind {
             "paper" => {
@@ -200,7 +221,27 @@ impl PyOnlineHmm {
                     sign,
                 }
             }
-            "likelihood" => crate::hmm::online::EmissionModel::Likelihood { variance },
+            "likelihood" => {
+                let amplitude = match (amplitude, scales) {
+                    (None, _) => None,
+                    (Some((a0, spread)), Some(sc)) => Some(crate::hmm::cells::AmplitudePrior::new(
+                        &slice1(&sc, "scales")?,
+                        a0,
+                        spread,
+                        variance,
+                    )?),
+                    (Some(_), None) => {
+                        return Err(shape_err(
+                            "scales",
+                            "required with an amplitude prior".into(),
+                        ))
+                    }
+                };
+                crate::hmm::online::EmissionModel::Likelihood {
+                    variance,
+                    amplitude,
+                }
+            }
             other => {
                 return Err(shape_err(
                     "emission",
@@ -221,6 +262,7 @@ impl PyOnlineHmm {
                 pos_v.into_owned(),
                 lag,
                 lp.into_owned(),
+                cells,
             )
         })?;
         Ok(PyOnlineHmm { inner })
@@ -236,12 +278,14 @@ impl PyOnlineHmm {
         let py = slf.py();
         let this = slf.try_borrow()?;
         let h = &this.inner;
-        let m = h.transition().n_states();
+        let (c, cells) = (h.transition().n_states(), h.cells());
+        let m = cells.n_states();
         let transition = PyTransition {
             inner: h.transition().clone(),
         };
         let weights = to_array2(py, h.weights().to_vec(), m, h.weights().len() / m)?;
         let positions = to_array2(py, h.positions().to_vec(), m, 2)?;
+        let (mut amplitude, mut scales) = (None, None);
         let (kind, log_pi, floor, sign, variance) = match h.model() {
             EmissionModel::Paper {
                 log_pi,
@@ -254,41 +298,60 @@ impl PyOnlineHmm {
                 *sign,
                 1.0,
             ),
-            EmissionModel::Likelihood { variance } => ("likelihood", None, 1e-12, 1.0, *variance),
+            EmissionModel::Likelihood {
+                variance,
+                amplitude: prior,
+            } => {
+                if let Some(a) = prior {
+                    amplitude = Some((a.a0, a.spread));
+                    scales = Some(PyArray1::from_slice(py, &a.scales));
+                }
+                ("likelihood", None, 1e-12, 1.0, *variance)
+            }
         };
-        let args = (
-            transition,
-            weights,
-            kind,
-            positions,
-            h.lag(),
-            PyArray1::from_slice(py, h.log_prior()),
-            log_pi,
-            floor,
-            sign,
-            variance,
-        )
-            .into_pyobject(py)?;
+        // More arguments than pyo3 makes a tuple of directly.
+        let args = PyTuple::new(
+            py,
+            [
+                transition.into_pyobject(py)?.into_any(),
+                weights.into_any(),
+                kind.into_pyobject(py)?.into_any(),
+                positions.into_any(),
+                h.lag().into_pyobject(py)?.into_any(),
+                PyArray1::from_slice(py, h.log_prior()).into_any(),
+                log_pi.into_pyobject(py)?.into_any(),
+                floor.into_pyobject(py)?.into_any(),
+                sign.into_pyobject(py)?.into_any(),
+                variance.into_pyobject(py)?.into_any(),
+                amplitude.into_pyobject(py)?.into_any(),
+                scales.into_pyobject(py)?.into_any(),
+                cells.size.into_pyobject(py)?.into_any(),
+                PyArray1::from_slice(py, &cells.log_weights).into_any(),
+            ],
+        )?;
         let s = h.state();
         let w = s.alphas.len();
-        let alphas = to_array2(py, s.alphas.concat(), w, m)?;
-        let emissions = to_array2(py, s.emissions.concat(), w, m)?;
-        let state = (alphas, emissions, s.frame, s.log_likelihood).into_pyobject(py)?;
+        let alphas = to_array2(py, s.alphas.concat(), w, c)?;
+        let emissions = to_array2(py, s.emissions.concat(), w, c)?;
+        let fine = s.withins.first().map_or(0, Vec::len);
+        let withins = to_array2(py, s.withins.concat(), w, fine)?;
+        let state = (alphas, emissions, withins, s.frame, s.log_likelihood).into_pyobject(py)?;
         Ok((slf.get_type().into_any(), args, state))
     }
 
-    /// (alphas (W, M), emissions (W, M), frames seen, log-likelihood), as `__reduce__`
-    /// gives them.
+    /// (alphas (W, C), emissions (W, C), shares (W, M or 0), frames seen, log-likelihood),
+    /// as `__reduce__` gives them.
     fn __setstate__(
         &mut self,
         state: (
+            PyReadonlyArray2<'_, f64>,
             PyReadonlyArray2<'_, f64>,
             PyReadonlyArray2<'_, f64>,
             usize,
             f64,
         ),
     ) -> PyResult<()> {
-        let (alphas, emissions, frame, log_likelihood) = state;
+        let (alphas, emissions, withins, frame, log_likelihood) = state;
         let rows = |a: &PyReadonlyArray2<'_, f64>| -> Vec<Vec<f64>> {
             a.as_array()
                 .rows()
@@ -299,6 +362,7 @@ impl PyOnlineHmm {
         self.inner.restore(crate::hmm::online::OnlineState {
             alphas: rows(&alphas),
             emissions: rows(&emissions),
+            withins: rows(&withins),
             frame,
             log_likelihood,
         })?;

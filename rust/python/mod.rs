@@ -219,6 +219,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sequences::posterior_batch, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::log_likelihood_batch, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::profiled_emission, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::cell_emission, m)?)?;
+    m.add_function(wrap_pyfunction!(sequences::cell_moments, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(filters::neighbour_state_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::profiled_log_likelihood, m)?)?;

@@ -499,6 +499,144 @@ pub fn profiled_emission<'py>(
     Ok((to_array2(py, out, t, m)?, mismatch))
 }
 
+/// `et.track`'s emission (`hmm::cells`): frames `y` (T, n) against the children's unit
+/// responses `d` (M, n) with their responses per unit area `scales` (M,), grouped in cells
+/// of `cell_size` with log-weights `log_weights` (M,). Returns the cells' log-emissions
+/// (T, M / cell_size), each child's share of its cell (T, M), the mismatch variance and
+/// the amplitude prior (a0, spread) used, or None (the profiled emission).
+#[pyfunction]
+#[pyo3(signature = (y, d, scales, log_weights, cell_size, noise_var, mismatch_var=None, amplitude=None))]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+pub fn cell_emission<'py>(
+    py: Python<'py>,
+    y: PyReadonlyArray2<'py, f64>,
+    d: PyReadonlyArray2<'py, f64>,
+    scales: PyReadonlyArray1<'py, f64>,
+    log_weights: PyReadonlyArray1<'py, f64>,
+    cell_size: usize,
+    noise_var: f64,
+    mismatch_var: Option<f64>,
+    amplitude: Option<(f64, f64)>,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    f64,
+    Option<(f64, f64)>,
+)> {
+    let (t, n) = y.as_array().dim();
+    let (m, nd) = d.as_array().dim();
+    if nd != n {
+        return Err(shape_err("y", format!("expected {nd} columns, got {n}")));
+    }
+    if t == 0 {
+        return Err(shape_err("y", "expected at least one frame".to_string()));
+    }
+    let (yv, dv) = (slice2(&y, "y")?, slice2(&d, "d")?);
+    crate::error::ensure_finite("y", &yv)?;
+    crate::error::ensure_finite("d", &dv)?;
+    if !(noise_var.is_finite() && noise_var >= 0.0) {
+        return Err(shape_err(
+            "noise_var",
+            format!("expected a finite variance >= 0, got {noise_var}"),
+        ));
+    }
+    if let Some(v) = mismatch_var {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(shape_err(
+                "mismatch_var",
+                format!("expected a finite variance >= 0, got {v}"),
+            ));
+        }
+    }
+    let cells =
+        crate::hmm::cells::Cells::new(cell_size, slice1(&log_weights, "log_weights")?.to_vec())?;
+    if cells.n_states() != m {
+        return Err(shape_err(
+            "log_weights",
+            format!("expected one per state ({m}), got {}", cells.n_states()),
+        ));
+    }
+    let scales = slice1(&scales, "scales")?.to_vec();
+    crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 16)?;
+    let (x, em) = py.detach(|| {
+        crate::threads::run(|par| {
+            let work = t.saturating_mul(m).saturating_mul(n);
+            let par = crate::threads::par_for_work(work, par);
+            let mut x = emission::projections(mat_ref(&yv, t, n), mat_ref(&dv, m, nd), par)?;
+            let sq: Vec<f64> = yv
+                .chunks_exact(n)
+                .map(|r| r.iter().map(|v| v * v).sum())
+                .collect();
+            let em = crate::hmm::cells::cell_emission(
+                &mut x,
+                &sq,
+                n,
+                &scales,
+                &cells,
+                noise_var,
+                mismatch_var,
+                amplitude,
+            )?;
+            Ok((x, em))
+        })
+    })?;
+    let c = cells.n_cells();
+    Ok((
+        to_array2(py, em.log_emission, t, c)?,
+        to_array2(py, x, t, m)?,
+        em.mismatch,
+        em.amplitude,
+    ))
+}
+
+/// The posterior of the children from the cells' marginals `gamma` (T, C) and each frame's
+/// shares `within` (T, M) (`hmm::cells::cell_moments`): (means (T, 2), spreads (T,), the
+/// children's marginals (T, M) when `marginals`, else None).
+#[pyfunction]
+#[pyo3(signature = (gamma, within, positions, log_weights, cell_size, marginals=false))]
+#[allow(clippy::type_complexity)]
+pub fn cell_moments<'py>(
+    py: Python<'py>,
+    gamma: PyReadonlyArray2<'py, f64>,
+    within: PyReadonlyArray2<'py, f64>,
+    positions: PyReadonlyArray2<'py, f64>,
+    log_weights: PyReadonlyArray1<'py, f64>,
+    cell_size: usize,
+    marginals: bool,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Option<Bound<'py, PyArray2<f64>>>,
+)> {
+    let cells =
+        crate::hmm::cells::Cells::new(cell_size, slice1(&log_weights, "log_weights")?.to_vec())?;
+    let (t, c) = gamma.as_array().dim();
+    if within.as_array().dim() != (t, cells.n_states()) || c != cells.n_cells() {
+        return Err(shape_err(
+            "within",
+            format!(
+                "expected ({t}, {}) shares for ({t}, {}) cell marginals, got {:?} and ({t}, {c})",
+                cells.n_states(),
+                cells.n_cells(),
+                within.as_array().dim()
+            ),
+        ));
+    }
+    let (g, w, p) = (
+        slice2(&gamma, "gamma")?,
+        slice2(&within, "within")?,
+        slice2(&positions, "positions")?,
+    );
+    let (means, spreads, q) =
+        py.detach(|| crate::hmm::cells::cell_moments(&cells, &g, &w, &p, marginals))?;
+    let m = cells.n_states();
+    Ok((
+        to_array2(py, means, t, 2)?,
+        spreads.into_pyarray(py),
+        q.map(|q| to_array2(py, q, t, m)).transpose()?,
+    ))
+}
+
 /// Frames per task of `reconstruct_frames`: a sequential product of some milliseconds.
 const FRAMES_PER_TASK: usize = 512;
 

@@ -1,9 +1,10 @@
 """``et.track``: the recommended tracker, every choice made from the frames and the model.
 
 The likelihood emission (``track/likelihood.py``: noise and model mismatch estimated from the
-frames) on a state mesh finer than the inverse mesh, a Gaussian motion model whose step is the
-maximum-likelihood step of the sequence itself, and the posterior mean with its spread. Nothing
-comes from the true SNR, a tuning seed or the true positions.
+frames) on a state mesh finer than the inverse mesh, with the target's amplitude drawn from a
+prior estimated from the sequence, a Gaussian motion model whose step is the maximum-
+likelihood step of the sequence itself, and the posterior mean with its spread. Nothing comes
+from the true SNR, a tuning seed or the true positions.
 
 The rules (measured in ``docs/likelihood.md``, "et.track"):
 
@@ -12,17 +13,21 @@ The rules (measured in ``docs/likelihood.md``, "et.track"):
   ``levels`` the refinement whose element count is nearest to :data:`TARGET_STATES` on a
   logarithmic scale, at most :data:`MAX_LEVELS`. A count of states over the domain is a
   target element size relative to the domain: ``h ~ sqrt(area / TARGET_STATES)``.
+- two levels (``rust/hmm/cells.rs``): with an automatic state mesh of ``levels >= 1`` the
+  target moves over the cells of the mesh one refinement coarser and sits, within its cell,
+  in one of the cell's 4 states with probability proportional to its area. The emission
+  keeps the state mesh's resolution; the recursions run on a quarter of the states and a
+  sixteenth of the transition's entries (on the paper's setup the errors are those of the
+  2,448-state chain to 4 decimals at 20-100 dB, docs/likelihood.md).
+- amplitude: each frame's amplitude (the target's area times its contrast) is drawn from
+  N(a0, s^2), a0 the median of the frames' best-fit amplitudes and s^2 their robust
+  variance less the noise's share (empirical Bayes; ``cells::amplitude_prior``).
 - step (:func:`estimate_step_ml`): Brent's bounded search on ``log(step)`` between
-  :func:`step_bounds`, ``STEP_LO_ELEMENTS`` element sizes of the mesh searched on and
+  :func:`step_bounds`, ``STEP_LO_ELEMENTS`` element sizes of the motion model's mesh and
   ``STEP_HI_DOMAIN`` times the domain's diameter, maximising the forward-algorithm
-  likelihood of the frames. With an automatic state mesh of ``levels >= 1`` the search runs
-  on the mesh one refinement coarser (a quarter of the states, a sixteenth of the
-  transition's entries): the step is a length, and measured on the paper's setup it comes
-  out within 5% of the fine mesh's, with the same errors to 3 decimals, at 3-4x less cost.
-- resolution (:func:`resolved`): the final pass stays on that coarser mesh when its
-  posterior is broader than :data:`RESOLVED_SPREAD` of its elements.
+  likelihood of the frames.
 
-The two kernel calls (:func:`sequence_log_likelihood`, :func:`posterior_moments`) are the only
+The two kernel calls (:func:`sequence_log_likelihood`, :func:`cell_posterior`) are the only
 places that run the HMM recursions.
 """
 
@@ -65,12 +70,6 @@ STEP_HI_DOMAIN = 0.1
 STEP_LOG_TOL = 0.1
 #: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
 CUTOFF = 3.0
-#: The state mesh's neighbour lists are built for this many times the first step's
-#: truncation radius, so that the next sequences' steps (within 25%) reuse them.
-KERNEL_MARGIN = 1.25
-#: The final pass stays on the search mesh when the posterior there has a median spread of
-#: at least this many of its element sizes (:func:`resolved`).
-RESOLVED_SPREAD = 0.75
 
 
 # ------------------------------------------------------------------ the reusable rules
@@ -138,16 +137,23 @@ def sequence_log_likelihood(log_emission: np.ndarray, trans, log_prior: np.ndarr
     return float(_core.log_likelihood_batch(log_emission[None], trans, log_prior)[0])
 
 
-def posterior_moments(
-    log_emission: np.ndarray, trans, log_prior: np.ndarray, positions: np.ndarray, keep: bool
-):
+def cell_posterior(em, tracker, trans, log_prior: np.ndarray, keep: bool):
     """Posterior mean (T, 2), spread (T,) (the root of the trace of the position's posterior
-    covariance), log-likelihood, and the marginals (T, M) when ``keep``. The final pass's
-    only kernel call."""
-    mean, spread, ll, post = _core.posterior_batch(
-        log_emission[None], trans, log_prior, positions, marginals=keep
+    covariance), log-likelihood, and the state mesh's marginals (T, M) when ``keep``, from
+    a :class:`CellEmission` and the motion model on the cells. The final pass's only kernel
+    calls: the cells' marginals, then the states' within them."""
+    _, _, ll, gamma = _core.posterior_batch(
+        em.lc[None], trans, log_prior, tracker.chain_mesh.centroids, marginals=True
     )
-    return mean[0], spread[0], float(ll[0]), (post[0] if keep else None)
+    mean, spread, post = _core.cell_moments(
+        gamma[0],
+        em.within,
+        tracker.state_mesh.centroids,
+        tracker.log_weights,
+        tracker.cell_size,
+        marginals=keep,
+    )
+    return mean, spread, float(ll[0]), post
 
 
 # ------------------------------------------------------------------ the step search
@@ -202,22 +208,40 @@ def log_first(p0, log_stationary):
 
 
 @dataclass
+class CellEmission:
+    """One sequence's emission on the two-level state space (``rust/hmm/cells.rs``): the
+    cells' log-emissions ``lc`` (T, C), each state's share of its cell ``within`` (T, M),
+    the variances and the amplitude prior (a0, spread), or None (the profiled emission)."""
+
+    lc: np.ndarray
+    within: np.ndarray
+    noise: float
+    mismatch: float
+    amplitude: tuple[float, float] | None
+
+
+@dataclass
 class AutoTracker:
     """The state mesh and its dictionary, built once for a mesh, protocol and contrast;
     :meth:`track` runs ``et.track`` on one sequence. ``et.track`` builds one per call; build
-    one yourself to track many sequences without rebuilding the dictionary."""
+    one yourself to track many sequences without rebuilding the dictionary.
+
+    The motion model runs on ``chain_mesh``: for an automatic state mesh of ``levels >= 1``
+    the mesh one refinement coarser, whose elements (cells) hold 4 states each; otherwise
+    the state mesh itself (cells of one state)."""
 
     mesh: Mesh
     state_mesh: Mesh
     levels: int | None
     emission: LikelihoodEmission
     build_seconds: float
-    #: The emission on the mesh the step search runs on (``emission`` itself, or one level
-    #: coarser for an automatic state mesh).
-    search: LikelihoodEmission | None = None
+    chain_mesh: Mesh
+    #: States per cell (4 or 1), log(area / cell area) per state, and each state's response
+    #: per unit area |d_k| / area_k (the amplitude's unit: a target's area times contrast).
+    cell_size: int
+    log_weights: np.ndarray
+    scales: np.ndarray
     _kernel: object = field(default=None, repr=False)
-    #: The final pass's neighbour lists on the state mesh, kept for the next sequences.
-    _state_kernel: object = field(default=None, repr=False)
 
     @classmethod
     def build(cls, mesh, *, protocol=None, contrast="conductive", state_mesh="auto"):
@@ -238,127 +262,100 @@ class AutoTracker:
                     f"got {sm.n_electrodes}"
                 )
         lik = LikelihoodEmission(sm, protocol=prot, contrast=contrast)
-        search = lik
         if isinstance(state_mesh, str) and levels >= 1:
-            coarse = m.refined(levels - 1) if levels > 1 else m
-            search = LikelihoodEmission(coarse, protocol=prot, contrast=contrast)
-        return cls(m, sm, levels, lik, time.perf_counter() - t0, search)
+            chain, size = (m.refined(levels - 1) if levels > 1 else m), 4
+        else:
+            chain, size = sm, 1
+        areas = sm.areas
+        log_w = np.log(areas / np.repeat(areas.reshape(-1, size).sum(axis=1), size))
+        scales = lik.norms_ / areas
+        return cls(m, sm, levels, lik, time.perf_counter() - t0, chain, size, log_w, scales)
 
     def __getstate__(self) -> dict:
-        # The neighbour lists (Rust objects) are rebuilt on first use.
-        return {**self.__dict__, "_kernel": None, "_state_kernel": None}
-
-    def search_step(self, le_search: np.ndarray, p0_search=None) -> tuple[float, int]:
-        """The maximum-likelihood step of a sequence from its log-emissions on
-        :attr:`search`'s mesh (and the first state's prior there): (step, likelihood
-        evaluations)."""
-        bounds = self.bounds
-        s, _, n_evals = estimate_step_ml(
-            le_search,
-            self.search.state_mesh,
-            bounds=bounds,
-            prior=p0_search,
-            kernel=self.kernel(bounds),
-        )
-        return s, n_evals
-
-    def kernel(self, bounds: tuple[float, float]):
-        """The step search's neighbour lists (on the search mesh), built once and kept."""
-        if self._kernel is None:
-            self._kernel = step_kernel(self.search.state_mesh, bounds)
-        return self._kernel
-
-    def kernel_for(self, lik: LikelihoodEmission, step: float):
-        """Neighbour lists of ``lik``'s state mesh that serve ``step``: the step search's
-        on the search mesh, else the state mesh's, built with :data:`KERNEL_MARGIN` and
-        kept (rebuilt only for a larger step): finding 2,448 states' neighbours costs more
-        than weighing them."""
-        radius = CUTOFF * step
-        if lik is self.search:
-            k = self.kernel(self.bounds)
-            if k.radius >= radius:
-                return k
-        k = self._state_kernel
-        if k is None or k.radius < radius:
-            k = _core.GaussianKernel(lik.state_mesh, radius * KERNEL_MARGIN)
-            if lik is self.emission:
-                self._state_kernel = k
-        return k
+        # The neighbour lists (a Rust object) are rebuilt on first use.
+        return {**self.__dict__, "_kernel": None}
 
     @cached_property
     def bounds(self) -> tuple[float, float]:
-        """The step search's range (:func:`step_bounds`) on the mesh it runs on: a step below
-        half of its elements keeps nearly all the mass on the element there, so the search
-        cannot tell such steps apart."""
-        return step_bounds(self.search.state_mesh)
+        """The step search's range (:func:`step_bounds`) on the motion model's mesh: a step
+        below half of its elements keeps nearly all the mass on the element there, so the
+        search cannot tell such steps apart."""
+        return step_bounds(self.chain_mesh)
 
     @property
     def n_meas(self) -> int:
         return self.emission.protocol.n_meas
 
-    @property
-    def coarse(self) -> bool:
-        """Whether the step search (and possibly the final pass) runs one level coarser."""
-        return self.search is not self.emission
+    def kernel(self):
+        """The motion mesh's neighbour lists for every step within :attr:`bounds`, built once
+        and kept: finding them costs more than weighing them."""
+        if self._kernel is None:
+            self._kernel = step_kernel(self.chain_mesh, self.bounds)
+        return self._kernel
 
-    def fit(self, y: np.ndarray, *, step="auto", prior=None, adapt=True, keep=False) -> Fit:
+    def cell_emission(self, y: np.ndarray, amplitude=None) -> CellEmission:
+        """The emission of frames ``y`` (T, n_meas), C-contiguous, with the variances fixed
+        at construction or estimated from ``y``, and the amplitude prior given or estimated
+        from ``y`` (``rust/hmm/cells.rs``)."""
+        lik = self.emission
+        noise = noise_variance(y) if lik.noise_var is None else lik.noise_var
+        lc, within, mismatch, amp = _core.cell_emission(
+            y,
+            lik.directions_,
+            self.scales,
+            self.log_weights,
+            self.cell_size,
+            float(noise),
+            lik.mismatch_var,
+            amplitude,
+        )
+        return CellEmission(lc, within, float(noise), float(mismatch), amp)
+
+    def cell_prior(self, p0):
+        """A prior over the states as one over the cells (the sum of each cell's states)."""
+        return None if p0 is None else p0.reshape(-1, self.cell_size).sum(axis=1)
+
+    def fit(self, y: np.ndarray, *, step="auto", prior=None, keep=False) -> Fit:
         """The choices for one sequence (T, n_meas), already validated, and the final pass's
-        posterior. ``adapt``: with an automatic state mesh, stay on the search mesh when its
-        posterior is broader than its elements (:func:`resolved`)."""
+        posterior."""
         times = {"state mesh and dictionary": self.build_seconds}
         t0 = time.perf_counter()
         p0 = first_state_prior(prior, self.state_mesh.n_elements)
-        noise = noise_variance(y) if self.emission.noise_var is None else None
-        le_s, noise, mismatch_s = self.search.emission(y, noise)
-        p0_s = parent_prior(p0) if self.coarse else p0
-        t1 = time.perf_counter()
-        times["emission"] = t1 - t0
+        em = self.cell_emission(y)
+        p0_c = self.cell_prior(p0)
+        t1 = _lap(times, "emission", t0)
         if isinstance(step, str):
             choice("step", step, ("auto",))
-            s, n_evals = self.search_step(le_s, p0_s)
+            s, _, n_evals = estimate_step_ml(
+                em.lc, self.chain_mesh, bounds=self.bounds, prior=p0_c, kernel=self.kernel()
+            )
         else:
             s, n_evals = positive_scalar("step", step), 0
-        t2 = time.perf_counter()
-        times["step search"] = t2 - t1
-        fit = Fit(self.search, s, n_evals, p0_s, noise, mismatch_s, times)
-        fit.kernel = self.kernel_for(self.search, s)
-        if self.coarse:
-            fit.posterior = fit.smooth(le_s, keep)
-            fit.search_spread = float(np.median(fit.posterior[1]))
-            t2 = _lap(times, "forward-backward, search mesh", t2)
-            if adapt and resolved(fit.search_spread, self.search.state_mesh):
-                return fit
-            le, _, mismatch = self.emission.emission(y, noise)
-            t2 = _lap(times, "emission, state mesh", t2)
-            fit.emission, fit.p0, fit.mismatch = self.emission, p0, mismatch
-            fit.kernel = self.kernel_for(self.emission, s)
-        else:
-            le = le_s
-        fit.posterior = fit.smooth(le, keep)
-        _lap(times, "forward-backward", t2)
+        t1 = _lap(times, "step search", t1)
+        fit = Fit(self, s, n_evals, p0_c, em, times)
+        fit.posterior = fit.smooth(keep)
+        _lap(times, "forward-backward", t1)
         return fit
 
     def track(self, y: np.ndarray, *, step="auto", prior=None, return_posterior=False):
         """One sequence (T, n_meas), already validated."""
         fit = self.fit(y, step=step, prior=prior, keep=return_posterior)
         mean, spread, ll, post = fit.posterior
-        sm = fit.emission.state_mesh
-        bounds = self.bounds
-        levels = self.levels
-        if levels is not None and fit.emission is self.search and self.coarse:
-            levels -= 1
+        sm, em = self.state_mesh, fit.emission
+        amp = em.amplitude
         info = {
             "state_mesh_elements": sm.n_elements,
-            "state_mesh_levels": levels,
-            "search_spread": fit.search_spread,
+            "state_mesh_levels": self.levels,
+            "motion_mesh_elements": self.chain_mesh.n_elements,
             "step": fit.step,
             "step_auto": fit.n_evals > 0,
-            "step_bounds": bounds,
-            "step_at_bound": bool(fit.n_evals > 0 and np.isclose(bounds, fit.step).any()),
+            "step_bounds": self.bounds,
+            "step_at_bound": bool(fit.n_evals > 0 and np.isclose(self.bounds, fit.step).any()),
             "step_evaluations": fit.n_evals,
-            "step_search_elements": self.search.state_mesh.n_elements,
-            "noise_var": fit.noise,
-            "mismatch_var": fit.mismatch,
+            "noise_var": em.noise,
+            "mismatch_var": em.mismatch,
+            "amplitude": None if amp is None else amp[0],
+            "amplitude_spread": None if amp is None else amp[1],
             "seconds": fit.times,
         }
         # The most probable state per frame is the posterior's argmax when kept; otherwise the
@@ -393,46 +390,28 @@ def _lap(times: dict, name: str, since: float) -> float:
 
 @dataclass
 class Fit:
-    """What :meth:`AutoTracker.fit` chose for a sequence: the emission (and so the state
-    mesh) of the final pass, the step, the first state's prior on that mesh, the
-    variances, seconds per stage, and the final pass's (mean, spread, log-likelihood,
-    marginals or None)."""
+    """What :meth:`AutoTracker.fit` chose for a sequence: the step, the first cell's prior,
+    the emission (with its variances and amplitude prior), seconds per stage, and the final
+    pass's (mean, spread, log-likelihood, marginals or None)."""
 
-    emission: LikelihoodEmission
+    tracker: AutoTracker
     step: float
     n_evals: int
     p0: np.ndarray | None
-    noise: float
-    mismatch: float
+    emission: CellEmission
     times: dict
     posterior: tuple | None = None
-    #: The median posterior spread on the search mesh (None without a coarser search).
-    search_spread: float | None = None
-    #: Neighbour lists of the final mesh that serve the step (``AutoTracker.kernel_for``).
-    kernel: object = None
 
     def transition(self):
-        """The Gaussian transition of the step on the final mesh, and its log prior."""
-        trans, lp = gaussian_model(self.emission.state_mesh, self.step, self.kernel)
+        """The Gaussian transition of the step on the motion mesh, and its log prior."""
+        tr = self.tracker
+        kernel = tr.kernel() if self.step <= tr.bounds[1] else None
+        trans, lp = gaussian_model(tr.chain_mesh, self.step, kernel)
         return trans, log_first(self.p0, lp)
 
-    def smooth(self, le: np.ndarray, keep: bool) -> tuple:
+    def smooth(self, keep: bool) -> tuple:
         trans, lp = self.transition()
-        return posterior_moments(le, trans, lp, self.emission.state_mesh.centroids, keep)
-
-
-def resolved(spread: float, mesh) -> bool:
-    """Whether a state mesh already resolves a posterior of this (median) spread: the spread
-    is at least :data:`RESOLVED_SPREAD` element sizes, so that the position's quantisation
-    to an element (variance h^2 / 6 for a square cell of side h) is at most 30% of the
-    posterior variance and a finer mesh has little left to gain."""
-    return spread >= RESOLVED_SPREAD * element_size(mesh)
-
-
-def parent_prior(p0):
-    """A prior over a refined mesh as one over the mesh it was refined from: the children of
-    element k are elements 4k .. 4k + 3 (``Mesh.refined``)."""
-    return None if p0 is None else p0.reshape(-1, 4).sum(axis=1)
+        return cell_posterior(self.emission, self.tracker, trans, lp, keep)
 
 
 def nearest_state(positions: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -110,6 +110,7 @@ class LikelihoodEmission:
         norms = np.linalg.norm(d, axis=1)
         if (norms == 0).any():
             raise ValueError("state_mesh: an element has no effect on any measurement")
+        self.norms_ = norms
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
 
     def emission(

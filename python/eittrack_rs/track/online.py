@@ -9,8 +9,8 @@ import numpy as np
 from .. import _core
 from .._validate import choice, frames, positive_scalar, real_array
 from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
-from .auto import AutoTracker
-from .hmm import first_state_prior
+from .auto import AutoTracker, auto_state_mesh, gaussian_model
+from .hmm import core_transition, first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
 from .paper_emission import DEFAULT_FLOOR
 from .result import contrast_sign
@@ -40,12 +40,15 @@ class OnlineTracker:
 
     Emissions and defaults are ``track_hmm``'s: ``emission="paper"`` (H from ``lam`` unless
     given, ``floor``, ``contrast``, the neighbour transition on ``mesh``) or ``"likelihood"``,
-    which is ``et.track``'s model: ``state_mesh="auto"`` (``auto_state_mesh(mesh)``; a mesh,
-    or None for ``mesh`` itself) and ``step="auto"`` (a Gaussian motion model whose step
-    :meth:`calibrate` sets by maximum likelihood; or a number). Its variances are fixed
-    online: give ``noise_var`` and ``mismatch_var``, or call :meth:`calibrate` on recorded
-    frames first, which also sets an automatic step. Online there is no Viterbi path: the
-    estimate is the most probable state's centroid (default) or the posterior mean.
+    which is ``et.track``'s model: ``state_mesh="auto"`` (``auto_state_mesh(mesh)``, the
+    motion over the cells of the mesh one refinement coarser; a mesh, or None for ``mesh``
+    itself) and ``step="auto"`` (a Gaussian motion model whose step :meth:`calibrate` sets by
+    maximum likelihood; or a number, in which case the motion runs on the cells too). Its
+    variances are fixed online: give ``noise_var`` and ``mismatch_var`` (the amplitude then
+    profiled), or call :meth:`calibrate` on recorded frames first, which also sets the
+    amplitude prior and an automatic step. A ``transition`` is over the state mesh (no cells).
+    Online there is no Viterbi path: the estimate is the most probable state's centroid
+    (default) or the posterior mean.
     """
 
     def __init__(
@@ -87,31 +90,36 @@ class OnlineTracker:
                 self.mesh, None, None if isinstance(step, str) else step, transition
             )
         else:
-            # et.track's state mesh, emission and step search.
+            # et.track's state mesh, emission and step search; a transition over the states
+            # themselves leaves no cells.
+            sm = (
+                auto_state_mesh(self.mesh)[0]
+                if auto_mesh and transition is not None
+                else state_mesh
+            )
             self._auto = AutoTracker.build(
-                self.mesh, protocol=self.protocol, contrast=contrast, state_mesh=state_mesh
+                self.mesh, protocol=self.protocol, contrast=contrast, state_mesh=sm
             )
             self.auto_step = self.auto_step and transition is None
-            fixed = None if self.auto_step else step
-            self._fixed_step = fixed
-            # calibrate() may keep the search mesh (as et.track does) unless a transition
-            # over the state mesh was given.
-            self._adapt = auto_mesh and transition is None
+            self._fixed_step = None if self.auto_step else step
             self._prior_arg = prior
             self.state_mesh = self._auto.state_mesh
-            self._trans = (
-                None
-                if self.auto_step
-                else state_model(self.mesh, self.state_mesh, fixed, transition)[1]
-            )
+            self.amplitude_ = None
+            if transition is not None:
+                self._trans = core_transition(transition, self.state_mesh.n_elements)
+            elif not self.auto_step:
+                self._trans = gaussian_model(self._auto.chain_mesh, positive_scalar("step", step))[
+                    0
+                ]
+            else:
+                self._trans = None
         self._mean = self.estimate == "posterior_mean"
         self._centroids = self.state_mesh.centroids
         self.noise_var, self.mismatch_var = noise_var, mismatch_var
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
         else:
-            self._lik = self._auto.emission
-            self._weights = self._lik.directions_
+            self._weights = self._auto.emission.directions_
         self._first = first_state_prior(prior, self.state_mesh.n_elements)
         self._core = None
         if self._ready():
@@ -124,6 +132,8 @@ class OnlineTracker:
 
     def _prior(self, prior) -> np.ndarray:
         p = first_state_prior(prior, self.state_mesh.n_elements)
+        if p is not None and self.emission == "likelihood":
+            p = self._auto.cell_prior(p)
         with np.errstate(divide="ignore"):
             return np.log(self._trans.stationary() if p is None else p)
 
@@ -136,7 +146,14 @@ class OnlineTracker:
             )
         else:
             var = positive_scalar("noise_var", self.noise_var + self.mismatch_var)
-            kw = dict(variance=var)
+            auto = self._auto
+            kw = dict(
+                variance=var,
+                amplitude=self.amplitude_,
+                scales=auto.scales,
+                cell_size=auto.cell_size,
+                log_weights=auto.log_weights,
+            )
         self._core = _core.OnlineHmm(
             self._trans,
             np.ascontiguousarray(self._weights),
@@ -156,12 +173,10 @@ class OnlineTracker:
             raise ValueError("emission: calibrate() sets the likelihood emission's variances")
         yv = frames("y", y, self.protocol.n_meas)
         step = "auto" if self.auto_step else self._fixed_step
-        fit = self._auto.fit(yv, step=step, prior=self._prior_arg, adapt=self._adapt)
-        self.noise_var, self.mismatch_var = fit.noise, fit.mismatch
-        self._lik, self._first = fit.emission, fit.p0
-        self.state_mesh = fit.emission.state_mesh
-        self._weights, self._centroids = self._lik.directions_, self.state_mesh.centroids
-        if self._adapt or self.auto_step:
+        fit = self._auto.fit(yv, step=step, prior=self._prior_arg)
+        em = fit.emission
+        self.noise_var, self.mismatch_var, self.amplitude_ = em.noise, em.mismatch, em.amplitude
+        if self.auto_step:
             self.step_ = fit.step
             self._trans = fit.transition()[0]
         self._build()

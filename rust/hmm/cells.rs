@@ -1,0 +1,487 @@
+//! `et.track`'s emission on a two-level state space (docs/likelihood.md, "Cells and the
+//! amplitude prior"): the target's motion is a chain over the cells of a coarse mesh, and
+//! within a cell it is in one of the cell's children (the elements of the mesh refined
+//! once, 4k .. 4k + 3 for cell k) with probability proportional to the child's area. The
+//! emission of cell c is then the mixture over its children,
+//!
+//! ```text
+//! p(y_t | c) = sum_{k in c} w_k p(y_t | k),   w_k = area_k / area_c,
+//! ```
+//!
+//! and the posterior of child k in frame t is gamma_t(c) w_k p(y_t | k) / p(y_t | c): the
+//! resolution of the fine dictionary at the cost of a chain over the coarse cells.
+//!
+//! A child's emission is the Gaussian likelihood of y_t = a d_k + e, e ~ N(0, v I), with the
+//! amplitude a (the target's size times its contrast, in units of area: d_k is the response
+//! of child k per unit of its area) drawn from N(a0, s^2) in every frame, a0 and s estimated
+//! from the sequence (empirical Bayes): with x = u_k . y_t, u_k = d_k / |d_k|, n_k = |d_k|,
+//!
+//! ```text
+//! log p(y_t | k) = x^2 / (2 v) - (x - a0 n_k)^2 / (2 (v + s^2 n_k^2))
+//!                  - log(v + s^2 n_k^2) / 2 + const(y_t).
+//! ```
+//!
+//! Profiling a >= 0 instead (the likelihood emission of `track_hmm`) treats every frame's
+//! amplitude as unknown and lets a state explain a frame with any amplitude; the prior
+//! keeps a state from explaining, with a far larger or smaller target, a frame that the
+//! true state explains with the sequence's own.
+
+use crate::error::{ensure_finite, Error, Result};
+use crate::exp::exp_nonpositive;
+use crate::hmm::emission::check_variance;
+use crate::ln::ln_normal;
+use rayon::prelude::*;
+
+/// The least amplitude spread, relative to a0: a deconvolved spread of 0 (every frame's
+/// amplitude scatter explained by the noise) would pin each frame's amplitude at a0.
+pub const MIN_RELATIVE_SPREAD: f64 = 0.05;
+
+/// 1.4826 MAD is the standard deviation of a normal sample.
+const MAD_TO_SD: f64 = 1.482_602_218_505_602;
+
+/// Below this many frames the emission is computed on the calling thread.
+const PARALLEL_FRAMES: usize = 128;
+
+/// The amplitude prior N(a0, s^2) with the emission's variance v, as per-child constants.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AmplitudePrior {
+    pub a0: f64,
+    pub spread: f64,
+    pub variance: f64,
+    pub scales: Vec<f64>,
+    /// Per child: (a0 n_k, 1 / (2 (v + s^2 n_k^2)), -log(v + s^2 n_k^2) / 2).
+    terms: Vec<[f64; 3]>,
+}
+
+impl AmplitudePrior {
+    /// `scales` (M,): n_k = |d_k| / area_k of each child; `a0 > 0`, `spread > 0`.
+    pub fn new(scales: &[f64], a0: f64, spread: f64, variance: f64) -> Result<Self> {
+        check_variance("variance", variance)?;
+        for (arg, v) in [("amplitude", a0), ("amplitude_spread", spread)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::arg(
+                    arg,
+                    format!("expected a positive finite number, got {v}"),
+                ));
+            }
+        }
+        check_scales(scales)?;
+        let terms = scales
+            .iter()
+            .map(|&n| {
+                let var = variance + spread * spread * n * n;
+                [a0 * n, 0.5 / var, -0.5 * var.ln()]
+            })
+            .collect();
+        Ok(AmplitudePrior {
+            a0,
+            spread,
+            variance,
+            scales: scales.to_vec(),
+            terms,
+        })
+    }
+
+    pub fn n_states(&self) -> usize {
+        self.terms.len()
+    }
+
+    /// Log-emissions of one frame, written over its projections x_k = u_k . y_t (module
+    /// docs).
+    pub fn log_emission(&self, x: &mut [f64]) {
+        let inv = 0.5 / self.variance;
+        for (x, t) in x.iter_mut().zip(&self.terms) {
+            let r = *x - t[0];
+            *x = *x * *x * inv - r * r * t[1] + t[2];
+        }
+    }
+}
+
+fn check_scales(scales: &[f64]) -> Result<()> {
+    if scales.iter().any(|&n| !(n.is_finite() && n > 0.0)) {
+        return Err(Error::arg(
+            "scales",
+            "expected positive finite responses per unit area, one per state",
+        ));
+    }
+    Ok(())
+}
+
+/// The empirical-Bayes amplitude prior of a sequence from each frame's best child k_t (the
+/// largest projection) and its amplitude a_t = (x_t)_+ / n_{k_t}: a0 the median of the a_t,
+/// s^2 their variance (1.4826 MAD, robust to the frames whose best child is wrong) less the
+/// part the noise explains, mean_t v / n_{k_t}^2, and at least (MIN_RELATIVE_SPREAD a0)^2.
+/// None when no frame has a positive projection (nothing to estimate an amplitude from).
+pub fn amplitude_prior(best: &[(usize, f64)], scales: &[f64], variance: f64) -> Option<(f64, f64)> {
+    let mut a: Vec<f64> = best.iter().map(|&(k, x)| x.max(0.0) / scales[k]).collect();
+    let a0 = median(&mut a);
+    // NaN cannot arise (finite projections and positive scales); a0 = 0 leaves nothing.
+    if a0 <= 0.0 {
+        return None;
+    }
+    let mut dev: Vec<f64> = a.iter().map(|v| (v - a0).abs()).collect();
+    let sd = MAD_TO_SD * median(&mut dev);
+    let noise: f64 = best
+        .iter()
+        .map(|&(k, _)| variance / (scales[k] * scales[k]))
+        .sum::<f64>()
+        / best.len() as f64;
+    let floor = MIN_RELATIVE_SPREAD * a0;
+    Some((a0, (sd * sd - noise).max(floor * floor).sqrt()))
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Children grouped into cells of `size` consecutive states, each with its log-weight
+/// log(area_k / area_c) (the weights of a cell sum to 1). `size` 1 is the one-level model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cells {
+    pub size: usize,
+    pub log_weights: Vec<f64>,
+}
+
+impl Cells {
+    pub fn new(size: usize, log_weights: Vec<f64>) -> Result<Self> {
+        let m = log_weights.len();
+        if size == 0 || m == 0 || m % size != 0 {
+            return Err(Error::arg(
+                "cell_size",
+                format!("expected a positive divisor of the {m} states, got {size}"),
+            ));
+        }
+        ensure_finite("log_weights", &log_weights)?;
+        for (c, w) in log_weights.chunks_exact(size).enumerate() {
+            let total: f64 = w.iter().map(|v| v.exp()).sum();
+            if (total - 1.0).abs() > 1e-9 {
+                return Err(Error::arg(
+                    "log_weights",
+                    format!("the weights of cell {c} sum to {total}, expected 1"),
+                ));
+            }
+        }
+        Ok(Cells { size, log_weights })
+    }
+
+    pub fn n_states(&self) -> usize {
+        self.log_weights.len()
+    }
+
+    pub fn n_cells(&self) -> usize {
+        self.log_weights.len() / self.size
+    }
+
+    /// One frame: the cells' log-emissions `lc` from the children's log-emissions in
+    /// `row`, which then holds each child's share of its cell's emission (its posterior
+    /// within the cell).
+    pub fn aggregate(&self, row: &mut [f64], lc: &mut [f64]) {
+        match self.size {
+            1 => {
+                lc.copy_from_slice(row);
+                row.fill(1.0);
+            }
+            4 => aggregate4(row, &self.log_weights, lc),
+            s => {
+                for ((l, w), out) in row
+                    .chunks_exact_mut(s)
+                    .zip(self.log_weights.chunks_exact(s))
+                    .zip(lc.iter_mut())
+                {
+                    *out = mixture(l, w);
+                }
+            }
+        }
+    }
+
+    /// A distribution over the cells `g` as one over the children: g_c times the child's
+    /// share in its cell.
+    pub fn expand(&self, g: &[f64], within: &[f64], out: &mut [f64]) {
+        for ((o, w), &gc) in out
+            .chunks_exact_mut(self.size)
+            .zip(within.chunks_exact(self.size))
+            .zip(g)
+        {
+            for (oi, &wi) in o.iter_mut().zip(w) {
+                *oi = gc * wi;
+            }
+        }
+    }
+}
+
+/// log sum_k exp(l_k + w_k), and the shares exp(l_k + w_k) / sum written over `l`.
+#[inline(always)]
+fn mixture(l: &mut [f64], w: &[f64]) -> f64 {
+    for (a, &b) in l.iter_mut().zip(w) {
+        *a += b;
+    }
+    let top = l.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut total = 0.0;
+    for a in l.iter_mut() {
+        *a = exp_nonpositive(*a - top);
+        total += *a;
+    }
+    let inv = 1.0 / total;
+    for a in l.iter_mut() {
+        *a *= inv;
+    }
+    // total is in [1, size]: the top term is exp(0).
+    top + ln_normal(total)
+}
+
+crate::simd::multiversion! {
+    /// [`Cells::aggregate`] for cells of 4 (a refinement), with the cell's size known to
+    /// the compiler.
+    fn aggregate4(row: &mut [f64], log_weights: &[f64], lc: &mut [f64]) => aggregate4_kernel
+}
+
+#[inline(always)]
+fn aggregate4_kernel(row: &mut [f64], log_weights: &[f64], lc: &mut [f64]) {
+    for ((l, w), out) in row
+        .chunks_exact_mut(4)
+        .zip(log_weights.chunks_exact(4))
+        .zip(lc.iter_mut())
+    {
+        *out = mixture(l, w);
+    }
+}
+
+/// A sequence's cell emission: the cells' log-emissions (T x C, row-major), the mismatch
+/// variance and the amplitude prior (a0, spread) used (None: profiled).
+pub struct CellEmission {
+    pub log_emission: Vec<f64>,
+    pub mismatch: f64,
+    pub amplitude: Option<(f64, f64)>,
+}
+
+/// The cell emission of a sequence from the projections `x` (T x M, row-major) of its
+/// frames on the children's unit responses: the mismatch (as
+/// `emission::profiled_emission`, from `sq_norms`, each frame's |y_t|^2, less its best
+/// profiled fit, unless given), the amplitude prior (`amplitude_prior`, unless given; the
+/// profiled emission when the frames have no positive projection), and the cells'
+/// log-emissions (T x C) with the children's shares (T x M, written over `x`).
+#[allow(clippy::too_many_arguments)]
+pub fn cell_emission(
+    x: &mut [f64],
+    sq_norms: &[f64],
+    n_meas: usize,
+    scales: &[f64],
+    cells: &Cells,
+    noise: f64,
+    mismatch: Option<f64>,
+    amplitude: Option<(f64, f64)>,
+) -> Result<CellEmission> {
+    let m = cells.n_states();
+    let t = sq_norms.len();
+    if scales.len() != m || x.len() != t * m || t == 0 || n_meas == 0 {
+        return Err(Error::arg(
+            "scales",
+            format!("expected {m} scales and {t} x {m} projections"),
+        ));
+    }
+    check_scales(scales)?;
+    let best: Vec<(usize, f64)> = x
+        .chunks_exact(m)
+        .map(|row| crate::hmm::viterbi::first_max(row.iter().copied()))
+        .collect();
+    let mismatch = match mismatch {
+        Some(v) => v,
+        None => {
+            let resid: f64 = best
+                .iter()
+                .zip(sq_norms)
+                .map(|(&(_, b), &yy)| yy - b.max(0.0) * b.max(0.0))
+                .sum();
+            (resid / (t * n_meas) as f64 - noise).max(0.0)
+        }
+    };
+    let var = noise + mismatch;
+    if !(var > 0.0 && var.is_finite()) {
+        return Err(Error::arg(
+            "y",
+            "the frames carry no signal and no noise (all identical): no variance to use",
+        ));
+    }
+    let amplitude = amplitude.or_else(|| amplitude_prior(&best, scales, var));
+    let prior = match amplitude {
+        Some((a0, s)) => Some(AmplitudePrior::new(scales, a0, s, var)?),
+        None => None,
+    };
+    let c = cells.n_cells();
+    let mut lc = crate::error::try_filled("y", t * c, 0.0)?;
+    let frame = |(row, out): (&mut [f64], &mut [f64])| {
+        match &prior {
+            Some(p) => p.log_emission(row),
+            None => {
+                let inv = 0.5 / var;
+                for v in row.iter_mut() {
+                    *v = crate::hmm::emission::profiled(*v, inv);
+                }
+            }
+        }
+        cells.aggregate(row, out);
+    };
+    if t >= PARALLEL_FRAMES {
+        x.par_chunks_mut(m)
+            .zip(lc.par_chunks_mut(c))
+            .for_each(frame);
+    } else {
+        x.chunks_mut(m).zip(lc.chunks_mut(c)).for_each(frame);
+    }
+    Ok(CellEmission {
+        log_emission: lc,
+        mismatch,
+        amplitude,
+    })
+}
+
+/// Means (T x 2), spreads (T) and the states' marginals (T x M) when asked for.
+pub type Moments = (Vec<f64>, Vec<f64>, Option<Vec<f64>>);
+
+/// Per frame t of `gamma` (T x C, the cells' posterior): the children's posterior q_t
+/// (`Cells::expand` with the frame's shares `within`, T x M), its mean position and spread
+/// (`scaled::mean_and_spread` over the children's `positions`, M x 2). Returns (means
+/// T x 2, spreads, q when `marginals`).
+pub fn cell_moments(
+    cells: &Cells,
+    gamma: &[f64],
+    within: &[f64],
+    positions: &[f64],
+    marginals: bool,
+) -> Result<Moments> {
+    let (m, c) = (cells.n_states(), cells.n_cells());
+    let t = gamma.len() / c;
+    if gamma.len() != t * c || within.len() != t * m || positions.len() != 2 * m {
+        return Err(Error::arg(
+            "gamma",
+            format!("expected T x {c} cell marginals, T x {m} shares and {m} x 2 positions"),
+        ));
+    }
+    let mut q = crate::error::try_filled("gamma", if marginals { t * m } else { m }, 0.0)?;
+    let (mut means, mut spreads) = (vec![0.0; 2 * t], vec![0.0; t]);
+    for k in 0..t {
+        let out = if marginals {
+            &mut q[k * m..(k + 1) * m]
+        } else {
+            &mut q[..]
+        };
+        cells.expand(&gamma[k * c..(k + 1) * c], &within[k * m..(k + 1) * m], out);
+        let (mean, spread) = crate::hmm::scaled::mean_and_spread(out, positions);
+        means[2 * k..2 * k + 2].copy_from_slice(&mean);
+        spreads[k] = spread;
+    }
+    Ok((means, spreads, marginals.then_some(q)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The cell emission against the mixture written out term by term.
+    #[test]
+    fn aggregate_is_the_area_weighted_mixture() {
+        let w = [0.1f64, 0.2, 0.3, 0.4, 0.25, 0.25, 0.25, 0.25];
+        let cells = Cells::new(4, w.iter().map(|v| v.ln()).collect()).unwrap();
+        let le = [-3.0, 1.0, 700.0, 2.0, -1.0, -2.0, -3.0, -4.0];
+        let (mut lc, mut within) = ([0.0; 2], le);
+        cells.aggregate(&mut within, &mut lc);
+        for c in 0..2 {
+            let top = 700.0 * (1 - c) as f64;
+            let direct: f64 = (0..4)
+                .map(|k| w[4 * c + k] * (le[4 * c + k] - top).exp())
+                .sum::<f64>()
+                .ln()
+                + top;
+            assert!((lc[c] - direct).abs() < 1e-12 * direct.abs().max(1.0));
+            for k in 4 * c..4 * c + 4 {
+                let want = (w[k].ln() + le[k] - direct).exp();
+                assert!(
+                    (within[k] - want).abs() < 1e-12,
+                    "{k}: {} vs {want}",
+                    within[k]
+                );
+            }
+        }
+        // The generic path (cells of 2) and the one-level model (cells of 1).
+        let halves: Vec<f64> = vec![0.5f64.ln(); 8];
+        let (mut lc2, mut within2) = ([0.0; 4], le);
+        Cells::new(2, halves)
+            .unwrap()
+            .aggregate(&mut within2, &mut lc2);
+        let want = (0.5 * (le[2].exp() + (le[3] - 700.0).exp() * 700f64.exp())).ln();
+        assert!((lc2[1] - want).abs() < 1e-12 * want.abs());
+        let (mut lc1, mut within1) = ([0.0; 8], le);
+        Cells::new(1, vec![0.0; 8])
+            .unwrap()
+            .aggregate(&mut within1, &mut lc1);
+        assert_eq!((lc1, within1), (le, [1.0; 8]));
+        let mut fine = [0.0; 8];
+        cells.expand(&[0.75, 0.25], &within, &mut fine);
+        assert!((fine.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+    }
+
+    /// The closed form against a numerical integral over the amplitude.
+    #[test]
+    fn amplitude_prior_is_the_marginal_likelihood() {
+        let (a0, s, v, n) = (0.8f64, 0.3, 0.05, 2.0);
+        let p = AmplitudePrior::new(&[n], a0, s, v).unwrap();
+        let marginal = |x: f64| {
+            // The likelihood of the projection x = a n + e, e ~ N(0, v), integrated over a.
+            let steps = 20_000;
+            let (lo, hi) = (a0 - 12.0 * s, a0 + 12.0 * s);
+            let h = (hi - lo) / steps as f64;
+            (0..=steps)
+                .map(|i| {
+                    let a = lo + i as f64 * h;
+                    let wt = if i == 0 || i == steps { 0.5 } else { 1.0 };
+                    wt * (-(x - a * n).powi(2) / (2.0 * v)).exp()
+                        * (-(a - a0).powi(2) / (2.0 * s * s)).exp()
+                })
+                .sum::<f64>()
+                * h
+        };
+        let xs = [-0.5, 0.3, 1.6, 2.5];
+        let got: Vec<f64> = xs
+            .iter()
+            .map(|&x| {
+                let mut out = [x];
+                p.log_emission(&mut out);
+                out[0] - x * x / (2.0 * v)
+            })
+            .collect();
+        // Up to a constant (the normalisers and the x^2 / (2 v) the docs add back).
+        let want: Vec<f64> = xs.iter().map(|&x| marginal(x).ln()).collect();
+        for i in 1..xs.len() {
+            let d = (got[i] - got[0]) - (want[i] - want[0]);
+            assert!(d.abs() < 1e-9, "{d}");
+        }
+    }
+
+    #[test]
+    fn empirical_bayes_prior() {
+        let scales = [2.0, 4.0];
+        let best = [(0, 2.0), (1, 4.4), (0, 1.8), (1, 4.0), (0, 2.2)];
+        let (a0, s) = amplitude_prior(&best, &scales, 1e-6).unwrap();
+        assert!((a0 - 1.0).abs() < 1e-15);
+        // MAD of (0, 0.1, 0.1, 0, 0.1) is 0.1.
+        assert!((s - (0.01f64 * MAD_TO_SD * MAD_TO_SD - 1e-6 * 0.175).sqrt()).abs() < 1e-12);
+        assert_eq!(amplitude_prior(&[(0, -1.0)], &scales, 1.0), None);
+        let (_, s) = amplitude_prior(&[(0, 2.0)], &scales, 1.0).unwrap();
+        assert!((s - MIN_RELATIVE_SPREAD).abs() < 1e-15);
+    }
+
+    #[test]
+    fn bad_cells_are_refused() {
+        assert!(Cells::new(3, vec![0.0; 4]).is_err());
+        assert!(Cells::new(2, vec![0.0; 4]).is_err());
+        assert!(Cells::new(1, vec![0.0, f64::NAN]).is_err());
+        assert!(AmplitudePrior::new(&[1.0], 0.0, 1.0, 1.0).is_err());
+        assert!(AmplitudePrior::new(&[-1.0], 1.0, 1.0, 1.0).is_err());
+    }
+}
