@@ -395,6 +395,23 @@ def test_forward_backward_matches_brute_force(hmm):
     assert close(ll, ll_ref)
 
 
+def test_forward_backward_follows_a_path_the_linear_tiers_prune():
+    """Found by the test above: the only possible sequence starts in a state of prior
+    probability e^-328.6 (1e-143 of the other's, so the scaled tiers leave it out of their
+    products), and the other state's paths all end at frame 3. Brute force over the 4^4
+    sequences against the recursions, 1e-9."""
+    inf = np.inf
+    le = np.array([[-inf, -inf, 0, 0], [-inf, 0, 0, 0], [0, 0, 0, 0], [0, -inf, 0, -inf]])
+    p = np.array([[0, 0, 0, 0], [0, 1, 0.5, 0.5], [0, 0, 0, 0.5], [1, 0, 0.5, 0]], dtype=float)
+    log_prior = np.array([-inf, -inf, 0.0, -328.57782587])
+    seqs, score = brute_force_scores(le, p, log_prior)
+    assert np.isfinite(score).sum() == 1
+    ll_ref = float(logsumexp(score))
+    post, ll = et.forward_backward(le, p, log_prior)
+    np.testing.assert_allclose(post, np.eye(4)[seqs[np.argmax(score)]], rtol=0, atol=TOL)
+    assert close(ll, ll_ref)
+
+
 def test_forward_backward_finite_at_100_db(mesh, dense_p):
     """Emissions as peaked as 100 dB SNR: log e = -(distance to the true position)^2 * 1e8
     (values down to about -4e8). Probabilities underflow to 0 after exp: a kernel that left

@@ -289,7 +289,11 @@ fn scaled_forward(
             (0, 0)
         };
         predict(tier, trans, &alpha[prev..prev + m], &s.e, &mut s.pred);
-        let (l, exact) = absorb(tier, &s.pred, &s.e, top, le, &mut alpha[cur..cur + m])?;
+        // No mass left can be the product's doing: a state it left out may have been the
+        // only way on. Log space decides whether any sequence is possible.
+        let Ok((l, exact)) = absorb(tier, &s.pred, &s.e, top, le, &mut alpha[cur..cur + m]) else {
+            return Ok(None);
+        };
         if !exact {
             return Ok(None);
         }
