@@ -61,13 +61,29 @@ def projections(y: np.ndarray, state_mesh):
     return y @ (d / norms[:, None]).T, norms / state_mesh.areas
 
 
-def dense_log_emission(y: np.ndarray, state_mesh, variance: float, a0: float, s: float):
+def dense_log_emission(y, state_mesh, variance: float, a0: float, s: float, weight: float):
     """The Gaussian likelihood of y_t = a d_i + e with a ~ N(a0, s^2) in area units
     (docs/likelihood.md), up to a per-frame constant: the projection x ~ N(a0 n, v + s^2 n^2)
-    and the rest of y_t noise."""
+    and the rest of y_t noise; times the composite-likelihood weight."""
     x, n = projections(y, state_mesh)
     var = variance + (s * n) ** 2
-    return x**2 / (2 * variance) - (x - a0 * n) ** 2 / (2 * var) - 0.5 * np.log(var)
+    return weight * (x**2 / (2 * variance) - (x - a0 * n) ** 2 / (2 * var) - 0.5 * np.log(var))
+
+
+def composite_weight(y: np.ndarray, state_mesh, noise: float, mismatch: float):
+    """n_m, the participation ratio of the eigenvalues (less the noise, clipped at 0) of the
+    covariance of each frame's residual at its best state, and w = v / (sigma^2 + tau^2 n /
+    n_m): the rule as documented, written out in numpy (numpy's eigvalsh)."""
+    fwd = et.ForwardModel(state_mesh)
+    d = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)
+    u = d / np.linalg.norm(d, axis=1, keepdims=True)
+    x = y @ u.T
+    k = np.argmax(x, axis=1)
+    r = y - np.maximum(x[np.arange(len(k)), k], 0.0)[:, None] * u[k]
+    lam = np.maximum(np.linalg.eigvalsh(r.T @ r / len(y)) - noise, 0.0)
+    n = y.shape[1]
+    dof = np.clip(lam.sum() ** 2 / (lam**2).sum(), 1, n)
+    return dof, (noise + mismatch) / (noise + mismatch * n / dof)
 
 
 def empirical_bayes_amplitude(y: np.ndarray, state_mesh, variance: float):
@@ -117,7 +133,12 @@ def test_posterior_mean_and_spread_equal_dense_logsumexp_forward_backward(small)
     res = et.track(y, mesh, state_mesh=None, step=0.3, return_posterior=True)
     var = res.info["noise_var"] + res.info["mismatch_var"]
     a0, s = res.info["amplitude"], res.info["amplitude_spread"]
-    le = dense_log_emission(y, mesh, var, a0, s)
+    dof, w = composite_weight(y, mesh, res.info["noise_var"], res.info["mismatch_var"])
+    assert res.info["mismatch_var"] > 0 and w < 1.0
+    np.testing.assert_allclose(
+        (res.info["mismatch_dof"], res.info["emission_weight"]), (dof, w), rtol=1e-9
+    )
+    le = dense_log_emission(y, mesh, var, a0, s, w)
     p, pi = dense_gaussian(mesh.centroids, 0.3)
     post, ll = dense_forward_backward(le, p, pi)
     c = mesh.centroids
@@ -146,7 +167,9 @@ def test_two_level_posterior_equals_the_dense_mixture_model(small):
     var = res.info["noise_var"] + res.info["mismatch_var"]
     a0, s = res.info["amplitude"], res.info["amplitude_spread"]
     np.testing.assert_allclose((a0, s), empirical_bayes_amplitude(y, fine, var), rtol=1e-9)
-    le = dense_log_emission(y, fine, var, a0, s)
+    _, w = composite_weight(y, fine, res.info["noise_var"], res.info["mismatch_var"])
+    np.testing.assert_allclose(res.info["emission_weight"], w, rtol=1e-9)
+    le = dense_log_emission(y, fine, var, a0, s, w)
     w = fine.areas.reshape(-1, 4) / cells.areas[:, None]
     mix = le.reshape(len(y), -1, 4) + np.log(w)[None]
     lc = logsumexp(mix, axis=2)
@@ -171,7 +194,8 @@ def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(sm
     mesh, y, _ = small
     res = et.track(y, mesh, state_mesh=None)
     var = res.info["noise_var"] + res.info["mismatch_var"]
-    le = dense_log_emission(y, mesh, var, res.info["amplitude"], res.info["amplitude_spread"])
+    amp = (res.info["amplitude"], res.info["amplitude_spread"])
+    le = dense_log_emission(y, mesh, var, *amp, res.info["emission_weight"])
     lo, hi = res.info["step_bounds"]
     assert (lo, hi) == auto.step_bounds(mesh)
     grid = np.geomspace(lo, hi, 120)
@@ -352,6 +376,7 @@ def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
     assert tr.step_ == off.info["step"]
     assert (tr.noise_var, tr.mismatch_var) == (off.info["noise_var"], off.info["mismatch_var"])
     assert tr.amplitude_ == (off.info["amplitude"], off.info["amplitude_spread"])
+    assert tr.weight_ == off.info["emission_weight"]
     for yt in seq:
         tr.update(yt)
     est = tr.flush()

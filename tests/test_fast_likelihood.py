@@ -221,7 +221,7 @@ def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
         tr.update(yt)
     est = tr.flush()
     auto = tr._auto
-    le, within, _, amp = _core.cell_emission(
+    le, within, _, amp, _, w = _core.cell_emission(
         y,
         lik.directions_,
         auto.scales,
@@ -230,7 +230,7 @@ def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
         tr.noise_var,
         tr.mismatch_var,
     )
-    assert amp == tr.amplitude_ and np.all(within == 1.0)
+    assert amp == tr.amplitude_ and w == tr.weight_ and np.all(within == 1.0)
     trans = _core.Transition.gaussian(mesh, 0.12, 3.0)
     means, spread, _, _ = _core.posterior_batch(
         le[None], trans, np.log(trans.stationary()), mesh.centroids

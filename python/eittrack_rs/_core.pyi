@@ -208,7 +208,8 @@ def cell_emission(
     noise_var: float,
     mismatch_var: Optional[float] = None,
     amplitude: Optional[tuple[float, float]] = None,
-) -> tuple[_F64, _F64, float, Optional[tuple[float, float]]]: ...
+    weight: Optional[float] = None,
+) -> tuple[_F64, _F64, float, Optional[tuple[float, float]], Optional[float], float]: ...
 def cell_moments(
     gamma: _F64,
     within: _F64,
@@ -272,6 +273,7 @@ class OnlineHmm:
         scales: Optional[_F64] = None,
         cell_size: int = 1,
         log_weights: Optional[_F64] = None,
+        weight: float = 1.0,
     ) -> OnlineHmm: ...
     def update(self, y: _F64) -> tuple[_Estimate, Optional[_Estimate]]: ...
     def flush(self) -> list[_Estimate]: ...

@@ -252,40 +252,153 @@ fn aggregate4_kernel(row: &mut [f64], log_weights: &[f64], lc: &mut [f64]) {
     }
 }
 
-/// A sequence's cell emission: the cells' log-emissions (T x C, row-major), the mismatch
-/// variance and the amplitude prior (a0, spread) used (None: profiled).
-pub struct CellEmission {
-    pub log_emission: Vec<f64>,
-    pub mismatch: f64,
-    pub amplitude: Option<(f64, f64)>,
+/// The states' log-emission of a frame from its projections: the amplitude prior's, or the
+/// profiled one, at variance v, times the composite-likelihood weight (1 without mismatch;
+/// docs/likelihood.md). Shared by the offline tables and the online frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateEmission {
+    pub variance: f64,
+    pub amplitude: Option<AmplitudePrior>,
+    pub weight: f64,
 }
 
-/// The cell emission of a sequence from the projections `x` (T x M, row-major) of its
-/// frames on the children's unit responses: the mismatch (as
-/// `emission::profiled_emission`, from `sq_norms`, each frame's |y_t|^2, less its best
-/// profiled fit, unless given), the amplitude prior (`amplitude_prior`, unless given; the
-/// profiled emission when the frames have no positive projection), and the cells'
-/// log-emissions (T x C) with the children's shares (T x M, written over `x`).
+impl StateEmission {
+    pub fn new(variance: f64, amplitude: Option<AmplitudePrior>, weight: f64) -> Result<Self> {
+        check_variance("variance", variance)?;
+        if !(weight > 0.0 && weight <= 1.0) {
+            return Err(Error::arg(
+                "weight",
+                format!("expected a weight in (0, 1], got {weight}"),
+            ));
+        }
+        Ok(StateEmission {
+            variance,
+            amplitude,
+            weight,
+        })
+    }
+
+    /// Written over the projections x_k = u_k . y_t.
+    pub fn log_emission(&self, x: &mut [f64]) {
+        match &self.amplitude {
+            Some(p) => p.log_emission(x),
+            None => {
+                let inv = 0.5 / self.variance;
+                for v in x.iter_mut() {
+                    *v = crate::hmm::emission::profiled(*v, inv);
+                }
+            }
+        }
+        if self.weight != 1.0 {
+            for v in x.iter_mut() {
+                *v *= self.weight;
+            }
+        }
+    }
+}
+
+/// The mismatch's effective number of independent channels n_m: the participation ratio
+/// (sum lambda)^2 / sum lambda^2 of the eigenvalues of the best-fit residuals' covariance
+/// less the noise floor (clipped at 0), between 1 and n; n when nothing is left. The
+/// residual of frame t is y_t - (x_t)_+ u_k at its best state (`best`).
+fn mismatch_dof(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    best: &[(usize, f64)],
+    noise: f64,
+) -> Result<f64> {
+    let (t, n) = (y.nrows(), y.ncols());
+    let r = faer::Mat::<f64>::from_fn(t, n, |i, j| {
+        let (k, x) = best[i];
+        y[(i, j)] - x.max(0.0) * d[(k, j)]
+    });
+    let mut c = faer::Mat::<f64>::zeros(n, n);
+    let par = faer::Par::Seq;
+    faer::linalg::matmul::matmul(
+        c.as_mut(),
+        faer::Accum::Replace,
+        r.transpose(),
+        r.as_ref(),
+        1.0 / t as f64,
+        par,
+    );
+    crate::simd::clear_upper();
+    let mut ev = faer::diag::Diag::<f64>::zeros(n);
+    let scratch = faer::linalg::evd::self_adjoint_evd_scratch::<f64>(
+        n,
+        faer::linalg::evd::ComputeEigenvectors::No,
+        par,
+        Default::default(),
+    );
+    let mut buf = faer::dyn_stack::MemBuffer::new(scratch);
+    faer::linalg::evd::self_adjoint_evd(
+        c.as_ref(),
+        ev.as_mut(),
+        None,
+        par,
+        faer::dyn_stack::MemStack::new(&mut buf),
+        Default::default(),
+    )
+    .map_err(|e| Error::Singular(format!("residual covariance: {e:?}")))?;
+    crate::simd::clear_upper();
+    let lam: Vec<f64> = ev
+        .column_vector()
+        .iter()
+        .map(|&v| (v - noise).max(0.0))
+        .collect();
+    let (s1, s2): (f64, f64) = (lam.iter().sum(), lam.iter().map(|v| v * v).sum());
+    if !(s1 > 0.0 && s2 > 0.0) {
+        return Ok(n as f64);
+    }
+    Ok((s1 * s1 / s2).clamp(1.0, n as f64))
+}
+
+/// A sequence's cell emission: the cells' log-emissions (T x C, row-major), the states'
+/// shares of their cells (T x M), the mismatch variance, the amplitude prior (a0, spread)
+/// used (None: profiled), n_m (None when the weight was given) and the composite-likelihood
+/// weight.
+pub struct CellEmission {
+    pub log_emission: Vec<f64>,
+    pub within: Vec<f64>,
+    pub mismatch: f64,
+    pub amplitude: Option<(f64, f64)>,
+    pub mismatch_dof: Option<f64>,
+    pub weight: f64,
+}
+
+/// The cell emission of frames `y` (T x n) against the states' unit responses `d` (M x n):
+/// the projections x (one product), the mismatch (as `emission::profiled_emission`: the
+/// best profiled fit's residual per channel less the noise, unless given), the amplitude
+/// prior (`amplitude_prior`, unless given; profiled when no frame has a positive
+/// projection), the composite-likelihood weight w = v / (sigma^2 + tau^2 n / n_m) that
+/// counts the mismatch's n channels as the n_m they are worth (`mismatch_dof`; unless
+/// given), and the cells' log-emissions with the states' shares.
 #[allow(clippy::too_many_arguments)]
 pub fn cell_emission(
-    x: &mut [f64],
-    sq_norms: &[f64],
-    n_meas: usize,
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
     scales: &[f64],
     cells: &Cells,
     noise: f64,
     mismatch: Option<f64>,
     amplitude: Option<(f64, f64)>,
+    weight: Option<f64>,
+    par: faer::Par,
 ) -> Result<CellEmission> {
     let m = cells.n_states();
-    let t = sq_norms.len();
-    if scales.len() != m || x.len() != t * m || t == 0 || n_meas == 0 {
+    let (t, n) = (y.nrows(), y.ncols());
+    if scales.len() != m || d.nrows() != m || t == 0 || n == 0 {
         return Err(Error::arg(
             "scales",
-            format!("expected {m} scales and {t} x {m} projections"),
+            format!(
+                "expected {m} scales and dictionary rows, and frames, got {} and {} x {n}",
+                scales.len(),
+                d.nrows()
+            ),
         ));
     }
     check_scales(scales)?;
+    let mut x = crate::hmm::emission::projections(y, d, par)?;
     let best: Vec<(usize, f64)> = x
         .chunks_exact(m)
         .map(|row| crate::hmm::viterbi::first_max(row.iter().copied()))
@@ -293,12 +406,13 @@ pub fn cell_emission(
     let mismatch = match mismatch {
         Some(v) => v,
         None => {
-            let resid: f64 = best
-                .iter()
-                .zip(sq_norms)
-                .map(|(&(_, b), &yy)| yy - b.max(0.0) * b.max(0.0))
+            let resid: f64 = (0..t)
+                .map(|i| {
+                    let b = best[i].1.max(0.0);
+                    (0..n).map(|j| y[(i, j)] * y[(i, j)]).sum::<f64>() - b * b
+                })
                 .sum();
-            (resid / (t * n_meas) as f64 - noise).max(0.0)
+            (resid / (t * n) as f64 - noise).max(0.0)
         }
     };
     let var = noise + mismatch;
@@ -308,23 +422,24 @@ pub fn cell_emission(
             "the frames carry no signal and no noise (all identical): no variance to use",
         ));
     }
+    let (dof, weight) = match weight {
+        Some(w) => (None, w),
+        None if mismatch == 0.0 => (Some(n as f64), 1.0),
+        None => {
+            let dof = mismatch_dof(y, d, &best, noise)?;
+            (Some(dof), var / (noise + mismatch * n as f64 / dof))
+        }
+    };
     let amplitude = amplitude.or_else(|| amplitude_prior(&best, scales, var));
     let prior = match amplitude {
         Some((a0, s)) => Some(AmplitudePrior::new(scales, a0, s, var)?),
         None => None,
     };
+    let model = StateEmission::new(var, prior, weight)?;
     let c = cells.n_cells();
     let mut lc = crate::error::try_filled("y", t * c, 0.0)?;
     let frame = |(row, out): (&mut [f64], &mut [f64])| {
-        match &prior {
-            Some(p) => p.log_emission(row),
-            None => {
-                let inv = 0.5 / var;
-                for v in row.iter_mut() {
-                    *v = crate::hmm::emission::profiled(*v, inv);
-                }
-            }
-        }
+        model.log_emission(row);
         cells.aggregate(row, out);
     };
     if t >= PARALLEL_FRAMES {
@@ -336,8 +451,11 @@ pub fn cell_emission(
     }
     Ok(CellEmission {
         log_emission: lc,
+        within: x,
         mismatch,
         amplitude,
+        mismatch_dof: dof,
+        weight,
     })
 }
 

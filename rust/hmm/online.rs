@@ -5,7 +5,7 @@
 //! of frames already tracked.
 
 use crate::error::{ensure_finite, Error, Result};
-use crate::hmm::cells::{AmplitudePrior, Cells};
+use crate::hmm::cells::{Cells, StateEmission};
 use crate::hmm::emission::{self, check_floor, check_variance};
 use crate::hmm::forward_backward::check_log_prior;
 use crate::hmm::scaled::{
@@ -22,18 +22,15 @@ pub const MAX_LAG: usize = 1_000_000;
 
 /// How a frame becomes log-emissions: the rows of `weights` (M x n) applied to y, then
 /// either the paper's normalised positive part (`Paper`) or the Gaussian log-likelihood
-/// with the given variance (`Likelihood`): with the amplitude prior when given
-/// (`hmm::cells`), else profiled.
+/// (`Likelihood`, `hmm::cells::StateEmission`: with the amplitude prior when it has one,
+/// else profiled).
 pub enum EmissionModel {
     Paper {
         log_pi: Vec<f64>,
         floor: f64,
         sign: f64,
     },
-    Likelihood {
-        variance: f64,
-        amplitude: Option<AmplitudePrior>,
-    },
+    Likelihood(StateEmission),
 }
 
 /// A state estimate: the most probable state, the posterior mean position and its spread
@@ -156,12 +153,9 @@ impl OnlineHmm {
                     ));
                 }
             }
-            EmissionModel::Likelihood {
-                variance,
-                amplitude,
-            } => {
-                check_variance("variance", *variance)?;
-                if let Some(a) = amplitude {
+            EmissionModel::Likelihood(em) => {
+                check_variance("variance", em.variance)?;
+                if let Some(a) = &em.amplitude {
                     if a.n_states() != m {
                         return Err(Error::arg(
                             "scales",
@@ -236,15 +230,7 @@ impl OnlineHmm {
                 emission::log_frame(x, &mut slot.log_em, log_pi, *floor, *sign);
                 return;
             }
-            EmissionModel::Likelihood {
-                amplitude: Some(a), ..
-            } => a.log_emission(x),
-            EmissionModel::Likelihood { variance, .. } => {
-                let inv = 0.5 / variance;
-                for v in x.iter_mut() {
-                    *v = emission::profiled(*v, inv);
-                }
-            }
+            EmissionModel::Likelihood(em) => em.log_emission(x),
         }
         if self.cells.size == 1 {
             slot.log_em.copy_from_slice(x);
@@ -563,10 +549,7 @@ mod state_tests {
         let mesh = ring_disk(3, 8).unwrap();
         let m = mesh.n_elements();
         let weights = (0..m * 5).map(|k| ((k * 7919) % 13) as f64 - 6.0).collect();
-        let model = EmissionModel::Likelihood {
-            variance: 2.0,
-            amplitude: None,
-        };
+        let model = EmissionModel::Likelihood(StateEmission::new(2.0, None, 1.0).unwrap());
         let trans = Transition::neighbour(&mesh);
         let prior = vec![-(m as f64).ln(); m];
         let positions = mesh.centroids().into_iter().flatten().collect();

@@ -145,11 +145,12 @@ pub fn estimate_tuple(e: crate::hmm::online::Estimate) -> EstimateTuple {
 impl PyOnlineHmm {
     /// `kind` "paper" (weights = H, with log_pi, floor, sign) or "likelihood" (weights =
     /// unit dictionary rows, with variance, and the amplitude prior (a0, spread) with the
-    /// rows' responses per unit area `scales`, or None: profiled). `transition` runs over
+    /// rows' responses per unit area `scales`, or None: profiled; times the composite-
+    /// likelihood `weight`, `hmm::cells::StateEmission`). `transition` runs over
     /// cells of `cell_size` states with log-weights `log_weights` (`hmm::cells`; default:
     /// cells of one state), `weights` and `positions` over the states.
     #[new]
-    #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0, amplitude=None, scales=None, cell_size=1, log_weights=None))]
+    #[pyo3(signature = (transition, weights, kind, positions, lag, log_prior, log_pi=None, floor=1e-12, sign=1.0, variance=1.0, amplitude=None, scales=None, cell_size=1, log_weights=None, weight=1.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -167,6 +168,7 @@ impl PyOnlineHmm {
         scales: Option<PyReadonlyArray1<'_, f64>>,
         cell_size: usize,
         log_weights: Option<PyReadonlyArray1<'_, f64>>,
+        weight: f64,
     ) -> PyResult<Self> {
         let cells = match log_weights {
             Some(w) => {
@@ -237,10 +239,9 @@ impl PyOnlineHmm {
                         ))
                     }
                 };
-                crate::hmm::online::EmissionModel::Likelihood {
-                    variance,
-                    amplitude,
-                }
+                crate::hmm::online::EmissionModel::Likelihood(
+                    crate::hmm::cells::StateEmission::new(variance, amplitude, weight)?,
+                )
             }
             other => {
                 return Err(shape_err(
@@ -285,7 +286,7 @@ impl PyOnlineHmm {
         };
         let weights = to_array2(py, h.weights().to_vec(), m, h.weights().len() / m)?;
         let positions = to_array2(py, h.positions().to_vec(), m, 2)?;
-        let (mut amplitude, mut scales) = (None, None);
+        let (mut amplitude, mut scales, mut weight) = (None, None, 1.0);
         let (kind, log_pi, floor, sign, variance) = match h.model() {
             EmissionModel::Paper {
                 log_pi,
@@ -298,15 +299,13 @@ impl PyOnlineHmm {
                 *sign,
                 1.0,
             ),
-            EmissionModel::Likelihood {
-                variance,
-                amplitude: prior,
-            } => {
-                if let Some(a) = prior {
+            EmissionModel::Likelihood(em) => {
+                if let Some(a) = &em.amplitude {
                     amplitude = Some((a.a0, a.spread));
                     scales = Some(PyArray1::from_slice(py, &a.scales));
                 }
-                ("likelihood", None, 1e-12, 1.0, *variance)
+                weight = em.weight;
+                ("likelihood", None, 1e-12, 1.0, em.variance)
             }
         };
         // More arguments than pyo3 makes a tuple of directly.
@@ -327,6 +326,7 @@ impl PyOnlineHmm {
                 scales.into_pyobject(py)?.into_any(),
                 cells.size.into_pyobject(py)?.into_any(),
                 PyArray1::from_slice(py, &cells.log_weights).into_any(),
+                weight.into_pyobject(py)?.into_any(),
             ],
         )?;
         let s = h.state();

@@ -499,13 +499,14 @@ pub fn profiled_emission<'py>(
     Ok((to_array2(py, out, t, m)?, mismatch))
 }
 
-/// `et.track`'s emission (`hmm::cells`): frames `y` (T, n) against the children's unit
-/// responses `d` (M, n) with their responses per unit area `scales` (M,), grouped in cells
-/// of `cell_size` with log-weights `log_weights` (M,). Returns the cells' log-emissions
-/// (T, M / cell_size), each child's share of its cell (T, M), the mismatch variance and
-/// the amplitude prior (a0, spread) used, or None (the profiled emission).
+/// `et.track`'s emission (`hmm::cells::cell_emission`): frames `y` (T, n) against the
+/// states' unit responses `d` (M, n) with their responses per unit area `scales` (M,),
+/// grouped in cells of `cell_size` with log-weights `log_weights` (M,). Returns the cells'
+/// log-emissions (T, M / cell_size), each state's share of its cell (T, M), the mismatch
+/// variance, the amplitude prior (a0, spread) used or None (profiled), n_m (None when
+/// `weight` is given) and the composite-likelihood weight.
 #[pyfunction]
-#[pyo3(signature = (y, d, scales, log_weights, cell_size, noise_var, mismatch_var=None, amplitude=None))]
+#[pyo3(signature = (y, d, scales, log_weights, cell_size, noise_var, mismatch_var=None, amplitude=None, weight=None))]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 pub fn cell_emission<'py>(
     py: Python<'py>,
@@ -517,11 +518,14 @@ pub fn cell_emission<'py>(
     noise_var: f64,
     mismatch_var: Option<f64>,
     amplitude: Option<(f64, f64)>,
+    weight: Option<f64>,
 ) -> PyResult<(
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
     f64,
     Option<(f64, f64)>,
+    Option<f64>,
+    f64,
 )> {
     let (t, n) = y.as_array().dim();
     let (m, nd) = d.as_array().dim();
@@ -534,18 +538,17 @@ pub fn cell_emission<'py>(
     let (yv, dv) = (slice2(&y, "y")?, slice2(&d, "d")?);
     crate::error::ensure_finite("y", &yv)?;
     crate::error::ensure_finite("d", &dv)?;
-    if !(noise_var.is_finite() && noise_var >= 0.0) {
-        return Err(shape_err(
-            "noise_var",
-            format!("expected a finite variance >= 0, got {noise_var}"),
-        ));
-    }
-    if let Some(v) = mismatch_var {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(shape_err(
-                "mismatch_var",
-                format!("expected a finite variance >= 0, got {v}"),
-            ));
+    for (arg, v) in [
+        ("noise_var", Some(noise_var)),
+        ("mismatch_var", mismatch_var),
+    ] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(shape_err(
+                    arg,
+                    format!("expected a finite variance >= 0, got {v}"),
+                ));
+            }
         }
     }
     let cells =
@@ -558,34 +561,30 @@ pub fn cell_emission<'py>(
     }
     let scales = slice1(&scales, "scales")?.to_vec();
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 16)?;
-    let (x, em) = py.detach(|| {
+    let em = py.detach(|| {
         crate::threads::run(|par| {
             let work = t.saturating_mul(m).saturating_mul(n);
-            let par = crate::threads::par_for_work(work, par);
-            let mut x = emission::projections(mat_ref(&yv, t, n), mat_ref(&dv, m, nd), par)?;
-            let sq: Vec<f64> = yv
-                .chunks_exact(n)
-                .map(|r| r.iter().map(|v| v * v).sum())
-                .collect();
-            let em = crate::hmm::cells::cell_emission(
-                &mut x,
-                &sq,
-                n,
+            crate::hmm::cells::cell_emission(
+                mat_ref(&yv, t, n),
+                mat_ref(&dv, m, nd),
                 &scales,
                 &cells,
                 noise_var,
                 mismatch_var,
                 amplitude,
-            )?;
-            Ok((x, em))
+                weight,
+                crate::threads::par_for_work(work, par),
+            )
         })
     })?;
     let c = cells.n_cells();
     Ok((
         to_array2(py, em.log_emission, t, c)?,
-        to_array2(py, x, t, m)?,
+        to_array2(py, em.within, t, m)?,
         em.mismatch,
         em.amplitude,
+        em.mismatch_dof,
+        em.weight,
     ))
 }
 

@@ -211,13 +211,17 @@ def log_first(p0, log_stationary):
 class CellEmission:
     """One sequence's emission on the two-level state space (``rust/hmm/cells.rs``): the
     cells' log-emissions ``lc`` (T, C), each state's share of its cell ``within`` (T, M),
-    the variances and the amplitude prior (a0, spread), or None (the profiled emission)."""
+    the variances, the amplitude prior (a0, spread) or None (the profiled emission), the
+    mismatch's effective channels n_m (None when the weight was given) and the
+    composite-likelihood weight."""
 
     lc: np.ndarray
     within: np.ndarray
     noise: float
     mismatch: float
     amplitude: tuple[float, float] | None
+    mismatch_dof: float | None
+    weight: float
 
 
 @dataclass
@@ -293,13 +297,13 @@ class AutoTracker:
             self._kernel = step_kernel(self.chain_mesh, self.bounds)
         return self._kernel
 
-    def cell_emission(self, y: np.ndarray, amplitude=None) -> CellEmission:
+    def cell_emission(self, y: np.ndarray, amplitude=None, weight=None) -> CellEmission:
         """The emission of frames ``y`` (T, n_meas), C-contiguous, with the variances fixed
-        at construction or estimated from ``y``, and the amplitude prior given or estimated
-        from ``y`` (``rust/hmm/cells.rs``)."""
+        at construction or estimated from ``y``, and the amplitude prior and the
+        composite-likelihood weight given or estimated from ``y`` (``rust/hmm/cells.rs``)."""
         lik = self.emission
         noise = noise_variance(y) if lik.noise_var is None else lik.noise_var
-        lc, within, mismatch, amp = _core.cell_emission(
+        lc, within, mismatch, amp, dof, w = _core.cell_emission(
             y,
             lik.directions_,
             self.scales,
@@ -308,8 +312,9 @@ class AutoTracker:
             float(noise),
             lik.mismatch_var,
             amplitude,
+            weight,
         )
-        return CellEmission(lc, within, float(noise), float(mismatch), amp)
+        return CellEmission(lc, within, float(noise), float(mismatch), amp, dof, w)
 
     def cell_prior(self, p0):
         """A prior over the states as one over the cells (the sum of each cell's states)."""
@@ -356,6 +361,8 @@ class AutoTracker:
             "mismatch_var": em.mismatch,
             "amplitude": None if amp is None else amp[0],
             "amplitude_spread": None if amp is None else amp[1],
+            "mismatch_dof": em.mismatch_dof,
+            "emission_weight": em.weight,
             "seconds": fit.times,
         }
         # The most probable state per frame is the posterior's argmax when kept; otherwise the

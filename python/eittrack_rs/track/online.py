@@ -46,9 +46,9 @@ class OnlineTracker:
     maximum likelihood; or a number, in which case the motion runs on the cells too). Its
     variances are fixed online: give ``noise_var`` and ``mismatch_var`` (the amplitude then
     profiled), or call :meth:`calibrate` on recorded frames first, which also sets the
-    amplitude prior and an automatic step. A ``transition`` is over the state mesh (no cells).
-    Online there is no Viterbi path: the estimate is the most probable state's centroid
-    (default) or the posterior mean.
+    amplitude prior, the composite-likelihood weight and an automatic step. A ``transition``
+    is over the state mesh (no cells). Online there is no Viterbi path: the estimate is the
+    most probable state's centroid (default) or the posterior mean.
     """
 
     def __init__(
@@ -104,7 +104,7 @@ class OnlineTracker:
             self._fixed_step = None if self.auto_step else step
             self._prior_arg = prior
             self.state_mesh = self._auto.state_mesh
-            self.amplitude_ = None
+            self.amplitude_, self.weight_ = None, 1.0
             if transition is not None:
                 self._trans = core_transition(transition, self.state_mesh.n_elements)
             elif not self.auto_step:
@@ -153,6 +153,7 @@ class OnlineTracker:
                 scales=auto.scales,
                 cell_size=auto.cell_size,
                 log_weights=auto.log_weights,
+                weight=self.weight_,
             )
         self._core = _core.OnlineHmm(
             self._trans,
@@ -175,7 +176,8 @@ class OnlineTracker:
         step = "auto" if self.auto_step else self._fixed_step
         fit = self._auto.fit(yv, step=step, prior=self._prior_arg)
         em = fit.emission
-        self.noise_var, self.mismatch_var, self.amplitude_ = em.noise, em.mismatch, em.amplitude
+        self.noise_var, self.mismatch_var = em.noise, em.mismatch
+        self.amplitude_, self.weight_ = em.amplitude, em.weight
         if self.auto_step:
             self.step_ = fit.step
             self._trans = fit.transition()[0]
