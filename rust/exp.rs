@@ -1,6 +1,7 @@
-//! A branch-free exponential for the log-sum-exp of the cell emission (`hmm::cells`), whose
-//! arguments are log-ratios to a maximum (x <= 0): the C library's `exp` is a scalar call,
-//! and a frame needs one per state. Cody and Waite's reduction x = k ln 2 + r, |r| <= ln 2 / 2
+//! A branch-free exponential for the log-sum-exp of the cell emission (`hmm::cells`), the
+//! recursions' scaled emissions and the Gaussian transition's weights, whose arguments are
+//! at most 0 (log-ratios to a maximum, negative squared distances): the C library's `exp`
+//! is a scalar call, and a frame needs one per state. Cody and Waite's reduction x = k ln 2 + r, |r| <= ln 2 / 2
 //! (fdlibm's split of ln 2), and exp(r) by its Taylor polynomial of degree 13, whose
 //! truncation error is below r^14 / 14! < 5e-18: the result is within a few ulp of the exact
 //! value (the rounding of the Horner sums), and 0 below x = -708 (where exp(x) is subnormal).
@@ -48,6 +49,32 @@ pub fn exp_nonpositive(x: f64) -> f64 {
     }
 }
 
+crate::simd::multiversion! {
+    /// out_i = exp(x_i - shift) for x_i <= shift, vectorised: a frame's scaled emission in
+    /// the recursions (`hmm::scaled`).
+    pub fn exp_shifted(x: &[f64], shift: f64, out: &mut [f64]) => exp_shifted_kernel
+}
+
+#[inline(always)]
+fn exp_shifted_kernel(x: &[f64], shift: f64, out: &mut [f64]) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = exp_nonpositive(v - shift);
+    }
+}
+
+crate::simd::multiversion! {
+    /// v_i = exp(scale * v_i) in place for scale * v_i <= 0, vectorised: a Gaussian
+    /// transition's weights from its squared distances (`hmm::gaussian`).
+    pub fn exp_scaled_in_place(v: &mut [f64], scale: f64) => exp_scaled_kernel
+}
+
+#[inline(always)]
+fn exp_scaled_kernel(v: &mut [f64], scale: f64) {
+    for o in v.iter_mut() {
+        *o = exp_nonpositive(scale * *o);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,5 +109,24 @@ mod tests {
         assert_eq!(exp_nonpositive(0.0), 1.0);
         assert_eq!(exp_nonpositive(-709.0), 0.0);
         assert_eq!(exp_nonpositive(f64::NEG_INFINITY), 0.0);
+    }
+
+    /// The vectorised loops give the scalar function's bits (the same operations in the
+    /// same order, whatever the instruction set chosen), -inf included.
+    #[test]
+    fn loops_equal_the_scalar_function() {
+        let mut x: Vec<f64> = (0..1003).map(|i| -0.37 * f64::from(i)).collect();
+        x[7] = f64::NEG_INFINITY;
+        let mut out = vec![0.0; x.len()];
+        exp_shifted(&x, 2.5, &mut out);
+        for (&o, &v) in out.iter().zip(&x) {
+            assert_eq!(o.to_bits(), exp_nonpositive(v - 2.5).to_bits());
+        }
+        let mut v = x.clone();
+        exp_scaled_in_place(&mut v, 1.7);
+        for (&o, &v) in v.iter().zip(&x) {
+            assert_eq!(o.to_bits(), exp_nonpositive(1.7 * v).to_bits());
+        }
+        assert_eq!(out[7], 0.0);
     }
 }

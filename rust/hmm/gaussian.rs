@@ -95,17 +95,24 @@ impl GaussianKernel {
         }
         let (r2, scale) = (r * r, -0.5 / (step * step));
         let n = self.n_states();
-        // The self distance is 0, so every column keeps its own state.
-        Ok(Transition::from_symmetric_weights(n, |j, col| {
-            let s = self.ptr[j]..self.ptr[j + 1];
-            col.extend(
-                self.idx[s.clone()]
-                    .iter()
-                    .zip(&self.d2[s])
-                    .filter(|&(_, &d)| d <= r2)
-                    .map(|(&i, &d)| (i, (d * scale).exp())),
-            );
-        }))
+        // The self distance is 0, so every column keeps its own state; the lists are
+        // ascending, as the columns must be. The squared distances go in first, then one
+        // vectorised exponential over the column.
+        Ok(Transition::from_symmetric_columns(
+            n,
+            self.idx.len(),
+            |j, indices, weights| {
+                let s = self.ptr[j]..self.ptr[j + 1];
+                let start = weights.len();
+                for (&i, &d) in self.idx[s.clone()].iter().zip(&self.d2[s]) {
+                    if d <= r2 {
+                        indices.push(i);
+                        weights.push(d);
+                    }
+                }
+                crate::exp::exp_scaled_in_place(&mut weights[start..], scale);
+            },
+        ))
     }
 }
 

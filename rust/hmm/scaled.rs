@@ -78,9 +78,7 @@ pub(crate) fn scaled_emission(log_em: &[f64], e: &mut [f64]) -> Result<f64> {
     if top == f64::NEG_INFINITY {
         return Err(infeasible());
     }
-    for (o, &l) in e.iter_mut().zip(log_em) {
-        *o = (l - top).exp();
-    }
+    crate::exp::exp_shifted(log_em, top, e);
     Ok(top)
 }
 

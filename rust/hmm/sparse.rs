@@ -16,6 +16,7 @@
 //! normaliser below `TINY`, returns None: the caller runs the dense tiers instead.
 
 use crate::error::Result;
+use crate::exp::exp_nonpositive;
 use crate::hmm::scaled::{from_log, mean_and_spread, Posterior, PRUNE_TOL};
 use crate::hmm::transition::Transition;
 
@@ -130,7 +131,7 @@ fn forward(
         cur.clear();
         let mut c = 0.0;
         for &i in &w.rows {
-            let a = w.pred[i] * (row[i] - top).exp();
+            let a = w.pred[i] * exp_nonpositive(row[i] - top);
             cur.push(a);
             c += a;
         }
@@ -225,7 +226,7 @@ pub(crate) fn posterior(
         let row = &le[t * m..(t + 1) * m];
         let mut max_u = 0.0f64;
         for (&i, &b) in states.iter().zip(&beta) {
-            u[i] = (row[i] - f.top[t]).exp() * b;
+            u[i] = exp_nonpositive(row[i] - f.top[t]) * b;
             max_u = max_u.max(u[i]);
         }
         prev.clear();

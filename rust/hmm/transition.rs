@@ -178,25 +178,42 @@ impl Transition {
     }
 
     /// Columns from symmetric weights w(i, j) > 0: `column(j, out)` pushes column j's
-    /// (i, w(i, j)), itself included, each state once; each column is then normalised.
-    /// Detailed balance gives the stationary distribution: pi_j proportional to column j's
-    /// total.
+    /// (i, w(i, j)), itself included, each state once, in any order.
     pub(crate) fn from_symmetric_weights(
         n: usize,
         column: impl Fn(usize, &mut Vec<(usize, f64)>),
     ) -> Self {
-        let mut indptr = vec![0];
-        let (mut indices, mut data) = (Vec::new(), Vec::new());
-        let mut totals = Vec::with_capacity(n);
         let mut col = Vec::new();
-        for j in 0..n {
+        Self::from_symmetric_columns(n, 0, |j, indices, weights| {
             col.clear();
             column(j, &mut col);
             col.sort_unstable_by_key(|&(i, _)| i);
-            let total: f64 = col.iter().map(|&(_, w)| w).sum();
-            totals.push(total);
             indices.extend(col.iter().map(|&(i, _)| i));
-            data.extend(col.iter().map(|&(_, w)| w / total));
+            weights.extend(col.iter().map(|&(_, w)| w));
+        })
+    }
+
+    /// Columns from symmetric weights w(i, j) > 0: `column(j, indices, weights)` appends
+    /// column j's states i ascending, itself included, and their w(i, j) (straight into the
+    /// matrix's arrays: a Gaussian transition has ~10^6 entries); each column is then
+    /// normalised. `nnz_hint`: the entries expected, reserved up front. Detailed balance
+    /// gives the stationary distribution: pi_j proportional to column j's total.
+    pub(crate) fn from_symmetric_columns(
+        n: usize,
+        nnz_hint: usize,
+        mut column: impl FnMut(usize, &mut Vec<usize>, &mut Vec<f64>),
+    ) -> Self {
+        let mut indptr = Vec::with_capacity(n + 1);
+        indptr.push(0);
+        let (mut indices, mut data) = (Vec::with_capacity(nnz_hint), Vec::with_capacity(nnz_hint));
+        let mut totals = Vec::with_capacity(n);
+        for j in 0..n {
+            let start = data.len();
+            column(j, &mut indices, &mut data);
+            let w = &mut data[start..];
+            let total: f64 = w.iter().sum();
+            totals.push(total);
+            w.iter_mut().for_each(|v| *v /= total);
             indptr.push(indices.len());
         }
         let mut t = Self::build(n, indptr, indices, data);
