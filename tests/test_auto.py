@@ -186,6 +186,48 @@ def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(sm
     assert lls.max() - lls.min() > 5.0  # the step matters: the test can tell a bad one
 
 
+@pytest.mark.parametrize("opt", [-3.6, -3.3, -2.71, -2.2, -2.05, -1.62, -1.6, -1.0])
+@pytest.mark.parametrize("start", [-3.3, -2.6, -2.1, -1.6])
+def test_bracket_search_ends_within_its_tolerance_of_the_minimum(opt, start):
+    """Skewed unimodal curves (as the likelihood's in log(step): steeper below the optimum)
+    with the minimum inside, at or beyond either bound, from starts far and near: the
+    point returned is within ``tol`` of the minimum clipped to the bounds, its value is
+    f's there, and a start better than its neighbours ``tol`` away costs three probes."""
+    bounds, tol = (-3.3, -1.6), 0.1
+    seen = []
+
+    def f(x):
+        seen.append(x)
+        d = x - opt
+        return d * d * (1.0 + 0.8 * np.tanh(-d))
+
+    x, fx, n = auto.bracket_search(f, start, bounds, tol)
+    assert abs(x - np.clip(opt, *bounds)) <= tol, (x, seen)
+    assert fx == f(x) and n == len(set(seen[:-1])) == len(seen) - 1
+    assert all(bounds[0] <= s <= bounds[1] for s in seen)
+    if bounds[0] < start < bounds[1] and f(start) < min(f(start - tol), f(start + tol)):
+        assert n == 3
+
+
+def test_moment_step_recovers_a_random_walks_step():
+    """Emissions peaked at a Gaussian random walk's positions (on the element nearest to
+    each) on a square: the moment estimate is the walk's step to within its sampling error
+    and the mesh's quantisation, although the walk wraps around the square (far jumps that
+    the median resists); None for a single frame and for emissions that single out no
+    state."""
+    mesh = square_mesh(32)
+    c = mesh.centroids
+    rng = np.random.default_rng(3)
+    walk = (np.cumsum(rng.normal(0, 0.1, (1000, 2)), axis=0) + 1) % 2 - 1
+    near = ((walk[:, None, :] - c[None]) ** 2).sum(-1).argmin(1)
+    le = np.full((len(walk), len(c)), -50.0)
+    le[np.arange(len(walk)), near] = 0.0
+    s = auto.moment_step(le, mesh)
+    assert abs(s / 0.1 - 1) < 0.08, s
+    assert auto.moment_step(le[:1], mesh) is None
+    assert auto.moment_step(np.zeros_like(le), mesh) is None
+
+
 # --------------------------------------------------------------------------- state mesh
 
 

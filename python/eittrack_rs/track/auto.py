@@ -22,10 +22,13 @@ The rules (measured in ``docs/likelihood.md``, "et.track"):
 - amplitude: each frame's amplitude (the target's area times its contrast) is drawn from
   N(a0, s^2), a0 the median of the frames' best-fit amplitudes and s^2 their robust
   variance less the noise's share (empirical Bayes; ``cells::amplitude_prior``).
-- step (:func:`estimate_step_ml`): Brent's bounded search on ``log(step)`` between
-  :func:`step_bounds`, ``STEP_LO_ELEMENTS`` element sizes of the motion model's mesh and
-  ``STEP_HI_DOMAIN`` times the domain's diameter, maximising the forward-algorithm
-  likelihood of the frames.
+- step (:func:`estimate_step_ml`): a bracketing search on ``log(step)``
+  (:func:`bracket_search`) between :func:`step_bounds`, ``STEP_LO_ELEMENTS`` element sizes
+  of the motion model's mesh and ``STEP_HI_DOMAIN`` times the domain's diameter,
+  maximising the forward-algorithm likelihood of the frames, started from a moment
+  estimate (:func:`moment_step`; a start nearer the optimum than the tolerance usually
+  costs three likelihood passes), or Brent's bounded search over the range when the
+  frames are too noisy for that estimate.
 
 The two kernel calls (:func:`sequence_log_likelihood`, :func:`cell_posterior`) are the only
 places that run the HMM recursions.
@@ -64,7 +67,7 @@ STEP_LO_ELEMENTS = 0.5
 #: The upper bound, as a fraction of the domain's diameter: a target crossing a tenth of the
 #: domain per frame and axis is beyond what a frame rate resolves.
 STEP_HI_DOMAIN = 0.1
-#: Relative precision of the step (Brent's tolerance on log(step)): the errors of the
+#: Relative precision of the step (the search's tolerance on log(step)): the errors of the
 #: paper's experiment agree to 4 decimals between 0.03 and 0.2 (docs/likelihood.md), and
 #: each halving of it costs one or two more passes.
 STEP_LOG_TOL = 0.1
@@ -168,11 +171,13 @@ def estimate_step_ml(
     kernel=None,
 ) -> tuple[float, float, int]:
     """The motion step that maximises the forward-algorithm likelihood of one sequence's
-    log-emissions (T, M) over a continuous range (Brent's bounded search on log(step),
-    relative tolerance :data:`STEP_LOG_TOL`). ``bounds``: (lo, hi), default
-    :func:`step_bounds`; ``prior``: the first state's distribution (None: stationary);
-    ``kernel``: :func:`step_kernel` of these bounds, if already built. Returns (step, its
-    log-likelihood, number of likelihood evaluations)."""
+    log-emissions (T, M) over a continuous range, to a relative precision of
+    :data:`STEP_LOG_TOL` in log(step): :func:`bracket_search` from :func:`moment_step`'s
+    guess, or, when the frames are too noisy for one, Brent's bounded search over the
+    whole range. ``bounds``: (lo, hi), default :func:`step_bounds`; ``prior``: the first
+    state's distribution (None: stationary); ``kernel``: :func:`step_kernel` of these
+    bounds, if already built. Returns (step, its log-likelihood, number of likelihood
+    evaluations)."""
     sm = as_mesh(state_mesh)
     lo, hi = step_bounds(sm) if bounds is None else bounds
     if not (0 < lo < hi and np.isfinite(hi)):
@@ -186,14 +191,118 @@ def estimate_step_ml(
             cache[log_s] = -sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
         return cache[log_s]
 
-    res = optimize.minimize_scalar(
-        negll, bounds=(np.log(lo), np.log(hi)), method="bounded", options={"xatol": STEP_LOG_TOL}
-    )
-    # The bounded search never evaluates the ends: where it converged next to one, check
-    # it, so that an optimum at a bound is found as such.
-    ends = [e for e in (np.log(lo), np.log(hi)) if abs(float(res.x) - e) < 3 * STEP_LOG_TOL]
-    best = min([float(res.x), *ends], key=negll)
+    guess = moment_step(log_emission, sm)
+    log_bounds = (np.log(lo), np.log(hi))
+    if guess is None:
+        best = bounded_search(negll, log_bounds, STEP_LOG_TOL)
+    else:
+        best = bracket_search(negll, np.log(max(guess, lo)), log_bounds, STEP_LOG_TOL)[0]
     return float(np.exp(best)), -cache[best], len(cache)
+
+
+def bounded_search(f, bounds: tuple[float, float], tol: float) -> float:
+    """Brent's bounded search for the minimum of ``f`` on ``bounds`` (absolute tolerance
+    ``tol``), with the ends checked where it converged next to one: the bounded search
+    never evaluates them, and an optimum at a bound must be found as such."""
+    res = optimize.minimize_scalar(f, bounds=bounds, method="bounded", options={"xatol": tol})
+    ends = [e for e in bounds if abs(float(res.x) - e) < 3 * tol]
+    return min([float(res.x), *ends], key=f)
+
+
+def moment_step(log_emission: np.ndarray, state_mesh) -> float | None:
+    """A first guess of the step from the most likely state of each frame: a Gaussian step s
+    per axis makes the squared displacement s^2 chi^2_2, of mean 2 s^2 and median
+    2 ln(2) s^2; of the two estimates the smaller (noise moves the most likely state and
+    only inflates them; the median resists its far jumps), over the pairs of frames whose
+    emissions both single out their state (:data:`CONFIDENT_STATES`). None when fewer
+    than :data:`MIN_PAIRS` pairs do: the guess would be noise's."""
+    if len(log_emission) < 2:
+        return None
+    best = np.argmax(log_emission, axis=1)
+    top = log_emission[np.arange(len(best)), best]
+    near = (log_emission > top[:, None] - NEAR_NATS).sum(axis=1)
+    pairs = np.flatnonzero(np.maximum(near[1:], near[:-1]) <= CONFIDENT_STATES)
+    if len(pairs) < MIN_PAIRS:
+        return None
+    c = as_mesh(state_mesh).centroids[best]
+    d2 = ((c[pairs + 1] - c[pairs]) ** 2).sum(axis=1)
+    return float(np.sqrt(min(d2.mean() / 2.0, np.median(d2) / (2.0 * np.log(2.0)))))
+
+
+#: A frame's "near" states are those within this many nats of its best (a factor 100).
+NEAR_NATS = np.log(100.0)
+#: A frame singles out its state when at most this many are near it: a Gaussian emission
+#: of per-axis spread sigma has about 2 pi NEAR_NATS sigma^2 / h^2 near states on elements of
+#: size h, so pi * NEAR_NATS (~15) is a spread of the order of one element. Measured on the
+#: paper's setup, the guess from such frames is within 10% of the maximum-likelihood step
+#: down to 20 dB, where the guess from all frames is 40% above it.
+CONFIDENT_STATES = 15
+#: The fewest pairs of frames a guess rests on (a relative error of about 10%). Of the 499
+#: pairs of the paper's 500-frame sequences, all have a confident state at 40 dB and above,
+#: 105-230 at 20 dB, 49-112 at 17 dB, 20-44 at 15 dB and 0-4 at 10 dB (6 sequences each).
+MIN_PAIRS = 50
+
+
+#: The growth of the walk's strides while the search has not yet bracketed the optimum.
+GROWTH = 1.618
+
+
+def bracket_search(f, start: float, bounds: tuple[float, float], tol: float):
+    """The minimum of a unimodal ``f`` on ``bounds`` = (a, b) to within ``tol``: ``start``
+    and its neighbours ``tol`` away (the lower one first); while a neighbour is better, a
+    walk that way with strides growing by :data:`GROWTH`, until a probe is worse or at a
+    bound; then probes inside the bracket (the vertex of the parabola through the best
+    point and its neighbours, or ``tol`` into the larger side) until both sides are at most
+    ``tol``: the minimum then lies within ``tol`` of the best point, which is returned with
+    its value and the number of evaluations. A start better than both its neighbours
+    costs three evaluations."""
+    a, b = bounds
+    vals: dict[float, float] = {}
+
+    def probe(x: float) -> float:
+        x = float(min(max(x, a), b))
+        if x not in vals:
+            vals[x] = f(x)
+        return x
+
+    x = probe(start)
+    for direction in (-1.0, 1.0):
+        stride = tol
+        while x != (a if direction < 0 else b):
+            nxt = probe(x + direction * stride)
+            if vals[nxt] >= vals[x]:
+                break
+            x, stride = nxt, stride * GROWTH
+        if x != start:
+            break
+    while True:
+        xs = sorted(vals)
+        k = xs.index(x)
+        left = xs[k - 1] if k > 0 else None
+        right = xs[k + 1] if k + 1 < len(xs) else None
+        sl = x - left if left is not None else 0.0
+        sr = right - x if right is not None else 0.0
+        # The slack: a probe placed ``tol`` from the best must close its side.
+        if max(sl, sr) <= tol * (1 + 1e-9):
+            return x, vals[x], len(vals)
+        v = vertex(left, x, right, vals) if left is not None and right is not None else None
+        # The vertex when it is a new place inside the bracket, else ``tol`` into the
+        # larger side.
+        if v is None or not (left + tol / 3 < v < right - tol / 3 and abs(v - x) > tol / 3):
+            v = x - tol if sl >= sr else x + tol
+        v = probe(v)
+        if vals[v] < vals[x]:
+            x = v
+
+
+def vertex(x0: float, x1: float, x2: float, vals: dict) -> float | None:
+    """The vertex of the parabola through three probes (None when they are collinear)."""
+    f0, f1, f2 = vals[x0], vals[x1], vals[x2]
+    den = (x1 - x0) * (f1 - f2) - (x1 - x2) * (f1 - f0)
+    if den == 0:
+        return None
+    num = (x1 - x0) ** 2 * (f1 - f2) - (x1 - x2) ** 2 * (f1 - f0)
+    return x1 - 0.5 * num / den
 
 
 def log_first(p0, log_stationary):
