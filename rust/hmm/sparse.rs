@@ -18,7 +18,7 @@
 use crate::error::Result;
 use crate::exp::exp_nonpositive;
 use crate::hmm::scaled::{from_log, mean_and_spread, Posterior, PRUNE_TOL};
-use crate::hmm::transition::Transition;
+use crate::hmm::transition::{sparse_dot, Transition};
 
 /// Entries below this times a frame's largest leave its active set (as `scaled::FAST`).
 const NEGLIGIBLE: f64 = 1e-18;
@@ -46,8 +46,8 @@ struct Filtered {
 
 /// Reusable per-sequence buffers.
 struct Work {
+    /// The prediction, over all states: zero between frames outside their rows.
     pred: Vec<f64>,
-    stamp: Vec<usize>,
     rows: Vec<usize>,
 }
 
@@ -104,7 +104,6 @@ fn forward(
     }
     let mut w = Work {
         pred: vec![0.0; m],
-        stamp: vec![usize::MAX; m],
         rows: Vec::new(),
     };
     let mut cur = Vec::new();
@@ -116,24 +115,27 @@ fn forward(
         } else {
             (0, f.idx.len())
         };
-        w.rows.clear();
+        // The columns scattered without tracking which rows they reach (a branch per entry
+        // in the inner loop), then one scan of the M predictions for those that are not 0,
+        // which clears them for the next frame. A row whose products all underflowed to 0
+        // is left out, as it would be below the floor.
         for (&j, &a) in f.idx[lo..hi].iter().zip(&f.val[lo..hi]) {
             let (to, p) = trans.outgoing(j);
             for (&i, &pij) in to.iter().zip(p) {
-                if w.stamp[i] != t {
-                    w.stamp[i] = t;
-                    w.pred[i] = 0.0;
-                    w.rows.push(i);
-                }
                 w.pred[i] += pij * a;
             }
         }
+        w.rows.clear();
         cur.clear();
         let mut c = 0.0;
-        for &i in &w.rows {
-            let a = w.pred[i] * exp_nonpositive(row[i] - top);
-            cur.push(a);
-            c += a;
+        for (i, p) in w.pred.iter_mut().enumerate() {
+            if *p != 0.0 {
+                let a = *p * exp_nonpositive(row[i] - top);
+                *p = 0.0;
+                w.rows.push(i);
+                cur.push(a);
+                c += a;
+            }
         }
         let d_prev = f.dropped[t - 1];
         if c.is_nan() || c < TINY || d_prev > PRUNE_TOL * c {
@@ -232,7 +234,7 @@ pub(crate) fn posterior(
         prev.clear();
         for &j in &f.idx[f.off[t - 1]..f.off[t]] {
             let (to, p) = trans.outgoing(j);
-            prev.push(to.iter().zip(p).map(|(&i, &pij)| pij * u[i]).sum::<f64>());
+            prev.push(sparse_dot(to, p, &u));
         }
         for &i in states {
             u[i] = 0.0;

@@ -469,7 +469,7 @@ fn product(
 /// sum_k val_k x[idx_k] with four independent sums: the gathers overlap instead of waiting
 /// on one chain of additions (the recursions' inner loop).
 #[inline]
-fn sparse_dot(idx: &[usize], val: &[f64], x: &[f64]) -> f64 {
+pub(crate) fn sparse_dot(idx: &[usize], val: &[f64], x: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let (ic, vc) = (idx.chunks_exact(4), val.chunks_exact(4));
     let (ir, vr) = (ic.remainder(), vc.remainder());
