@@ -49,8 +49,11 @@ pub struct AmplitudePrior {
     pub spread: f64,
     pub variance: f64,
     pub scales: Vec<f64>,
-    /// Per child: (a0 n_k, 1 / (2 (v + s^2 n_k^2)), -log(v + s^2 n_k^2) / 2).
-    terms: Vec<[f64; 3]>,
+    /// Per child: a0 n_k, 1 / (2 (v + s^2 n_k^2)) and -log(v + s^2 n_k^2) / 2 (one vector
+    /// each, so that the frame's loop vectorises).
+    centre: Vec<f64>,
+    inv_two_var: Vec<f64>,
+    log_norm: Vec<f64>,
 }
 
 impl AmplitudePrior {
@@ -66,34 +69,54 @@ impl AmplitudePrior {
             }
         }
         check_scales(scales)?;
-        let terms = scales
+        let var: Vec<f64> = scales
             .iter()
-            .map(|&n| {
-                let var = variance + spread * spread * n * n;
-                [a0 * n, 0.5 / var, -0.5 * var.ln()]
-            })
+            .map(|&n| variance + spread * spread * n * n)
             .collect();
         Ok(AmplitudePrior {
             a0,
             spread,
             variance,
             scales: scales.to_vec(),
-            terms,
+            centre: scales.iter().map(|&n| a0 * n).collect(),
+            inv_two_var: var.iter().map(|&v| 0.5 / v).collect(),
+            log_norm: var.iter().map(|&v| -0.5 * v.ln()).collect(),
         })
     }
 
     pub fn n_states(&self) -> usize {
-        self.terms.len()
+        self.centre.len()
     }
 
     /// Log-emissions of one frame, written over its projections x_k = u_k . y_t (module
     /// docs).
     pub fn log_emission(&self, x: &mut [f64]) {
-        let inv = 0.5 / self.variance;
-        for (x, t) in x.iter_mut().zip(&self.terms) {
-            let r = *x - t[0];
-            *x = *x * *x * inv - r * r * t[1] + t[2];
-        }
+        amplitude_log_emission(
+            x,
+            0.5 / self.variance,
+            &self.centre,
+            &self.inv_two_var,
+            &self.log_norm,
+        );
+    }
+}
+
+crate::simd::multiversion! {
+    /// [`AmplitudePrior::log_emission`]'s loop.
+    fn amplitude_log_emission(x: &mut [f64], inv: f64, centre: &[f64], inv_two_var: &[f64], log_norm: &[f64]) => amplitude_kernel
+}
+
+#[inline(always)]
+fn amplitude_kernel(
+    x: &mut [f64],
+    inv: f64,
+    centre: &[f64],
+    inv_two_var: &[f64],
+    log_norm: &[f64],
+) {
+    for (((x, &c), &w), &l) in x.iter_mut().zip(centre).zip(inv_two_var).zip(log_norm) {
+        let r = *x - c;
+        *x = *x * *x * inv - r * r * w + l;
     }
 }
 
@@ -241,14 +264,28 @@ crate::simd::multiversion! {
     fn aggregate4(row: &mut [f64], log_weights: &[f64], lc: &mut [f64]) => aggregate4_kernel
 }
 
+/// [`mixture`] in flat passes over the frame, each a loop the compiler vectorises.
 #[inline(always)]
 fn aggregate4_kernel(row: &mut [f64], log_weights: &[f64], lc: &mut [f64]) {
-    for ((l, w), out) in row
-        .chunks_exact_mut(4)
-        .zip(log_weights.chunks_exact(4))
-        .zip(lc.iter_mut())
-    {
-        *out = mixture(l, w);
+    for (a, &b) in row.iter_mut().zip(log_weights) {
+        *a += b;
+    }
+    for (l, top) in row.chunks_exact(4).zip(lc.iter_mut()) {
+        *top = l[0].max(l[1]).max(l[2].max(l[3]));
+    }
+    for (l, &top) in row.chunks_exact_mut(4).zip(lc.iter()) {
+        for v in l.iter_mut() {
+            *v = exp_nonpositive(*v - top);
+        }
+    }
+    for (l, out) in row.chunks_exact_mut(4).zip(lc.iter_mut()) {
+        // The top term is exp(0) = 1: the total is in [1, 4].
+        let total = (l[0] + l[1]) + (l[2] + l[3]);
+        let inv = 1.0 / total;
+        for v in l.iter_mut() {
+            *v *= inv;
+        }
+        *out += ln_normal(total);
     }
 }
 
