@@ -28,7 +28,7 @@
 
 use crate::error::{ensure_finite, Error, Result};
 use crate::exp::exp_nonpositive;
-use crate::hmm::emission::check_variance;
+use crate::hmm::emission::{check_variance, check_variances, variances};
 use crate::ln::ln_normal;
 use rayon::prelude::*;
 
@@ -435,30 +435,13 @@ pub fn cell_emission(
         ));
     }
     check_scales(scales)?;
+    check_variances(noise, mismatch)?;
     let mut x = crate::hmm::emission::projections(y, d, par)?;
     let best: Vec<(usize, f64)> = x
         .chunks_exact(m)
         .map(|row| crate::hmm::viterbi::first_max(row.iter().copied()))
         .collect();
-    let mismatch = match mismatch {
-        Some(v) => v,
-        None => {
-            let resid: f64 = (0..t)
-                .map(|i| {
-                    let b = best[i].1.max(0.0);
-                    (0..n).map(|j| y[(i, j)] * y[(i, j)]).sum::<f64>() - b * b
-                })
-                .sum();
-            (resid / (t * n) as f64 - noise).max(0.0)
-        }
-    };
-    let var = noise + mismatch;
-    if !(var > 0.0 && var.is_finite()) {
-        return Err(Error::arg(
-            "y",
-            "the frames carry no signal and no noise (all identical): no variance to use",
-        ));
-    }
+    let (mismatch, var) = variances(y, |r| best[r].1, noise, mismatch)?;
     let (dof, weight) = match weight {
         Some(w) => (None, w),
         None if mismatch == 0.0 => (Some(n as f64), 1.0),

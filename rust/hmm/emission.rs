@@ -152,50 +152,39 @@ fn table(s: &mut [f64], inv_two_var: f64) {
     }
 }
 
-/// The likelihood emission of a sequence with its variance v = noise + mismatch: the
-/// mismatch, unless given, is the best-fit residual per channel that the noise does not
-/// explain, max(mean_t (|y_t|^2 - max_i ((d_i . y_t)_+)^2) / n - noise, 0)
-/// (docs/likelihood.md). Returns the (T x M) log-emissions and the mismatch variance.
-pub fn profiled_emission(
-    y: faer::MatRef<'_, f64>,
-    d: faer::MatRef<'_, f64>,
-    noise: f64,
-    mismatch: Option<f64>,
-    par: faer::Par,
-) -> Result<(Vec<f64>, f64)> {
-    if !(noise.is_finite() && noise >= 0.0) {
-        return Err(Error::arg(
-            "noise_var",
-            format!("expected a finite variance >= 0, got {noise}"),
-        ));
-    }
-    if let Some(v) = mismatch {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(Error::arg(
-                "mismatch_var",
-                format!("expected a finite variance >= 0, got {v}"),
-            ));
+/// The noise and (when given) mismatch variances: finite and >= 0.
+pub(crate) fn check_variances(noise: f64, mismatch: Option<f64>) -> Result<()> {
+    for (arg, v) in [("noise_var", Some(noise)), ("mismatch_var", mismatch)] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::arg(
+                    arg,
+                    format!("expected a finite variance >= 0, got {v}"),
+                ));
+            }
         }
     }
+    Ok(())
+}
+
+/// (mismatch, v = noise + mismatch) for frames `y` whose best profiled fit in frame r has
+/// amplitude `best(r)` along a unit direction (its largest projection, at least 0): the
+/// mismatch, unless given, is the residual per channel that the noise does not explain,
+/// max(mean_r (|y_r|^2 - best(r)^2) / n - noise, 0) (docs/likelihood.md).
+pub(crate) fn variances(
+    y: faer::MatRef<'_, f64>,
+    best: impl Fn(usize) -> f64,
+    noise: f64,
+    mismatch: Option<f64>,
+) -> Result<(f64, f64)> {
     let (t, n) = (y.nrows(), y.ncols());
-    if t == 0 || n == 0 {
-        return Err(Error::arg(
-            "y",
-            format!("expected at least one frame of measurements, got shape ({t}, {n})"),
-        ));
-    }
-    let mut s = projections(y, d, par)?;
-    let m = d.nrows();
     let mismatch = match mismatch {
         Some(v) => v,
         None => {
             let resid: f64 = (0..t)
                 .map(|r| {
-                    let best = s[r * m..(r + 1) * m]
-                        .iter()
-                        .map(|&x| profiled(x, 1.0))
-                        .fold(0.0, f64::max);
-                    (0..n).map(|k| y[(r, k)] * y[(r, k)]).sum::<f64>() - best
+                    let b = best(r).max(0.0);
+                    (0..n).map(|k| y[(r, k)] * y[(r, k)]).sum::<f64>() - b * b
                 })
                 .sum();
             (resid / (t * n) as f64 - noise).max(0.0)
@@ -208,6 +197,36 @@ pub fn profiled_emission(
             "the frames carry no signal and no noise (all identical): no variance to use",
         ));
     }
+    Ok((mismatch, var))
+}
+
+/// The likelihood emission of a sequence with its variance v = noise + mismatch: the
+/// mismatch, unless given, is the best-fit residual per channel that the noise does not
+/// explain, max(mean_t (|y_t|^2 - max_i ((d_i . y_t)_+)^2) / n - noise, 0)
+/// (docs/likelihood.md). Returns the (T x M) log-emissions and the mismatch variance.
+pub fn profiled_emission(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    noise: f64,
+    mismatch: Option<f64>,
+    par: faer::Par,
+) -> Result<(Vec<f64>, f64)> {
+    check_variances(noise, mismatch)?;
+    let (t, n) = (y.nrows(), y.ncols());
+    if t == 0 || n == 0 {
+        return Err(Error::arg(
+            "y",
+            format!("expected at least one frame of measurements, got shape ({t}, {n})"),
+        ));
+    }
+    let mut s = projections(y, d, par)?;
+    let m = d.nrows();
+    let (mismatch, var) = variances(
+        y,
+        |r| s[r * m..(r + 1) * m].iter().copied().fold(0.0, f64::max),
+        noise,
+        mismatch,
+    )?;
     table(&mut s, 0.5 / var);
     Ok((s, mismatch))
 }

@@ -538,19 +538,6 @@ pub fn cell_emission<'py>(
     let (yv, dv) = (slice2(&y, "y")?, slice2(&d, "d")?);
     crate::error::ensure_finite("y", &yv)?;
     crate::error::ensure_finite("d", &dv)?;
-    for (arg, v) in [
-        ("noise_var", Some(noise_var)),
-        ("mismatch_var", mismatch_var),
-    ] {
-        if let Some(v) = v {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(shape_err(
-                    arg,
-                    format!("expected a finite variance >= 0, got {v}"),
-                ));
-            }
-        }
-    }
     let cells =
         crate::hmm::cells::Cells::new(cell_size, slice1(&log_weights, "log_weights")?.to_vec())?;
     if cells.n_states() != m {
