@@ -164,3 +164,38 @@ def test_blocked_viterbi_is_the_plain_viterbi(mesh, seed):
         ref_path, ref_score = _core.viterbi(le, trans, log_prior)
         np.testing.assert_array_equal(path, ref_path)
         assert score == ref_score
+
+
+def _chain(mesh, step=0.1):
+    from eittrack_rs import _core
+    from eittrack_rs.track.hmm import _to_scipy
+    from eittrack_rs.track.multi import CUTOFF, birth_death_transition
+
+    trans, _ = birth_death_transition(_core.Transition.gaussian(mesh, step, CUTOFF), 0.01, 0.005)
+    return _to_scipy(trans).tocsr()
+
+
+def _walk(mesh, start, stop, n):
+    """States nearest n points evenly spaced from ``start`` to ``stop``."""
+    pts = np.linspace(start, stop, n)
+    return ((mesh.centroids[None] - pts[:, None]) ** 2).sum(-1).argmin(axis=1)
+
+
+def test_relabel_undoes_a_swap_and_a_hand_over(mesh):
+    """Two targets crossing the disk that the slots exchanged mid-way, and a target that one
+    slot dropped where another took it up: the relabelled slots each follow one target
+    throughout, and every frame keeps its set of states (the likelihood is unchanged)."""
+    from eittrack_rs.track.multi import relabel
+
+    t = 20
+    a = _walk(mesh, (-0.6, -0.3), (0.6, -0.3), t)
+    b = _walk(mesh, (0.6, 0.3), (-0.6, 0.3), t)
+    swapped = np.stack([np.r_[a[:10], b[10:]], np.r_[b[:10], a[10:]]])
+    handed = np.full((2, t), -1, dtype=np.int64)
+    handed[0, :10], handed[1, 10:] = a[:10], a[10:]
+    p = _chain(mesh)
+    for states, want in ((swapped, {tuple(a), tuple(b)}), (handed, {tuple(a)})):
+        out = relabel(states, p)
+        for ti in range(t):
+            assert sorted(out[:, ti]) == sorted(states[:, ti])
+        assert want <= {tuple(row) for row in out.tolist()}

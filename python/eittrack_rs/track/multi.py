@@ -11,7 +11,10 @@ Its emission at frame t is the joint log-likelihood of the frame with the other 
 their current states, plus this one (at i, amplitude profiled, minus a BIC-type penalty of
 (1/2) log n for that amplitude) or not (absent). Block coordinate ascent: each track's Viterbi
 path in turn, given the others', until no path changes: every step raises the joint
-posterior, each costs one HMM on M + 1 states, never (M + 1)^K.
+posterior, each costs one HMM on M + 1 states, never (M + 1)^K. After each sweep the
+frames' sets of states are handed to the slots in the labelling the prior likes best
+(:func:`relabel`), which the coordinate ascent cannot reach itself (slots that exchanged
+targets at a crossing).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from .. import _core
 from .._blas import single_threaded
 from .._validate import choice, frames
 from ..model.mesh import as_mesh
-from .hmm import core_transition
+from .hmm import _to_scipy, core_transition
 from .multi_model import JointLikelihood
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
@@ -46,6 +49,8 @@ PENALTY = 1.5
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
 #: predecessors lie in cells whose best message cannot win.
 VITERBI_CELL = 0.3
+#: Log-probability standing for an impossible move in :func:`relabel`'s matching.
+IMPOSSIBLE = -1e6
 
 
 @dataclass
@@ -126,6 +131,40 @@ def birth_death_transition(step_transition, birth: float, death: float):
     return core_transition(aug), log_prior
 
 
+def relabel(states: np.ndarray, transition) -> np.ndarray:
+    """The track slots' states (K, T) with each frame's set of states handed to the slots in
+    the order the prior likes best. The likelihood of a frame depends on the set of its
+    targets only, not on which slot holds which, so the posterior of the slots' paths is
+    maximised over the labellings by the prior alone; it is a sum over consecutive frames
+    of sum_a log P(x_t[q_t(a)] | x_{t-1}[a]) in the matching q_t of frame t - 1's entries to
+    frame t's, and the q_t are free, so the best labelling is the best matching of each
+    pair of frames (Hungarian method), composed along the sequence. The coordinate ascent
+    cannot find it itself: two slots that took each other's targets at a crossing (or a
+    slot that died where another is born) each cannot move alone, the other's target
+    being closed to it. ``transition``: the (M + 1)-state chain of
+    :func:`birth_death_transition` as a scipy sparse matrix (to, from)."""
+    k, t = states.shape
+    if k < 2 or t < 2:
+        return states
+    # log P(frame t's entry b | frame t - 1's entry a), (T - 1, K, K); 0 -> a large
+    # penalty, not -inf: the current labelling is feasible, so the best one is too.
+    frm = np.repeat(states[:, :-1].T[:, :, None] + 1, k, axis=2)
+    to = np.repeat(states[:, 1:].T[:, None, :] + 1, k, axis=1)
+    p = np.asarray(transition[to.ravel(), frm.ravel()]).reshape(frm.shape)
+    with np.errstate(divide="ignore"):
+        logp = np.maximum(np.log(p), IMPOSSIBLE)
+    out = np.empty_like(states)
+    perm = np.arange(k)  # slot j holds entry perm[j] of the current frame
+    out[:, 0] = states[:, 0]
+    for ti in range(1, t):
+        rows, cols = linear_sum_assignment(logp[ti - 1], maximize=True)
+        q = np.empty(k, dtype=np.int64)
+        q[rows] = cols
+        perm = q[perm]
+        out[:, ti] = states[perm, ti]
+    return out
+
+
 def viterbi_blocks(transition, centroids: np.ndarray):
     """``transition`` on the (M + 1) states above as a ``_core.BlockedTransition``: the
     absent state one block, the others by the VITERBI_CELL square their centroid is in."""
@@ -181,17 +220,18 @@ def decode(
     refine_step: bool = False,
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m and the step, by block
-    coordinate ascent over the tracks (module docstring); with ``refine_step`` the step is
-    re-estimated from the tracks after each sweep (:func:`path_step`)."""
+    coordinate ascent over the tracks (module docstring), each sweep followed by the best
+    labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
+    from the tracks after each sweep (:func:`path_step`)."""
     t = y.shape[0]
 
     def chain(s):
         trans, log_prior = birth_death_transition(
             _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
         )
-        return viterbi_blocks(trans, model.centroids), log_prior
+        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior
 
-    trans, log_prior = chain(step)
+    trans, p, log_prior = chain(step)
     sigma2 = model.noise(y)
     # The mismatch is measured once, on the per-frame fit of max_targets targets, which holds
     # every target there is: on the tracks' fit a missed target reads as mismatch, the
@@ -209,11 +249,12 @@ def decode(
             if not np.array_equal(new, states[j]):
                 states[j] = new
                 changed = True
+        states = relabel(states, p)
         if refine_step:
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                trans, log_prior = chain(step)
+                trans, p, log_prior = chain(step)
         if not changed:
             break
     return states, sigma2, rho2, dof, step
