@@ -1,5 +1,7 @@
 """The multi-target scenario as specified, and ``et.track_multi`` on it."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from checks import raises_named
@@ -199,3 +201,35 @@ def test_relabel_undoes_a_swap_and_a_hand_over(mesh):
         for ti in range(t):
             assert sorted(out[:, ti]) == sorted(states[:, ti])
         assert want <= {tuple(row) for row in out.tolist()}
+
+
+def test_greedy_fit_takes_each_frames_count(small_setup):
+    """``greedy_fit`` with one count per frame fits that many targets in each frame (no
+    signal where the count is 0), as the fit of max_targets does in every frame."""
+    m = small_setup.model
+    sc, y = sequence(small_setup, 3, 0, 0)
+    y = y[:30]
+    counts = np.arange(30) % 4
+    signal, basis = m.greedy_fit(y, counts)
+    per_target = 1 + m.correction.shape[1]
+    fitted = (np.abs(basis).max(axis=2) > 0).sum(axis=1)
+    assert (fitted <= counts * per_target).all() and (fitted > (counts - 1) * per_target).all()
+    assert (signal[counts == 0] == 0).all()
+    full, _ = m.greedy_fit(y, 3)
+    np.testing.assert_allclose(signal[counts == 3], full[counts == 3])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [3, 5])
+def test_no_spare_targets_at_high_snr(small_setup, seed):
+    """At 100 dB the model mismatch dominates the noise; a mismatch measured on a fit with
+    spare targets (max_targets in every frame) reads low and spurious targets fit the rest
+    (over-count in 7-15 % of these sequences' frames). Measured again on each frame's count,
+    the tracks over-count in almost none."""
+    s = small_setup
+    cfg = dataclasses.replace(s.cfg, snrs=(100.0,))
+    sc, y = sequence(dataclasses.replace(s, cfg=cfg), seed, 0, 0)
+    pos, _ = sc.truth(s.forward_mesh.centroids)
+    r = et.track_multi(y, None, model=s.model)
+    over = np.mean([len(c) > len(p) for c, p in zip(r.centers, pos)])
+    assert over < 0.03

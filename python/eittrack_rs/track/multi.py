@@ -233,14 +233,18 @@ def decode(
 
     trans, p, log_prior = chain(step)
     sigma2 = model.noise(y)
-    # The mismatch is measured once, on the per-frame fit of max_targets targets, which holds
-    # every target there is: on the tracks' fit a missed target reads as mismatch, the
-    # ratio grid's upper end rises and explains away more targets (a feedback that took a
-    # coarse state mesh's count right from 0.97 to 0.58).
+    # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
+    # every target there is but fits some mismatch with its spare ones: the grid reads low
+    # (3-4x at 100 dB) and the first sweep over-counts. It is measured once more, after the
+    # first sweep, on the greedy fit of each frame's count of those tracks: no spare target
+    # where the tracks see none, and, the tracks over-counting rather than missing, still
+    # every target there is in most frames. Not again, nor on the tracks' own fit: there a
+    # missed target reads as mismatch, the grid's upper end rises and explains away more
+    # targets (a feedback that took a coarse state mesh's count right from 0.97 to 0.58).
     rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
     states = np.full((max_targets, t), -1, dtype=np.int64)
-    for _ in range(MAX_SWEEPS):
+    for sweep in range(MAX_SWEEPS):
         changed = False
         for j in range(max_targets):
             le = emissions(j, np.delete(states, j, axis=0).T)
@@ -250,6 +254,11 @@ def decode(
                 states[j] = new
                 changed = True
         states = relabel(states, p)
+        if sweep == 0:
+            counts = (states >= 0).sum(axis=0)
+            rho2, dof = model.mismatch(y, model.greedy_fit(y, counts), sigma2)
+            emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+            changed = True
         if refine_step:
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):

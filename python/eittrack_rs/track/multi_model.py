@@ -115,19 +115,22 @@ class JointLikelihood:
             return noise_variance(y)
         return float(np.mean((y @ self.noise_basis.T) ** 2))
 
-    def greedy_fit(self, y: np.ndarray, k: int) -> np.ndarray:
-        """:meth:`fit` of ``k`` targets per frame, added one at a time (each the state that
-        explains most of the residual, at least ``MIN_SEPARATION`` from the others) and
-        refitted jointly. With k = max_targets it holds every target there is, and the
-        mismatch is measured on its residual (lower, by what the spare targets absorb, than
-        the truth: the composite weight below keeps those from counting)."""
+    def greedy_fit(self, y: np.ndarray, k) -> np.ndarray:
+        """:meth:`fit` of ``k`` targets per frame (an int, or (T,) ints, one per frame), added
+        one at a time (each the state that explains most of the residual, at least
+        ``MIN_SEPARATION`` from the others) and refitted jointly. With k = max_targets it
+        holds every target there is, but its spare targets absorb some of the mismatch; with
+        each frame's count of the tracks it has none (``track.multi.decode`` measures the
+        mismatch on both, in turn)."""
         t = y.shape[0]
-        states = np.full((t, k), -1, dtype=np.int64)
+        kt = np.broadcast_to(np.asarray(k, dtype=np.int64), (t,))
+        kmax = int(kt.max(initial=0))
+        states = np.full((t, kmax), -1, dtype=np.int64)
         signal, basis = np.zeros_like(y), np.zeros((t, 0, y.shape[1]))
-        for j in range(k):
+        for j in range(kmax):
             present, _ = self.one_more(y, signal, basis, 1.0, 0.0, float(self.n_meas))
             present[self.blocked(states[:, :j])] = -np.inf
-            states[:, j] = present.argmax(axis=1)
+            states[:, j] = np.where(kt > j, present.argmax(axis=1), -1)
             signal, basis = self.fit(y, states[:, : j + 1])
         return signal, basis
 
