@@ -188,24 +188,30 @@ def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: 
 
 
 class SlotEmissions:
-    """Each slot's :func:`slot_emissions`, recomputed only on the frames whose other slots'
-    states changed since that slot's last call: every term is per frame, and a sweep of the
-    coordinate ascent moves the others in a few frames only."""
+    """Each slot's :func:`slot_emissions`, computed only on the frames whose set of other
+    targets no slot's last call had: the emission of a frame depends on that set alone (not
+    on the slot, nor on the order of the others), a sweep of the coordinate ascent moves the
+    others in a few frames only, and :func:`relabel` exchanges targets between slots, which
+    gives one slot the set another had."""
 
     def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float):
         self.y, self.model, self.args = y, model, (sigma2, rho2, dof)
-        self._last: dict = {}  # slot -> (others, emissions)
+        self._last: dict = {}  # slot -> (sorted others (T, K - 1), emissions (T, M + 1))
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
-        if j in self._last:
-            old, le = self._last[j]
-            rows = np.flatnonzero((old != others).any(axis=1))
-        else:
-            le = np.empty((self.y.shape[0], self.model.n_states + 1))
-            rows = np.arange(self.y.shape[0])
+        key = np.sort(others, axis=1)
+        le = np.empty((self.y.shape[0], self.model.n_states + 1))
+        todo = np.ones(self.y.shape[0], dtype=bool)
+        # The slot's own last call first: it matches in most frames.
+        for i in sorted(self._last, key=lambda i: i != j):
+            old, cached = self._last[i]
+            same = todo & (old == key).all(axis=1)
+            le[same] = cached[same]
+            todo &= ~same
+        rows = np.flatnonzero(todo)
         if rows.size:
-            le[rows] = slot_emissions(self.model, self.y[rows], others[rows], *self.args)
-        self._last[j] = (others.copy(), le)
+            le[rows] = slot_emissions(self.model, self.y[rows], key[rows], *self.args)
+        self._last[j] = (key, le)
         return le
 
 
