@@ -203,20 +203,22 @@ def test_relabel_undoes_a_swap_and_a_hand_over(mesh):
         assert want <= {tuple(row) for row in out.tolist()}
 
 
-def test_greedy_fit_takes_each_frames_count(small_setup):
-    """``greedy_fit`` with one count per frame fits that many targets in each frame (no
-    signal where the count is 0), as the fit of max_targets does in every frame."""
+def test_greedy_states_of_fewer_targets_are_the_first_ones(small_setup):
+    """The greedy choice of k' < k targets is the first k' of the choice of k, so the fit of
+    each frame's count of the tracks (``first_states``) is the greedy fit of that count."""
+    from eittrack_rs.track.multi_model import first_states
+
     m = small_setup.model
-    sc, y = sequence(small_setup, 3, 0, 0)
+    _, y = sequence(small_setup, 3, 0, 0)
     y = y[:30]
+    g = m.greedy_states(y, 3)
+    assert (g >= 0).all()
+    for k in range(3):
+        np.testing.assert_array_equal(m.greedy_states(y, k), g[:, :k])
     counts = np.arange(30) % 4
-    signal, basis = m.greedy_fit(y, counts)
-    per_target = 1 + m.correction.shape[1]
-    fitted = (np.abs(basis).max(axis=2) > 0).sum(axis=1)
-    assert (fitted <= counts * per_target).all() and (fitted > (counts - 1) * per_target).all()
-    assert (signal[counts == 0] == 0).all()
-    full, _ = m.greedy_fit(y, 3)
-    np.testing.assert_allclose(signal[counts == 3], full[counts == 3])
+    st = first_states(g, counts)
+    np.testing.assert_array_equal((st >= 0).sum(axis=1), counts)
+    np.testing.assert_array_equal(st[counts == 2, :2], g[counts == 2, :2])
 
 
 @pytest.mark.slow

@@ -30,7 +30,7 @@ from .._blas import single_threaded
 from .._validate import choice, frames
 from ..model.mesh import as_mesh
 from .hmm import _to_scipy, core_transition
-from .multi_model import JointLikelihood
+from .multi_model import JointLikelihood, first_states
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
 BIRTH, DEATH = 0.01, 0.005
@@ -247,7 +247,8 @@ def decode(
     # every target there is in most frames. Not again, nor on the tracks' own fit: there a
     # missed target reads as mismatch, the grid's upper end rises and explains away more
     # targets (a feedback that took a coarse state mesh's count right from 0.97 to 0.58).
-    rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
+    greedy = model.greedy_states(y, max_targets)
+    rho2, dof = model.mismatch(y, model.fit(y, greedy), sigma2)
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
     states = np.full((max_targets, t), -1, dtype=np.int64)
     for sweep in range(MAX_SWEEPS):
@@ -262,7 +263,7 @@ def decode(
         states = relabel(states, p)
         if sweep == 0:
             counts = (states >= 0).sum(axis=0)
-            rho2, dof = model.mismatch(y, model.greedy_fit(y, counts), sigma2)
+            rho2, dof = model.mismatch(y, model.fit(y, first_states(greedy, counts)), sigma2)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof)
             changed = True
         if refine_step:

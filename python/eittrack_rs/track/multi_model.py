@@ -115,24 +115,27 @@ class JointLikelihood:
             return noise_variance(y)
         return float(np.mean((y @ self.noise_basis.T) ** 2))
 
-    def greedy_fit(self, y: np.ndarray, k) -> np.ndarray:
-        """:meth:`fit` of ``k`` targets per frame (an int, or (T,) ints, one per frame), added
-        one at a time (each the state that explains most of the residual, at least
-        ``MIN_SEPARATION`` from the others) and refitted jointly. With k = max_targets it
-        holds every target there is, but its spare targets absorb some of the mismatch; with
-        each frame's count of the tracks it has none (``track.multi.decode`` measures the
-        mismatch on both, in turn)."""
+    def greedy_states(self, y: np.ndarray, k: int) -> np.ndarray:
+        """(T, k) states of ``k`` targets per frame, added one at a time, each the state that
+        explains most of the residual of the joint :meth:`fit` of those before it, at least
+        ``MIN_SEPARATION`` from them. Each frame's first k' < k are its greedy choice of k'
+        (:func:`first_states`). With k = max_targets they hold every target there is, but
+        the spare ones absorb some of the mismatch (``track.multi.decode`` measures it on
+        both)."""
         t = y.shape[0]
-        kt = np.broadcast_to(np.asarray(k, dtype=np.int64), (t,))
-        kmax = int(kt.max(initial=0))
-        states = np.full((t, kmax), -1, dtype=np.int64)
+        states = np.full((t, k), -1, dtype=np.int64)
         signal, basis = np.zeros_like(y), np.zeros((t, 0, y.shape[1]))
-        for j in range(kmax):
+        for j in range(k):
+            if j:
+                signal, basis = self.fit(y, states[:, :j])
             present, _ = self.one_more(y, signal, basis, 1.0, 0.0, float(self.n_meas))
             present[self.blocked(states[:, :j])] = -np.inf
-            states[:, j] = np.where(kt > j, present.argmax(axis=1), -1)
-            signal, basis = self.fit(y, states[:, : j + 1])
-        return signal, basis
+            states[:, j] = present.argmax(axis=1)
+        return states
+
+    def greedy_fit(self, y: np.ndarray, k: int):
+        """:meth:`fit` of :meth:`greedy_states`."""
+        return self.fit(y, self.greedy_states(y, k))
 
     def blocked(self, states: np.ndarray) -> np.ndarray:
         """(T, M) the states closer than MIN_SEPARATION to a target of ``states`` (T, K)."""
@@ -221,6 +224,11 @@ class JointLikelihood:
         gain = np.minimum(gain, r2[:, None])
         present = self.log_lik(r2[:, None] - gain, s2[:, None] + gain, sigma2, rho2, dof)
         return present, self.log_lik(r2, s2, sigma2, rho2, dof)
+
+
+def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``states`` (T, K) with all but the first ``counts[t]`` of each frame's set absent."""
+    return np.where(np.arange(states.shape[1])[None, :] < counts[:, None], states, -1)
 
 
 def noise_complement(directions: np.ndarray) -> np.ndarray:
