@@ -222,8 +222,14 @@ class JointLikelihood:
             denom = 1.0
         gain = np.maximum(proj, 0.0) ** 2 / denom
         gain = np.minimum(gain, r2[:, None])
-        present = self.log_lik(r2[:, None] - gain, s2[:, None] + gain, sigma2, rho2, dof)
-        return present, self.log_lik(r2, s2, sigma2, rho2, dof)
+        absent = self.log_lik(r2, s2, sigma2, rho2, dof)
+        # A state that gains nothing (its direction against the residual: about half of
+        # them) has the others' likelihood itself; the mixture is evaluated on the rest.
+        on = gain > 0
+        rows = np.nonzero(on)[0]
+        present = np.repeat(absent[:, None], gain.shape[1], axis=1)
+        present[on] = self.log_lik(r2[rows] - gain[on], s2[rows] + gain[on], sigma2, rho2, dof)
+        return present, absent
 
 
 def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:
