@@ -1,5 +1,7 @@
 """The multi-target scenario as specified, and ``et.track_multi`` on it."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from checks import raises_named
@@ -164,3 +166,72 @@ def test_blocked_viterbi_is_the_plain_viterbi(mesh, seed):
         ref_path, ref_score = _core.viterbi(le, trans, log_prior)
         np.testing.assert_array_equal(path, ref_path)
         assert score == ref_score
+
+
+def _chain(mesh, step=0.1):
+    from eittrack_rs import _core
+    from eittrack_rs.track.hmm import _to_scipy
+    from eittrack_rs.track.multi import CUTOFF, birth_death_transition
+
+    trans, _ = birth_death_transition(_core.Transition.gaussian(mesh, step, CUTOFF), 0.01, 0.005)
+    return _to_scipy(trans).tocsr()
+
+
+def _walk(mesh, start, stop, n):
+    """States nearest n points evenly spaced from ``start`` to ``stop``."""
+    pts = np.linspace(start, stop, n)
+    return ((mesh.centroids[None] - pts[:, None]) ** 2).sum(-1).argmin(axis=1)
+
+
+def test_relabel_undoes_a_swap_and_a_hand_over(mesh):
+    """Two targets crossing the disk that the slots exchanged mid-way, and a target that one
+    slot dropped where another took it up: the relabelled slots each follow one target
+    throughout, and every frame keeps its set of states (the likelihood is unchanged)."""
+    from eittrack_rs.track.multi import relabel
+
+    t = 20
+    a = _walk(mesh, (-0.6, -0.3), (0.6, -0.3), t)
+    b = _walk(mesh, (0.6, 0.3), (-0.6, 0.3), t)
+    swapped = np.stack([np.r_[a[:10], b[10:]], np.r_[b[:10], a[10:]]])
+    handed = np.full((2, t), -1, dtype=np.int64)
+    handed[0, :10], handed[1, 10:] = a[:10], a[10:]
+    p = _chain(mesh)
+    for states, want in ((swapped, {tuple(a), tuple(b)}), (handed, {tuple(a)})):
+        out = relabel(states, p)
+        for ti in range(t):
+            assert sorted(out[:, ti]) == sorted(states[:, ti])
+        assert want <= {tuple(row) for row in out.tolist()}
+
+
+def test_greedy_states_of_fewer_targets_are_the_first_ones(small_setup):
+    """The greedy choice of k' < k targets is the first k' of the choice of k, so the fit of
+    each frame's count of the tracks (``first_states``) is the greedy fit of that count."""
+    from eittrack_rs.track.multi_model import first_states
+
+    m = small_setup.model
+    _, y = sequence(small_setup, 3, 0, 0)
+    y = y[:30]
+    g = m.greedy_states(y, 3)
+    assert (g >= 0).all()
+    for k in range(3):
+        np.testing.assert_array_equal(m.greedy_states(y, k), g[:, :k])
+    counts = np.arange(30) % 4
+    st = first_states(g, counts)
+    np.testing.assert_array_equal((st >= 0).sum(axis=1), counts)
+    np.testing.assert_array_equal(st[counts == 2, :2], g[counts == 2, :2])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [3, 5])
+def test_no_spare_targets_at_high_snr(small_setup, seed):
+    """At 100 dB the model mismatch dominates the noise; a mismatch measured on a fit with
+    spare targets (max_targets in every frame) reads low and spurious targets fit the rest
+    (over-count in 7-15 % of these sequences' frames). Measured again on each frame's count,
+    the tracks over-count in almost none."""
+    s = small_setup
+    cfg = dataclasses.replace(s.cfg, snrs=(100.0,))
+    sc, y = sequence(dataclasses.replace(s, cfg=cfg), seed, 0, 0)
+    pos, _ = sc.truth(s.forward_mesh.centroids)
+    r = et.track_multi(y, None, model=s.model)
+    over = np.mean([len(c) > len(p) for c, p in zip(r.centers, pos)])
+    assert over < 0.03

@@ -11,7 +11,10 @@ Its emission at frame t is the joint log-likelihood of the frame with the other 
 their current states, plus this one (at i, amplitude profiled, minus a BIC-type penalty of
 (1/2) log n for that amplitude) or not (absent). Block coordinate ascent: each track's Viterbi
 path in turn, given the others', until no path changes: every step raises the joint
-posterior, each costs one HMM on M + 1 states, never (M + 1)^K.
+posterior, each costs one HMM on M + 1 states, never (M + 1)^K. After each sweep the
+frames' sets of states are handed to the slots in the labelling the prior likes best
+(:func:`relabel`), which the coordinate ascent cannot reach itself (slots that exchanged
+targets at a crossing).
 """
 
 from __future__ import annotations
@@ -26,8 +29,8 @@ from .. import _core
 from .._blas import single_threaded
 from .._validate import choice, frames
 from ..model.mesh import as_mesh
-from .hmm import core_transition
-from .multi_model import JointLikelihood
+from .hmm import _to_scipy, core_transition
+from .multi_model import JointLikelihood, first_states
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
 BIRTH, DEATH = 0.01, 0.005
@@ -46,6 +49,8 @@ PENALTY = 1.5
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
 #: predecessors lie in cells whose best message cannot win.
 VITERBI_CELL = 0.3
+#: Log-probability standing for an impossible move in :func:`relabel`'s matching.
+IMPOSSIBLE = -1e6
 
 
 @dataclass
@@ -126,6 +131,40 @@ def birth_death_transition(step_transition, birth: float, death: float):
     return core_transition(aug), log_prior
 
 
+def relabel(states: np.ndarray, transition) -> np.ndarray:
+    """The track slots' states (K, T) with each frame's set of states handed to the slots in
+    the order the prior likes best. The likelihood of a frame depends on the set of its
+    targets only, not on which slot holds which, so the posterior of the slots' paths is
+    maximised over the labellings by the prior alone; it is a sum over consecutive frames
+    of sum_a log P(x_t[q_t(a)] | x_{t-1}[a]) in the matching q_t of frame t - 1's entries to
+    frame t's, and the q_t are free, so the best labelling is the best matching of each
+    pair of frames (Hungarian method), composed along the sequence. The coordinate ascent
+    cannot find it itself: two slots that took each other's targets at a crossing (or a
+    slot that died where another is born) each cannot move alone, the other's target
+    being closed to it. ``transition``: the (M + 1)-state chain of
+    :func:`birth_death_transition` as a scipy sparse matrix (to, from)."""
+    k, t = states.shape
+    if k < 2 or t < 2:
+        return states
+    # log P(frame t's entry b | frame t - 1's entry a), (T - 1, K, K); 0 -> a large
+    # penalty, not -inf: the current labelling is feasible, so the best one is too.
+    frm = np.repeat(states[:, :-1].T[:, :, None] + 1, k, axis=2)
+    to = np.repeat(states[:, 1:].T[:, None, :] + 1, k, axis=1)
+    p = np.asarray(transition[to.ravel(), frm.ravel()]).reshape(frm.shape)
+    with np.errstate(divide="ignore"):
+        logp = np.maximum(np.log(p), IMPOSSIBLE)
+    out = np.empty_like(states)
+    perm = np.arange(k)  # slot j holds entry perm[j] of the current frame
+    out[:, 0] = states[:, 0]
+    for ti in range(1, t):
+        rows, cols = linear_sum_assignment(logp[ti - 1], maximize=True)
+        q = np.empty(k, dtype=np.int64)
+        q[rows] = cols
+        perm = q[perm]
+        out[:, ti] = states[perm, ti]
+    return out
+
+
 def viterbi_blocks(transition, centroids: np.ndarray):
     """``transition`` on the (M + 1) states above as a ``_core.BlockedTransition``: the
     absent state one block, the others by the VITERBI_CELL square their centroid is in."""
@@ -149,24 +188,30 @@ def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: 
 
 
 class SlotEmissions:
-    """Each slot's :func:`slot_emissions`, recomputed only on the frames whose other slots'
-    states changed since that slot's last call: every term is per frame, and a sweep of the
-    coordinate ascent moves the others in a few frames only."""
+    """Each slot's :func:`slot_emissions`, computed only on the frames whose set of other
+    targets no slot's last call had: the emission of a frame depends on that set alone (not
+    on the slot, nor on the order of the others), a sweep of the coordinate ascent moves the
+    others in a few frames only, and :func:`relabel` exchanges targets between slots, which
+    gives one slot the set another had."""
 
     def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float):
         self.y, self.model, self.args = y, model, (sigma2, rho2, dof)
-        self._last: dict = {}  # slot -> (others, emissions)
+        self._last: dict = {}  # slot -> (sorted others (T, K - 1), emissions (T, M + 1))
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
-        if j in self._last:
-            old, le = self._last[j]
-            rows = np.flatnonzero((old != others).any(axis=1))
-        else:
-            le = np.empty((self.y.shape[0], self.model.n_states + 1))
-            rows = np.arange(self.y.shape[0])
+        key = np.sort(others, axis=1)
+        le = np.empty((self.y.shape[0], self.model.n_states + 1))
+        todo = np.ones(self.y.shape[0], dtype=bool)
+        # The slot's own last call first: it matches in most frames.
+        for i in sorted(self._last, key=lambda i: i != j):
+            old, cached = self._last[i]
+            same = todo & (old == key).all(axis=1)
+            le[same] = cached[same]
+            todo &= ~same
+        rows = np.flatnonzero(todo)
         if rows.size:
-            le[rows] = slot_emissions(self.model, self.y[rows], others[rows], *self.args)
-        self._last[j] = (others.copy(), le)
+            le[rows] = slot_emissions(self.model, self.y[rows], key[rows], *self.args)
+        self._last[j] = (key, le)
         return le
 
 
@@ -181,26 +226,32 @@ def decode(
     refine_step: bool = False,
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m and the step, by block
-    coordinate ascent over the tracks (module docstring); with ``refine_step`` the step is
-    re-estimated from the tracks after each sweep (:func:`path_step`)."""
+    coordinate ascent over the tracks (module docstring), each sweep followed by the best
+    labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
+    from the tracks after each sweep (:func:`path_step`)."""
     t = y.shape[0]
 
     def chain(s):
         trans, log_prior = birth_death_transition(
             _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
         )
-        return viterbi_blocks(trans, model.centroids), log_prior
+        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior
 
-    trans, log_prior = chain(step)
+    trans, p, log_prior = chain(step)
     sigma2 = model.noise(y)
-    # The mismatch is measured once, on the per-frame fit of max_targets targets, which holds
-    # every target there is: on the tracks' fit a missed target reads as mismatch, the
-    # ratio grid's upper end rises and explains away more targets (a feedback that took a
-    # coarse state mesh's count right from 0.97 to 0.58).
-    rho2, dof = model.mismatch(y, model.greedy_fit(y, max_targets), sigma2)
+    # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
+    # every target there is but fits some mismatch with its spare ones: the grid reads low
+    # (3-4x at 100 dB) and the first sweep over-counts. It is measured once more, after the
+    # first sweep, on the greedy fit of each frame's count of those tracks: no spare target
+    # where the tracks see none, and, the tracks over-counting rather than missing, still
+    # every target there is in most frames. Not again, nor on the tracks' own fit: there a
+    # missed target reads as mismatch, the grid's upper end rises and explains away more
+    # targets (a feedback that took a coarse state mesh's count right from 0.97 to 0.58).
+    greedy = model.greedy_states(y, max_targets)
+    rho2, dof = model.mismatch(y, model.fit(y, greedy), sigma2)
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
     states = np.full((max_targets, t), -1, dtype=np.int64)
-    for _ in range(MAX_SWEEPS):
+    for sweep in range(MAX_SWEEPS):
         changed = False
         for j in range(max_targets):
             le = emissions(j, np.delete(states, j, axis=0).T)
@@ -209,11 +260,17 @@ def decode(
             if not np.array_equal(new, states[j]):
                 states[j] = new
                 changed = True
+        states = relabel(states, p)
+        if sweep == 0:
+            counts = (states >= 0).sum(axis=0)
+            rho2, dof = model.mismatch(y, model.fit(y, first_states(greedy, counts)), sigma2)
+            emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+            changed = True
         if refine_step:
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                trans, log_prior = chain(step)
+                trans, p, log_prior = chain(step)
         if not changed:
             break
     return states, sigma2, rho2, dof, step

@@ -115,21 +115,27 @@ class JointLikelihood:
             return noise_variance(y)
         return float(np.mean((y @ self.noise_basis.T) ** 2))
 
-    def greedy_fit(self, y: np.ndarray, k: int) -> np.ndarray:
-        """:meth:`fit` of ``k`` targets per frame, added one at a time (each the state that
-        explains most of the residual, at least ``MIN_SEPARATION`` from the others) and
-        refitted jointly. With k = max_targets it holds every target there is, and the
-        mismatch is measured on its residual (lower, by what the spare targets absorb, than
-        the truth: the composite weight below keeps those from counting)."""
+    def greedy_states(self, y: np.ndarray, k: int) -> np.ndarray:
+        """(T, k) states of ``k`` targets per frame, added one at a time, each the state that
+        explains most of the residual of the joint :meth:`fit` of those before it, at least
+        ``MIN_SEPARATION`` from them. Each frame's first k' < k are its greedy choice of k'
+        (:func:`first_states`). With k = max_targets they hold every target there is, but
+        the spare ones absorb some of the mismatch (``track.multi.decode`` measures it on
+        both)."""
         t = y.shape[0]
         states = np.full((t, k), -1, dtype=np.int64)
         signal, basis = np.zeros_like(y), np.zeros((t, 0, y.shape[1]))
         for j in range(k):
+            if j:
+                signal, basis = self.fit(y, states[:, :j])
             present, _ = self.one_more(y, signal, basis, 1.0, 0.0, float(self.n_meas))
             present[self.blocked(states[:, :j])] = -np.inf
             states[:, j] = present.argmax(axis=1)
-            signal, basis = self.fit(y, states[:, : j + 1])
-        return signal, basis
+        return states
+
+    def greedy_fit(self, y: np.ndarray, k: int):
+        """:meth:`fit` of :meth:`greedy_states`."""
+        return self.fit(y, self.greedy_states(y, k))
 
     def blocked(self, states: np.ndarray) -> np.ndarray:
         """(T, M) the states closer than MIN_SEPARATION to a target of ``states`` (T, K)."""
@@ -216,8 +222,19 @@ class JointLikelihood:
             denom = 1.0
         gain = np.maximum(proj, 0.0) ** 2 / denom
         gain = np.minimum(gain, r2[:, None])
-        present = self.log_lik(r2[:, None] - gain, s2[:, None] + gain, sigma2, rho2, dof)
-        return present, self.log_lik(r2, s2, sigma2, rho2, dof)
+        absent = self.log_lik(r2, s2, sigma2, rho2, dof)
+        # A state that gains nothing (its direction against the residual: about half of
+        # them) has the others' likelihood itself; the mixture is evaluated on the rest.
+        on = gain > 0
+        rows = np.nonzero(on)[0]
+        present = np.repeat(absent[:, None], gain.shape[1], axis=1)
+        present[on] = self.log_lik(r2[rows] - gain[on], s2[rows] + gain[on], sigma2, rho2, dof)
+        return present, absent
+
+
+def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``states`` (T, K) with all but the first ``counts[t]`` of each frame's set absent."""
+    return np.where(np.arange(states.shape[1])[None, :] < counts[:, None], states, -1)
 
 
 def noise_complement(directions: np.ndarray) -> np.ndarray:
