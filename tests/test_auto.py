@@ -328,6 +328,22 @@ def test_auto_state_mesh_with_cem_electrodes():
 # --------------------------------------------------------------------------- API
 
 
+def test_parallel_first_probes_change_nothing_but_the_count(small):
+    """The step search's first three probes on two threads: the same step and posterior to
+    the bit as one thread (the probes are the same function of the same arguments), with
+    at least as many evaluations (a neighbour the walk would not have needed)."""
+    mesh, y, _ = small
+    tracker = auto.AutoTracker.build(mesh)
+    # The bracketing search (not Brent's) is the one that runs here.
+    assert auto.moment_step(tracker.cell_emission(y).lc, tracker.chain_mesh) is not None
+    one = tracker.track(y, workers=1)
+    two = tracker.track(y, workers=2)
+    np.testing.assert_array_equal(one.centers, two.centers)
+    np.testing.assert_array_equal(one.spread, two.spread)
+    assert one.info["step"] == two.info["step"]
+    assert two.info["step_evaluations"] >= one.info["step_evaluations"] >= 3
+
+
 def test_batch_is_a_list_of_single_calls(small):
     """(B, T, n) frames: one result per sequence, each with its own step and variances,
     equal to tracking the sequences one by one."""

@@ -169,6 +169,7 @@ def estimate_step_ml(
     bounds: tuple[float, float] | None = None,
     prior=None,
     kernel=None,
+    workers: int = 1,
 ) -> tuple[float, float, int]:
     """The motion step that maximises the forward-algorithm likelihood of one sequence's
     log-emissions (T, M) over a continuous range, to a relative precision of
@@ -176,8 +177,10 @@ def estimate_step_ml(
     guess, or, when the frames are too noisy for one, Brent's bounded search over the
     whole range. ``bounds``: (lo, hi), default :func:`step_bounds`; ``prior``: the first
     state's distribution (None: stationary); ``kernel``: :func:`step_kernel` of these
-    bounds, if already built. Returns (step, its log-likelihood, number of likelihood
-    evaluations)."""
+    bounds, if already built. ``workers`` > 1: the search's first three probes (the guess
+    and its neighbours, which it needs unless the optimum lies far below) run side by side
+    on that many threads; the result is the same. Returns (step, its log-likelihood,
+    number of likelihood evaluations)."""
     sm = as_mesh(state_mesh)
     lo, hi = step_bounds(sm) if bounds is None else bounds
     if not (0 < lo < hi and np.isfinite(hi)):
@@ -196,7 +199,16 @@ def estimate_step_ml(
     if guess is None:
         best = bounded_search(negll, log_bounds, STEP_LOG_TOL)
     else:
-        best = bracket_search(negll, np.log(max(guess, lo)), log_bounds, STEP_LOG_TOL)[0]
+        start = np.log(max(guess, lo))
+        if workers > 1:
+            first = [start, start - STEP_LOG_TOL, start + STEP_LOG_TOL]
+            with ThreadPoolExecutor(max_workers=min(workers, len(first))) as pool:
+                list(
+                    pool.map(
+                        negll, [float(min(max(x, log_bounds[0]), log_bounds[1])) for x in first]
+                    )
+                )
+        best = bracket_search(negll, start, log_bounds, STEP_LOG_TOL)[0]
     return float(np.exp(best)), -cache[best], len(cache)
 
 
@@ -429,9 +441,10 @@ class AutoTracker:
         """A prior over the states as one over the cells (the sum of each cell's states)."""
         return None if p0 is None else p0.reshape(-1, self.cell_size).sum(axis=1)
 
-    def fit(self, y: np.ndarray, *, step="auto", prior=None, keep=False) -> Fit:
+    def fit(self, y: np.ndarray, *, step="auto", prior=None, keep=False, workers=1) -> Fit:
         """The choices for one sequence (T, n_meas), already validated, and the final pass's
-        posterior."""
+        posterior. ``workers``: threads for the step search's first probes
+        (:func:`estimate_step_ml`)."""
         times = {"state mesh and dictionary": self.build_seconds}
         t0 = time.perf_counter()
         p0 = first_state_prior(prior, self.state_mesh.n_elements)
@@ -441,7 +454,12 @@ class AutoTracker:
         if isinstance(step, str):
             choice("step", step, ("auto",))
             s, _, n_evals = estimate_step_ml(
-                em.lc, self.chain_mesh, bounds=self.bounds, prior=p0_c, kernel=self.kernel()
+                em.lc,
+                self.chain_mesh,
+                bounds=self.bounds,
+                prior=p0_c,
+                kernel=self.kernel(),
+                workers=workers,
             )
         else:
             s, n_evals = positive_scalar("step", step), 0
@@ -451,9 +469,9 @@ class AutoTracker:
         _lap(times, "forward-backward", t1)
         return fit
 
-    def track(self, y: np.ndarray, *, step="auto", prior=None, return_posterior=False):
-        """One sequence (T, n_meas), already validated."""
-        fit = self.fit(y, step=step, prior=prior, keep=return_posterior)
+    def track(self, y: np.ndarray, *, step="auto", prior=None, return_posterior=False, workers=1):
+        """One sequence (T, n_meas), already validated; ``workers`` as :meth:`fit`."""
+        fit = self.fit(y, step=step, prior=prior, keep=return_posterior, workers=workers)
         mean, spread, ll, post = fit.posterior
         sm, em = self.state_mesh, fit.emission
         amp = em.amplitude
@@ -493,7 +511,9 @@ class AutoTracker:
         kernels release the GIL; each sequence's result does not depend on the others)."""
         n = min(_core.get_num_threads(), len(seqs))
         if n <= 1:
-            return [self.track(s, **kw) for s in seqs]
+            # One sequence at a time: its step search may use the package's threads.
+            w = _core.get_num_threads()
+            return [self.track(s, workers=w, **kw) for s in seqs]
         with ThreadPoolExecutor(max_workers=n) as pool:
             return list(pool.map(lambda s: self.track(s, **kw), seqs))
 
