@@ -11,6 +11,7 @@ from eittrack_rs.experiment.config import Config
 from eittrack_rs.experiment.multi import build_multi_setup, sequence
 from eittrack_rs.experiment.multi_scenario import simulate_multi, simulate_pair
 from eittrack_rs.experiment.simulation import neighbour_table
+from eittrack_rs.track.multi_model import JointLikelihood
 
 
 @pytest.fixture(scope="module")
@@ -201,6 +202,27 @@ def test_relabel_undoes_a_swap_and_a_hand_over(mesh):
         for ti in range(t):
             assert sorted(out[:, ti]) == sorted(states[:, ti])
         assert want <= {tuple(row) for row in out.tolist()}
+
+
+def test_online_identities_follow_the_targets_through_a_swap(mesh):
+    """The online tracker's labelling of each estimate (``_emit``) on the slots' states of
+    the constructed crossing above, where the slots exchange their targets mid-way: each
+    identity stays with one target throughout (without the relabelling step, identity 0
+    jumps from one target to the other at frame 10)."""
+    t = 20
+    a = _walk(mesh, (-0.6, -0.3), (0.6, -0.3), t)
+    b = _walk(mesh, (0.6, 0.3), (-0.6, 0.3), t)
+    slots = np.stack([np.r_[a[:10], b[10:]], np.r_[b[:10], a[10:]]])
+    model = JointLikelihood(mesh)
+    ot = et.OnlineMultiTracker(None, model=model, max_targets=2, step=0.1)
+    ot.reset()
+    track = {}
+    for ti in range(t):
+        _, centers, labels = ot._emit(ti, slots[:, ti])
+        for c, lab in zip(centers, labels):
+            track.setdefault(int(lab), []).append(c)
+    want = {tuple(map(tuple, model.centroids[x])) for x in (a, b)}
+    assert {tuple(map(tuple, np.array(v))) for v in track.values()} == want
 
 
 def test_greedy_states_of_fewer_targets_are_the_first_ones(small_setup):

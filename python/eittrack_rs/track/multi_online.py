@@ -25,6 +25,7 @@ from .multi import (
     auto_state_mesh,
     birth_death_transition,
     check_max_targets,
+    relabel,
     slot_emissions,
     track_multi,
     viterbi_blocks,
@@ -36,8 +37,10 @@ class OnlineMultiTracker:
     """``update(y_t)`` returns None for the first ``lag`` frames, then
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
     fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof`` (and ``step``), or
-    call :meth:`calibrate` on recorded frames (it runs :func:`track_multi` on them). A slot's
-    stretch of presence is one identity."""
+    call :meth:`calibrate` on recorded frames (it runs :func:`track_multi` on them). Each
+    estimate's states are handed to the identities of the last one in the order the prior
+    likes best (:func:`relabel`'s step for one pair of frames), so a crossing or a hand-over
+    between slots keeps each target's identity; a stretch of presence is one identity."""
 
     def __init__(
         self,
@@ -148,6 +151,8 @@ class OnlineMultiTracker:
         return self._emit(self._t - 1 - self.lag, out)
 
     def _emit(self, frame: int, states: np.ndarray):
+        if frame > 0:
+            states = relabel(np.stack([self._last, states], axis=1), self._p)[:, 1]
         for j, s in enumerate(states):
             if s >= 0 and self._last[j] < 0:
                 self._ident[j] = self._next
