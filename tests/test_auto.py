@@ -113,6 +113,17 @@ def walk_frames(fwd_mesh, snr: float, reps: int, frames: int, seed: int, protoco
     return y, fwd_mesh.centroids[paths]
 
 
+def assert_posterior(res, post, ll, c):
+    """``res``'s marginals, posterior mean, spread and log-likelihood against the reference
+    marginals ``post`` (T, M) over positions ``c`` and log-likelihood ``ll``: 1e-9."""
+    mean = post @ c
+    cov_trace = np.array([p_t @ ((c - m_t) ** 2).sum(1) for p_t, m_t in zip(post, mean)])
+    assert np.abs(res.posterior - post).max() < 1e-9
+    assert np.abs(res.centers - mean).max() < 1e-9
+    assert np.abs(res.spread - np.sqrt(cov_trace)).max() < 1e-9
+    assert abs(res.log_likelihood - ll) < 1e-9 * abs(ll)
+
+
 @pytest.fixture(scope="module")
 def small():
     """A 96-element ring disk as the inverse mesh, frames from a 600-element one (60 frames
@@ -141,13 +152,7 @@ def test_posterior_mean_and_spread_equal_dense_logsumexp_forward_backward(small)
     le = dense_log_emission(y, mesh, var, a0, s, w)
     p, pi = dense_gaussian(mesh.centroids, 0.3)
     post, ll = dense_forward_backward(le, p, pi)
-    c = mesh.centroids
-    mean = post @ c
-    cov_trace = np.array([p_t @ ((c - m_t) ** 2).sum(1) for p_t, m_t in zip(post, mean)])
-    assert np.abs(res.posterior - post).max() < 1e-9
-    assert np.abs(res.centers - mean).max() < 1e-9
-    assert np.abs(res.spread - np.sqrt(cov_trace)).max() < 1e-9
-    assert abs(res.log_likelihood - ll) < 1e-9 * abs(ll)
+    assert_posterior(res, post, ll, mesh.centroids)
     np.testing.assert_array_equal(res.path, np.argmax(post, axis=1))
     assert res.info["step"] == 0.3 and res.info["step_evaluations"] == 0
     assert res.info["state_mesh_elements"] == mesh.n_elements
@@ -176,13 +181,7 @@ def test_two_level_posterior_equals_the_dense_mixture_model(small):
     p, pi = dense_gaussian(cells.centroids, 0.3)
     gamma, ll = dense_forward_backward(lc, p, pi)
     post = (gamma[:, :, None] * np.exp(mix - lc[:, :, None])).reshape(len(y), -1)
-    c = fine.centroids
-    mean = post @ c
-    cov_trace = np.array([p_t @ ((c - m_t) ** 2).sum(1) for p_t, m_t in zip(post, mean)])
-    assert np.abs(res.posterior - post).max() < 1e-9
-    assert np.abs(res.centers - mean).max() < 1e-9
-    assert np.abs(res.spread - np.sqrt(cov_trace)).max() < 1e-9
-    assert abs(res.log_likelihood - ll) < 1e-9 * abs(ll)
+    assert_posterior(res, post, ll, fine.centroids)
 
 
 def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(small):

@@ -3,6 +3,7 @@
 //! linear space with a log-space fallback), the emissions, and online
 //! (fixed-lag) tracking.
 
+pub mod amplitude;
 pub mod cells;
 pub mod emission;
 pub mod forward_backward;

@@ -5,7 +5,8 @@
 //! of frames already tracked.
 
 use crate::error::{ensure_finite, Error, Result};
-use crate::hmm::cells::{Cells, StateEmission};
+use crate::hmm::amplitude::StateEmission;
+use crate::hmm::cells::Cells;
 use crate::hmm::emission::{self, check_floor, check_variance};
 use crate::hmm::forward_backward::check_log_prior;
 use crate::hmm::scaled::{
@@ -22,7 +23,7 @@ pub const MAX_LAG: usize = 1_000_000;
 
 /// How a frame becomes log-emissions: the rows of `weights` (M x n) applied to y, then
 /// either the paper's normalised positive part (`Paper`) or the Gaussian log-likelihood
-/// (`Likelihood`, `hmm::cells::StateEmission`: with the amplitude prior when it has one,
+/// (`Likelihood`, `hmm::amplitude::StateEmission`: with the amplitude prior when it has one,
 /// else profiled).
 pub enum EmissionModel {
     Paper {

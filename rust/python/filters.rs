@@ -146,7 +146,7 @@ impl PyOnlineHmm {
     /// `kind` "paper" (weights = H, with log_pi, floor, sign) or "likelihood" (weights =
     /// unit dictionary rows, with variance, and the amplitude prior (a0, spread) with the
     /// rows' responses per unit area `scales`, or None: profiled; times the composite-
-    /// likelihood `weight`, `hmm::cells::StateEmission`). `transition` runs over
+    /// likelihood `weight`, `hmm::amplitude::StateEmission`). `transition` runs over
     /// cells of `cell_size` states with log-weights `log_weights` (`hmm::cells`; default:
     /// cells of one state), `weights` and `positions` over the states.
     #[new]
@@ -226,12 +226,14 @@ impl PyOnlineHmm {
             "likelihood" => {
                 let amplitude = match (amplitude, scales) {
                     (None, _) => None,
-                    (Some((a0, spread)), Some(sc)) => Some(crate::hmm::cells::AmplitudePrior::new(
-                        &slice1(&sc, "scales")?,
-                        a0,
-                        spread,
-                        variance,
-                    )?),
+                    (Some((a0, spread)), Some(sc)) => {
+                        Some(crate::hmm::amplitude::AmplitudePrior::new(
+                            &slice1(&sc, "scales")?,
+                            a0,
+                            spread,
+                            variance,
+                        )?)
+                    }
                     (Some(_), None) => {
                         return Err(shape_err(
                             "scales",
@@ -240,7 +242,7 @@ impl PyOnlineHmm {
                     }
                 };
                 crate::hmm::online::EmissionModel::Likelihood(
-                    crate::hmm::cells::StateEmission::new(variance, amplitude, weight)?,
+                    crate::hmm::amplitude::StateEmission::new(variance, amplitude, weight)?,
                 )
             }
             other => {
