@@ -24,7 +24,7 @@ from eittrack_rs import experiment as ex
 from eittrack_rs.experiment.config import LAM_GRID, NOISE_RATIO_GRID
 from eittrack_rs.experiment.methods import Frames, locate, method_params
 from eittrack_rs.experiment.simulation import neighbour_table, random_walk
-from eittrack_rs.track import auto
+from eittrack_rs.track import auto, search1d
 
 # --------------------------------------------------------------------------- references
 
@@ -224,7 +224,7 @@ def test_bracket_search_ends_within_its_tolerance_of_the_minimum(opt, start):
         d = x - opt
         return d * d * (1.0 + 0.8 * np.tanh(-d))
 
-    x, fx, n = auto.bracket_search(f, start, bounds, tol)
+    x, fx, n = search1d.bracket_search(f, start, bounds, tol)
     assert abs(x - np.clip(opt, *bounds)) <= tol, (x, seen)
     assert fx == f(x) and n == len(set(seen[:-1])) == len(seen) - 1
     assert all(bounds[0] <= s <= bounds[1] for s in seen)
