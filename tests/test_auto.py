@@ -17,6 +17,7 @@ import pickle
 import numpy as np
 import pytest
 from checks import raises_named
+from scipy import integrate, optimize
 from scipy.special import logsumexp
 
 import eittrack_rs as et
@@ -24,7 +25,7 @@ from eittrack_rs import experiment as ex
 from eittrack_rs.experiment.config import LAM_GRID, NOISE_RATIO_GRID
 from eittrack_rs.experiment.methods import Frames, locate, method_params
 from eittrack_rs.experiment.simulation import neighbour_table, random_walk
-from eittrack_rs.track import auto, search1d
+from eittrack_rs.track import auto, motion, search1d
 
 # --------------------------------------------------------------------------- references
 
@@ -33,6 +34,23 @@ def dense_gaussian(centroids: np.ndarray, step: float, cutoff: float = 3.0):
     """P[i, j] = P(next = i | now = j) and its stationary distribution, dense."""
     d2 = ((centroids[:, None, :] - centroids[None, :, :]) ** 2).sum(-1)
     k = np.exp(-d2 / (2 * step**2)) * (d2 <= (cutoff * step) ** 2)
+    tot = k.sum(axis=0)
+    return k / tot, tot / tot.sum()
+
+
+def dense_ring(centroids: np.ndarray, step: float, shape: float, cutoff: float = 3.0):
+    """The annular walk exp(-(d - q w)^2 / (2 w^2)), d <= cutoff * step, dense, with w found
+    here by numerical integration (scipy's quad and brentq): the width whose density on the
+    plane has the mean squared displacement 2 step^2."""
+
+    def second_moment(w: float) -> float:
+        f = lambda r, k: r**k * np.exp(-((r - shape * w) ** 2) / (2 * w * w))  # noqa: E731
+        hi = (shape + 15) * w
+        return integrate.quad(f, 0, hi, args=(3,))[0] / integrate.quad(f, 0, hi, args=(1,))[0]
+
+    w = optimize.brentq(lambda w: second_moment(w) - 2 * step**2, 0.05 * step, 2 * step, xtol=1e-14)
+    d = np.sqrt(((centroids[:, None, :] - centroids[None, :, :]) ** 2).sum(-1))
+    k = np.exp(-((d - shape * w) ** 2) / (2 * w * w)) * (d <= cutoff * step)
     tot = k.sum(axis=0)
     return k / tot, tot / tot.sum()
 
@@ -196,7 +214,7 @@ def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(sm
     amp = (res.info["amplitude"], res.info["amplitude_spread"])
     le = dense_log_emission(y, mesh, var, *amp, res.info["emission_weight"])
     lo, hi = res.info["step_bounds"]
-    assert (lo, hi) == auto.step_bounds(mesh)
+    assert (lo, hi) == motion.step_bounds(mesh)
     grid = np.geomspace(lo, hi, 120)
     lls = np.array(
         [dense_forward_backward(le, *dense_gaussian(mesh.centroids, s))[1] for s in grid]
@@ -205,8 +223,39 @@ def test_step_search_finds_the_optimum_of_a_fine_grid_of_the_dense_likelihood(sm
     ll_found = dense_forward_backward(le, *dense_gaussian(mesh.centroids, res.info["step"]))[1]
     assert ll_found >= lls.max() - 0.5, (res.info["step"], best, ll_found, lls.max())
     spacing = np.log(grid[1] / grid[0])
-    assert abs(np.log(res.info["step"] / best)) <= spacing + 2 * auto.STEP_LOG_TOL
+    assert abs(np.log(res.info["step"] / best)) <= spacing + 2 * motion.STEP_LOG_TOL
     assert lls.max() - lls.min() > 5.0  # the step matters: the test can tell a bad one
+
+
+@pytest.fixture(scope="module")
+def hopping():
+    """A walk whose hops (over a 150-element ring disk's elements) span about two elements
+    of the 216-element inverse mesh: 80 frames at 40 dB."""
+    y, truth = walk_frames(et.ring_disk_mesh(5), 40.0, 1, 80, seed=3)
+    return et.ring_disk_mesh(6), y[0], truth[0]
+
+
+def test_motion_shape_is_the_likelihoods_best_and_its_posterior_the_dense_rings(hopping):
+    """The walk's ring radius: the dense log-likelihood at the chosen step over 31 shapes
+    0..3 widths (the search's range) peaks within 1 nat of the one found (the search probes
+    0, 1, 2 and one more: a coarse search on a flat curve; measured, the curve's spread is
+    tens of nats), and the posterior equals the dense recursions' on the annular kernel built
+    here (1e-9). The walk moves to an adjacent element every frame, so the likelihood
+    prefers a ring (q > 0) and the Gaussian walk is not the answer."""
+    mesh, y, _ = hopping
+    res = et.track(y, mesh, state_mesh=None, return_posterior=True)
+    step, q = res.info["step"], res.info["motion_shape"]
+    var = res.info["noise_var"] + res.info["mismatch_var"]
+    amp = (res.info["amplitude"], res.info["amplitude_spread"])
+    le = dense_log_emission(y, mesh, var, *amp, res.info["emission_weight"])
+    shapes = np.linspace(0, motion.SHAPE_MAX, 31)
+    lls = np.array(
+        [dense_forward_backward(le, *dense_ring(mesh.centroids, step, x))[1] for x in shapes]
+    )
+    post, ll = dense_forward_backward(le, *dense_ring(mesh.centroids, step, q))
+    assert q > 0 and ll > lls[0] + 1.0, (q, ll, lls[0])
+    assert ll >= lls.max() - 1.0, (q, shapes[np.argmax(lls)], ll, lls.max())
+    assert_posterior(res, post, ll, mesh.centroids)
 
 
 @pytest.mark.parametrize("opt", [-3.6, -3.3, -2.71, -2.2, -2.05, -1.62, -1.6, -1.0])
@@ -245,10 +294,10 @@ def test_moment_step_recovers_a_random_walks_step():
     near = ((walk[:, None, :] - c[None]) ** 2).sum(-1).argmin(1)
     le = np.full((len(walk), len(c)), -50.0)
     le[np.arange(len(walk)), near] = 0.0
-    s = auto.moment_step(le, mesh)
+    s = motion.moment_step(le, mesh)
     assert abs(s / 0.1 - 1) < 0.08, s
-    assert auto.moment_step(le[:1], mesh) is None
-    assert auto.moment_step(np.zeros_like(le), mesh) is None
+    assert motion.moment_step(le[:1], mesh) is None
+    assert motion.moment_step(np.zeros_like(le), mesh) is None
 
 
 # --------------------------------------------------------------------------- state mesh
@@ -334,7 +383,7 @@ def test_parallel_first_probes_change_nothing_but_the_count(small):
     mesh, y, _ = small
     tracker = auto.AutoTracker.build(mesh)
     # The bracketing search (not Brent's) is the one that runs here.
-    assert auto.moment_step(tracker.cell_emission(y).lc, tracker.chain_mesh) is not None
+    assert motion.moment_step(tracker.cell_emission(y).lc, tracker.chain_mesh) is not None
     one = tracker.track(y, workers=1)
     two = tracker.track(y, workers=2)
     np.testing.assert_array_equal(one.centers, two.centers)
@@ -387,7 +436,7 @@ def test_bad_input_is_named(small):
     raises_named(TypeError, "step", et.track, y, mesh, step=True)
     raises_named(ValueError, "contrast", et.track, y, mesh, contrast="metal")
     raises_named(ValueError, "prior", et.track, y, mesh, state_mesh=None, prior=10**6)
-    raises_named(ValueError, "bounds", auto.estimate_step_ml, np.zeros((3, 96)), mesh,
+    raises_named(ValueError, "bounds", motion.estimate_step_ml, np.zeros((3, 96)), mesh,
                  bounds=(0.2, 0.1))  # fmt: skip
 
 

@@ -93,7 +93,43 @@ impl GaussianKernel {
                 ),
             ));
         }
-        let (r2, scale) = (r * r, -0.5 / (step * step));
+        self.weighted(r * r, |w| {
+            crate::exp::exp_scaled_in_place(w, -0.5 / (step * step))
+        })
+    }
+
+    /// The annular walk: P(i | j) proportional to exp(-(|c_i - c_j| - q w)^2 / (2 w^2))
+    /// for distances up to `cutoff * step`, where `shape` = q >= 0 is the ring's radius in
+    /// widths and the width w makes the continuous kernel's mean squared displacement
+    /// 2 step^2, the Gaussian's ([`ring_width`]): a target that moves about as far every
+    /// frame, most likely by about q w rather than not at all. `shape` 0 is
+    /// [`Self::transition`] exactly.
+    pub fn ring(&self, step: f64, shape: f64, cutoff: f64) -> Result<Transition> {
+        if !(shape.is_finite() && (0.0..=MAX_SHAPE).contains(&shape)) {
+            return Err(Error::arg(
+                "shape",
+                format!("expected a ring radius in [0, {MAX_SHAPE}] widths, got {shape}"),
+            ));
+        }
+        if shape == 0.0 {
+            return self.transition(step, cutoff);
+        }
+        self.transition(step, cutoff)?; // the step's and the cutoff's checks
+        let r = cutoff * step;
+        let w = ring_width(step, shape);
+        let (centre, scale) = (shape * w, -0.5 / (w * w));
+        self.weighted(r * r, |v| {
+            for x in v.iter_mut() {
+                let d = x.sqrt() - centre;
+                *x = d * d;
+            }
+            crate::exp::exp_scaled_in_place(v, scale);
+        })
+    }
+
+    /// The transition whose column j holds `weigh`'s values of the squared distances up to
+    /// `r2`, normalised (symmetric weights: the stationary distribution in closed form).
+    fn weighted(&self, r2: f64, weigh: impl Fn(&mut [f64])) -> Result<Transition> {
         let n = self.n_states();
         // The self distance is 0, so every column keeps its own state; the lists are
         // ascending, as the columns must be. The squared distances go in first, then one
@@ -110,10 +146,31 @@ impl GaussianKernel {
                         weights.push(d);
                     }
                 }
-                crate::exp::exp_scaled_in_place(&mut weights[start..], scale);
+                weigh(&mut weights[start..]);
             },
         ))
     }
+}
+
+/// The largest ring radius, in widths, that [`GaussianKernel::ring`] takes: at 4 widths the
+/// kernel at zero distance is exp(-8) of its peak, a walk that all but never stands still.
+pub const MAX_SHAPE: f64 = 4.0;
+
+/// The width w of the annular kernel exp(-(rho - q w)^2 / (2 w^2)) on the plane whose mean
+/// squared displacement is 2 step^2: E[rho^2] = w^2 m2(q), with (x = rho / w - q, over
+/// x >= -q, E = exp(-q^2 / 2), M0 = sqrt(2 pi) Phi(q))
+///
+/// ```text
+/// int rho e^(..)   = E + q M0,   int rho^3 e^(..) = (q^2 + 2) E + q (q^2 + 3) M0,
+/// ```
+///
+/// m2 = their ratio (2 at q = 0, the Gaussian: w = step).
+pub fn ring_width(step: f64, shape: f64) -> f64 {
+    let q = shape;
+    let e = (-0.5 * q * q).exp();
+    let m0 = (2.0 * std::f64::consts::PI).sqrt() * 0.5 * libm::erfc(-q / std::f64::consts::SQRT_2);
+    let m2 = ((q * q + 2.0) * e + q * (q * q + 3.0) * m0) / (e + q * m0);
+    step * (2.0 / m2).sqrt()
 }
 
 /// For each point, the indices of the points within `radius` (itself included), ascending,
@@ -199,6 +256,61 @@ mod tests {
             for (&i, &p) in dst.iter().zip(val) {
                 assert!((p - w[i] / total).abs() < 1e-15);
             }
+        }
+    }
+
+    /// The annular kernel's width against the second moment of its density on the plane,
+    /// integrated numerically (Simpson's rule on 20,000 intervals: error far below 1e-9),
+    /// and its transition against the formula over all pairs.
+    #[test]
+    fn ring_matches_its_definition() {
+        for q in [0.0, 0.5, 1.0, 2.0, 4.0] {
+            let w = ring_width(1.0, q);
+            let f = |rho: f64, k: i32| rho.powi(k) * (-(rho - q * w).powi(2) / (2.0 * w * w)).exp();
+            let simpson = |k: i32| {
+                let (n, hi) = (20_000, q * w + 12.0 * w);
+                let h = hi / n as f64;
+                let inner: f64 = (1..n)
+                    .map(|i| f(i as f64 * h, k) * if i % 2 == 1 { 4.0 } else { 2.0 })
+                    .sum();
+                (f(0.0, k) + inner + f(hi, k)) * h / 3.0
+            };
+            let m2 = simpson(3) / simpson(1);
+            assert!(
+                (m2 - 2.0).abs() < 1e-9,
+                "q {q}: mean squared displacement {m2}"
+            );
+        }
+        let m = ring_disk(6, 16).unwrap();
+        let c = m.centroids();
+        let (step, q, cutoff) = (0.11, 1.5, 3.0);
+        let k = GaussianKernel::new(&m, 0.9).unwrap();
+        assert_eq!(
+            k.ring(step, 0.0, cutoff).unwrap().csc(),
+            k.transition(step, cutoff).unwrap().csc()
+        );
+        let ring = k.ring(step, q, cutoff).unwrap();
+        let w = ring_width(step, q);
+        for j in 0..c.len() {
+            let wts: Vec<f64> = (0..c.len())
+                .map(|i| {
+                    let d = ((c[i][0] - c[j][0]).powi(2) + (c[i][1] - c[j][1]).powi(2)).sqrt();
+                    if d <= cutoff * step {
+                        (-(d - q * w).powi(2) / (2.0 * w * w)).exp()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let total: f64 = wts.iter().sum();
+            let (dst, val) = ring.outgoing(j);
+            assert_eq!(dst.len(), wts.iter().filter(|&&x| x > 0.0).count());
+            for (&i, &p) in dst.iter().zip(val) {
+                assert!((p - wts[i] / total).abs() < 1e-14);
+            }
+        }
+        for bad in [-0.1, MAX_SHAPE + 0.1, f64::NAN] {
+            assert!(k.ring(step, bad, cutoff).is_err());
         }
     }
 

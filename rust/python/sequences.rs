@@ -145,6 +145,15 @@ impl PyGaussianKernel {
             inner: py.detach(|| self.inner.transition(step, cutoff))?,
         })
     }
+
+    /// The annular walk of ring radius `shape` widths with the Gaussian's mean squared
+    /// displacement (`shape` 0: `transition(step, cutoff)`).
+    #[pyo3(signature = (step, shape, cutoff=3.0))]
+    fn ring(&self, py: Python<'_>, step: f64, shape: f64, cutoff: f64) -> PyResult<PyTransition> {
+        Ok(PyTransition {
+            inner: py.detach(|| self.inner.ring(step, shape, cutoff))?,
+        })
+    }
 }
 
 /// The paper's closed-form stationary distribution of the neighbour rule.

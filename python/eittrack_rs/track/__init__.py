@@ -10,12 +10,13 @@ import inspect as _inspect
 import sys as _sys
 import types as _types
 
-from .auto import AutoTracker, auto_state_mesh, estimate_step_ml, track
+from .auto import AutoTracker, auto_state_mesh, track
 from .hmm import forward_backward, forward_filter, transition_matrix, viterbi
 from .hmm_tracker import track_hmm
 from .jac import track_jac
 from .kalman import KalmanFilter, track_kalman
 from .likelihood import LikelihoodEmission, estimate_step
+from .motion import estimate_step_ml
 from .multi import MultiTrackResult, track_multi
 from .multi_online import OnlineMultiTracker
 from .online import OnlineEstimate, OnlineTracker

@@ -22,16 +22,11 @@ The rules (measured in ``docs/likelihood.md``, "et.track"):
 - amplitude: each frame's amplitude (the target's area times its contrast) is drawn from
   N(a0, s^2), a0 the median of the frames' best-fit amplitudes and s^2 their robust
   variance less the noise's share (empirical Bayes; ``cells::amplitude_prior``).
-- step (:func:`estimate_step_ml`): a bracketing search on ``log(step)``
-  (:func:`bracket_search`) between :func:`step_bounds`, ``STEP_LO_ELEMENTS`` element sizes
-  of the motion model's mesh and ``STEP_HI_DOMAIN`` times the domain's diameter,
-  maximising the forward-algorithm likelihood of the frames, started from a moment
-  estimate (:func:`moment_step`; a start nearer the optimum than the tolerance usually
-  costs three likelihood passes), or Brent's bounded search over the range when the
-  frames are too noisy for that estimate.
+- motion (``track/motion.py``): an annular walk whose step and ring radius are the
+  maximum-likelihood ones of the sequence itself (the Gaussian walk is its ring radius 0).
 
-The two kernel calls (:func:`sequence_log_likelihood`, :func:`cell_posterior`) are the only
-places that run the HMM recursions.
+The HMM recursions run in two kernel calls only: ``motion.sequence_log_likelihood`` (the
+search) and :func:`cell_posterior` (the final pass).
 """
 
 from __future__ import annotations
@@ -46,7 +41,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import cKDTree
 
 from .. import _core
 from .._validate import choice, positive_scalar, real_array
@@ -54,27 +49,20 @@ from ..model.mesh import Mesh, as_mesh
 from ..model.protocol import as_protocol
 from .hmm import first_state_prior
 from .likelihood import LikelihoodEmission, noise_variance
+from .motion import (
+    estimate_shape_ml,
+    estimate_step_ml,
+    gaussian_model,
+    log_first,
+    step_bounds,
+    step_kernel,
+)
 from .result import TrackResult
-from .search1d import bounded_search, bracket_search
 
 #: The state count the automatic state mesh aims at (nearest refinement, log scale).
 TARGET_STATES = 2000
 #: At most this many uniform refinements (each multiplies the states by 4).
 MAX_LEVELS = 3
-#: The step search's lower bound, in state-mesh element sizes (sqrt of the mean area): below
-#: it the Gaussian kernel keeps almost all its mass on the element itself.
-STEP_LO_ELEMENTS = 0.5
-#: The upper bound, as a fraction of the domain's diameter: a target crossing a tenth of the
-#: domain per frame and axis is beyond what a frame rate resolves.
-STEP_HI_DOMAIN = 0.1
-#: Relative precision of the step (the search's tolerance on log(step)): the errors of the
-#: paper's experiment agree to 4 decimals between 0.03 and 0.2 (docs/likelihood.md), and
-#: each halving of it costs one or two more passes.
-STEP_LOG_TOL = 0.1
-#: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
-CUTOFF = 3.0
-
-
 # ------------------------------------------------------------------ the reusable rules
 
 
@@ -96,48 +84,7 @@ def auto_state_mesh(mesh, target: int = TARGET_STATES) -> tuple[Mesh, int]:
     return (m.refined(levels) if levels else m), levels
 
 
-def element_size(mesh) -> float:
-    """The typical element length: the square root of the mean element area."""
-    return float(np.sqrt(np.mean(as_mesh(mesh).areas)))
-
-
-def domain_diameter(mesh) -> float:
-    """The largest distance between two nodes (from the convex hull's vertices)."""
-    nodes = as_mesh(mesh).nodes
-    hull = nodes[ConvexHull(nodes).vertices]
-    return float(np.sqrt(((hull[:, None, :] - hull[None, :, :]) ** 2).sum(-1).max()))
-
-
-def step_bounds(state_mesh) -> tuple[float, float]:
-    """(lowest, highest) step the search considers, in the mesh's length unit."""
-    lo = STEP_LO_ELEMENTS * element_size(state_mesh)
-    hi = STEP_HI_DOMAIN * domain_diameter(state_mesh)
-    return lo, max(hi, 2.0 * lo)
-
-
-def gaussian_model(state_mesh, step: float, kernel=None):
-    """The Gaussian-kernel transition and the log of its stationary distribution (closed
-    form). ``kernel``: a ``_core.GaussianKernel`` of the state mesh whose radius covers
-    ``CUTOFF * step``, so that many steps share one neighbour search."""
-    if kernel is None:
-        trans = _core.Transition.gaussian(state_mesh, float(step), CUTOFF)
-    else:
-        trans = kernel.transition(float(step), CUTOFF)
-    return trans, np.log(trans.stationary())
-
-
-def step_kernel(state_mesh, bounds: tuple[float, float]):
-    """The neighbour lists every step of the search needs, built once."""
-    return _core.GaussianKernel(as_mesh(state_mesh), CUTOFF * bounds[1] * (1 + 1e-9))
-
-
-# ------------------------------------------------------------------ the kernel calls
-
-
-def sequence_log_likelihood(log_emission: np.ndarray, trans, log_prior: np.ndarray) -> float:
-    """The forward-algorithm log-likelihood of one sequence (T, M) (up to the emission's
-    per-frame constants). The step search's only kernel call."""
-    return float(_core.log_likelihood_batch(log_emission[None], trans, log_prior)[0])
+# ------------------------------------------------------------------ the kernel call
 
 
 def cell_posterior(em, tracker, trans, log_prior: np.ndarray, keep: bool):
@@ -157,101 +104,6 @@ def cell_posterior(em, tracker, trans, log_prior: np.ndarray, keep: bool):
         marginals=keep,
     )
     return mean, spread, float(ll[0]), post
-
-
-# ------------------------------------------------------------------ the step search
-
-
-def estimate_step_ml(
-    log_emission: np.ndarray,
-    state_mesh,
-    *,
-    bounds: tuple[float, float] | None = None,
-    prior=None,
-    kernel=None,
-    workers: int = 1,
-) -> tuple[float, float, int]:
-    """The motion step that maximises the forward-algorithm likelihood of one sequence's
-    log-emissions (T, M) over a continuous range, to a relative precision of
-    :data:`STEP_LOG_TOL` in log(step): :func:`bracket_search` from :func:`moment_step`'s
-    guess, or, when the frames are too noisy for one, Brent's bounded search over the
-    whole range. ``bounds``: (lo, hi), default :func:`step_bounds`; ``prior``: the first
-    state's distribution (None: stationary); ``kernel``: :func:`step_kernel` of these
-    bounds, if already built. ``workers`` > 1: the search's first three probes (the guess
-    and its neighbours, which it needs unless the optimum lies far below) run side by side
-    on that many threads; the result is the same. Returns (step, its log-likelihood,
-    number of likelihood evaluations)."""
-    sm = as_mesh(state_mesh)
-    lo, hi = step_bounds(sm) if bounds is None else bounds
-    if not (0 < lo < hi and np.isfinite(hi)):
-        raise ValueError(f"bounds: expected 0 < lo < hi, got ({lo}, {hi})")
-    kernel = step_kernel(sm, (lo, hi)) if kernel is None else kernel
-    cache: dict[float, float] = {}
-
-    def negll(log_s: float) -> float:
-        if log_s not in cache:
-            trans, lp = gaussian_model(sm, np.exp(log_s), kernel)
-            cache[log_s] = -sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
-        return cache[log_s]
-
-    guess = moment_step(log_emission, sm)
-    log_bounds = (np.log(lo), np.log(hi))
-    if guess is None:
-        best = bounded_search(negll, log_bounds, STEP_LOG_TOL)
-    else:
-        start = np.log(max(guess, lo))
-        if workers > 1:
-            first = [start, start - STEP_LOG_TOL, start + STEP_LOG_TOL]
-            with ThreadPoolExecutor(max_workers=min(workers, len(first))) as pool:
-                list(
-                    pool.map(
-                        negll, [float(min(max(x, log_bounds[0]), log_bounds[1])) for x in first]
-                    )
-                )
-        best = bracket_search(negll, start, log_bounds, STEP_LOG_TOL)[0]
-    return float(np.exp(best)), -cache[best], len(cache)
-
-
-def moment_step(log_emission: np.ndarray, state_mesh) -> float | None:
-    """A first guess of the step from the most likely state of each frame: a Gaussian step s
-    per axis makes the squared displacement s^2 chi^2_2, of mean 2 s^2 and median
-    2 ln(2) s^2; of the two estimates the smaller (noise moves the most likely state and
-    only inflates them; the median resists its far jumps), over the pairs of frames whose
-    emissions both single out their state (:data:`CONFIDENT_STATES`). None when fewer
-    than :data:`MIN_PAIRS` pairs do: the guess would be noise's."""
-    if len(log_emission) < 2:
-        return None
-    best = np.argmax(log_emission, axis=1)
-    top = log_emission[np.arange(len(best)), best]
-    near = (log_emission > top[:, None] - NEAR_NATS).sum(axis=1)
-    pairs = np.flatnonzero(np.maximum(near[1:], near[:-1]) <= CONFIDENT_STATES)
-    if len(pairs) < MIN_PAIRS:
-        return None
-    c = as_mesh(state_mesh).centroids[best]
-    d2 = ((c[pairs + 1] - c[pairs]) ** 2).sum(axis=1)
-    return float(np.sqrt(min(d2.mean() / 2.0, np.median(d2) / (2.0 * np.log(2.0)))))
-
-
-#: A frame's "near" states are those within this many nats of its best (a factor 100).
-NEAR_NATS = np.log(100.0)
-#: A frame singles out its state when at most this many are near it: a Gaussian emission
-#: of per-axis spread sigma has about 2 pi NEAR_NATS sigma^2 / h^2 near states on elements of
-#: size h, so pi * NEAR_NATS (~15) is a spread of the order of one element. Measured on the
-#: paper's setup, the guess from such frames is within 10% of the maximum-likelihood step
-#: down to 20 dB, where the guess from all frames is 40% above it.
-CONFIDENT_STATES = 15
-#: The fewest pairs of frames a guess rests on (a relative error of about 10%). Of the 499
-#: pairs of the paper's 500-frame sequences, all have a confident state at 40 dB and above,
-#: 105-230 at 20 dB, 49-112 at 17 dB, 20-44 at 15 dB and 0-4 at 10 dB (6 sequences each).
-MIN_PAIRS = 50
-
-
-def log_first(p0, log_stationary):
-    """The log of the first state's distribution: ``p0``, or the stationary one."""
-    if p0 is None:
-        return log_stationary
-    with np.errstate(divide="ignore"):
-        return np.log(p0)
 
 
 # ------------------------------------------------------------------ the tracker
@@ -382,18 +234,14 @@ class AutoTracker:
         t1 = _lap(times, "emission", t0)
         if isinstance(step, str):
             choice("step", step, ("auto",))
-            s, _, n_evals = estimate_step_ml(
-                em.lc,
-                self.chain_mesh,
-                bounds=self.bounds,
-                prior=p0_c,
-                kernel=self.kernel(),
-                workers=workers,
-            )
+            kw = {"prior": p0_c, "kernel": self.kernel(), "workers": workers}
+            s, ll, n_evals = estimate_step_ml(em.lc, self.chain_mesh, bounds=self.bounds, **kw)
+            q, _, n_shape = estimate_shape_ml(em.lc, self.chain_mesh, s, ll, **kw)
+            n_evals += n_shape
         else:
-            s, n_evals = positive_scalar("step", step), 0
+            s, q, n_evals = positive_scalar("step", step), 0.0, 0
         t1 = _lap(times, "step search", t1)
-        fit = Fit(self, s, n_evals, p0_c, em, times)
+        fit = Fit(self, s, q, n_evals, p0_c, em, times)
         fit.posterior = fit.smooth(keep)
         _lap(times, "forward-backward", t1)
         return fit
@@ -409,6 +257,7 @@ class AutoTracker:
             "state_mesh_levels": self.levels,
             "motion_mesh_elements": self.chain_mesh.n_elements,
             "step": fit.step,
+            "motion_shape": fit.shape,
             "step_auto": fit.n_evals > 0,
             "step_bounds": self.bounds,
             "step_at_bound": bool(fit.n_evals > 0 and np.isclose(self.bounds, fit.step).any()),
@@ -455,12 +304,14 @@ def _lap(times: dict, name: str, since: float) -> float:
 
 @dataclass
 class Fit:
-    """What :meth:`AutoTracker.fit` chose for a sequence: the step, the first cell's prior,
+    """What :meth:`AutoTracker.fit` chose for a sequence: the step and the walk's ring radius
+    (``track/motion.py``), the first cell's prior,
     the emission (with its variances and amplitude prior), seconds per stage, and the final
     pass's (mean, spread, log-likelihood, marginals or None)."""
 
     tracker: AutoTracker
     step: float
+    shape: float
     n_evals: int
     p0: np.ndarray | None
     emission: CellEmission
@@ -468,10 +319,10 @@ class Fit:
     posterior: tuple | None = None
 
     def transition(self):
-        """The Gaussian transition of the step on the motion mesh, and its log prior."""
+        """The walk's transition on the motion mesh, and its log prior."""
         tr = self.tracker
         kernel = tr.kernel() if self.step <= tr.bounds[1] else None
-        trans, lp = gaussian_model(tr.chain_mesh, self.step, kernel)
+        trans, lp = gaussian_model(tr.chain_mesh, self.step, kernel, self.shape)
         return trans, log_first(self.p0, lp)
 
     def smooth(self, keep: bool) -> tuple:

@@ -9,9 +9,10 @@ import numpy as np
 from .. import _core
 from .._validate import choice, frames, positive_scalar, real_array
 from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstruction_for
-from .auto import AutoTracker, auto_state_mesh, gaussian_model
+from .auto import AutoTracker, auto_state_mesh
 from .hmm import core_transition, first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
+from .motion import gaussian_model
 from .paper_emission import DEFAULT_FLOOR
 from .result import contrast_sign
 

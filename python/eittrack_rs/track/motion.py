@@ -1,0 +1,229 @@
+"""The motion model of ``et.track`` and its maximum-likelihood fit to a sequence.
+
+The walk: from state j the target moves to state i with probability proportional to
+
+    k(d) = exp(-(d - q w)^2 / (2 w^2)),   d = |c_i - c_j| <= CUTOFF * step,
+
+an annular kernel of ring radius q widths (``shape`` = q; ``rust/hmm/gaussian.rs``) whose
+width w gives it the mean squared displacement 2 step^2 of a Gaussian walk of per-axis step
+``step``; q = 0 is that Gaussian walk. A larger q says the target moves about as far every
+frame and seldom stands still (the paper's walk moves to an adjacent element every frame);
+q = 0 that a short move, or none, is the likeliest.
+
+Both are fitted by the forward-algorithm likelihood of the sequence's own frames: the step
+first, as a Gaussian walk (:func:`estimate_step_ml`: a bracketing search on ``log(step)``
+between :func:`step_bounds`, started from a moment estimate, :func:`moment_step`, or
+Brent's bounded search over the range when the frames are too noisy for that estimate),
+then the shape at that step (:func:`estimate_shape_ml`): the shape keeps the displacement's
+second moment, so the step found for q = 0 stays near the optimum for the others.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from .. import _core
+from ..model.mesh import as_mesh
+from .search1d import bounded_search, bracket_search, vertex
+
+#: The step search's lower bound, in state-mesh element sizes (sqrt of the mean area): below
+#: it the Gaussian kernel keeps almost all its mass on the element itself.
+STEP_LO_ELEMENTS = 0.5
+#: The upper bound, as a fraction of the domain's diameter: a target crossing a tenth of the
+#: domain per frame and axis is beyond what a frame rate resolves.
+STEP_HI_DOMAIN = 0.1
+#: Relative precision of the step (the search's tolerance on log(step)): the errors of the
+#: paper's experiment agree to 4 decimals between 0.03 and 0.2 (docs/likelihood.md), and
+#: each halving of it costs one or two more passes.
+STEP_LOG_TOL = 0.1
+#: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
+CUTOFF = 3.0
+
+
+def element_size(mesh) -> float:
+    """The typical element length: the square root of the mean element area."""
+    return float(np.sqrt(np.mean(as_mesh(mesh).areas)))
+
+
+def domain_diameter(mesh) -> float:
+    """The largest distance between two nodes (from the convex hull's vertices)."""
+    nodes = as_mesh(mesh).nodes
+    hull = nodes[ConvexHull(nodes).vertices]
+    return float(np.sqrt(((hull[:, None, :] - hull[None, :, :]) ** 2).sum(-1).max()))
+
+
+def step_bounds(state_mesh) -> tuple[float, float]:
+    """(lowest, highest) step the search considers, in the mesh's length unit."""
+    lo = STEP_LO_ELEMENTS * element_size(state_mesh)
+    hi = STEP_HI_DOMAIN * domain_diameter(state_mesh)
+    return lo, max(hi, 2.0 * lo)
+
+
+def gaussian_model(state_mesh, step: float, kernel=None, shape: float = 0.0):
+    """The walk's transition (module docs; ``shape`` 0: the Gaussian kernel) and the log of
+    its stationary distribution (closed form). ``kernel``: a ``_core.GaussianKernel`` of the
+    state mesh whose radius covers ``CUTOFF * step``, so that many steps share one
+    neighbour search."""
+    if kernel is None:
+        kernel = _core.GaussianKernel(as_mesh(state_mesh), CUTOFF * float(step) * (1 + 1e-9))
+    trans = kernel.ring(float(step), float(shape), CUTOFF)
+    return trans, np.log(trans.stationary())
+
+
+def step_kernel(state_mesh, bounds: tuple[float, float]):
+    """The neighbour lists every step of the search needs, built once."""
+    return _core.GaussianKernel(as_mesh(state_mesh), CUTOFF * bounds[1] * (1 + 1e-9))
+
+
+def sequence_log_likelihood(log_emission: np.ndarray, trans, log_prior: np.ndarray) -> float:
+    """The forward-algorithm log-likelihood of one sequence (T, M) (up to the emission's
+    per-frame constants). The step search's only kernel call."""
+    return float(_core.log_likelihood_batch(log_emission[None], trans, log_prior)[0])
+
+
+# ------------------------------------------------------------------ the step search
+
+
+def estimate_step_ml(
+    log_emission: np.ndarray,
+    state_mesh,
+    *,
+    bounds: tuple[float, float] | None = None,
+    prior=None,
+    kernel=None,
+    workers: int = 1,
+) -> tuple[float, float, int]:
+    """The motion step that maximises the forward-algorithm likelihood of one sequence's
+    log-emissions (T, M) over a continuous range, to a relative precision of
+    :data:`STEP_LOG_TOL` in log(step): :func:`bracket_search` from :func:`moment_step`'s
+    guess, or, when the frames are too noisy for one, Brent's bounded search over the
+    whole range. ``bounds``: (lo, hi), default :func:`step_bounds`; ``prior``: the first
+    state's distribution (None: stationary); ``kernel``: :func:`step_kernel` of these
+    bounds, if already built. ``workers`` > 1: the search's first three probes (the guess
+    and its neighbours, which it needs unless the optimum lies far below) run side by side
+    on that many threads; the result is the same. Returns (step, its log-likelihood,
+    number of likelihood evaluations)."""
+    sm = as_mesh(state_mesh)
+    lo, hi = step_bounds(sm) if bounds is None else bounds
+    if not (0 < lo < hi and np.isfinite(hi)):
+        raise ValueError(f"bounds: expected 0 < lo < hi, got ({lo}, {hi})")
+    kernel = step_kernel(sm, (lo, hi)) if kernel is None else kernel
+    cache: dict[float, float] = {}
+
+    def negll(log_s: float) -> float:
+        if log_s not in cache:
+            trans, lp = gaussian_model(sm, np.exp(log_s), kernel)
+            cache[log_s] = -sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
+        return cache[log_s]
+
+    guess = moment_step(log_emission, sm)
+    log_bounds = (np.log(lo), np.log(hi))
+    if guess is None:
+        best = bounded_search(negll, log_bounds, STEP_LOG_TOL)
+    else:
+        start = np.log(max(guess, lo))
+        if workers > 1:
+            first = [start, start - STEP_LOG_TOL, start + STEP_LOG_TOL]
+            with ThreadPoolExecutor(max_workers=min(workers, len(first))) as pool:
+                list(
+                    pool.map(
+                        negll, [float(min(max(x, log_bounds[0]), log_bounds[1])) for x in first]
+                    )
+                )
+        best = bracket_search(negll, start, log_bounds, STEP_LOG_TOL)[0]
+    return float(np.exp(best)), -cache[best], len(cache)
+
+
+def moment_step(log_emission: np.ndarray, state_mesh) -> float | None:
+    """A first guess of the step from the most likely state of each frame: a Gaussian step s
+    per axis makes the squared displacement s^2 chi^2_2, of mean 2 s^2 and median
+    2 ln(2) s^2; of the two estimates the smaller (noise moves the most likely state and
+    only inflates them; the median resists its far jumps), over the pairs of frames whose
+    emissions both single out their state (:data:`CONFIDENT_STATES`). None when fewer
+    than :data:`MIN_PAIRS` pairs do: the guess would be noise's."""
+    if len(log_emission) < 2:
+        return None
+    best = np.argmax(log_emission, axis=1)
+    top = log_emission[np.arange(len(best)), best]
+    near = (log_emission > top[:, None] - NEAR_NATS).sum(axis=1)
+    pairs = np.flatnonzero(np.maximum(near[1:], near[:-1]) <= CONFIDENT_STATES)
+    if len(pairs) < MIN_PAIRS:
+        return None
+    c = as_mesh(state_mesh).centroids[best]
+    d2 = ((c[pairs + 1] - c[pairs]) ** 2).sum(axis=1)
+    return float(np.sqrt(min(d2.mean() / 2.0, np.median(d2) / (2.0 * np.log(2.0)))))
+
+
+#: A frame's "near" states are those within this many nats of its best (a factor 100).
+NEAR_NATS = np.log(100.0)
+#: A frame singles out its state when at most this many are near it: a Gaussian emission
+#: of per-axis spread sigma has about 2 pi NEAR_NATS sigma^2 / h^2 near states on elements of
+#: size h, so pi * NEAR_NATS (~15) is a spread of the order of one element. Measured on the
+#: paper's setup, the guess from such frames is within 10% of the maximum-likelihood step
+#: down to 20 dB, where the guess from all frames is 40% above it.
+CONFIDENT_STATES = 15
+#: The fewest pairs of frames a guess rests on (a relative error of about 10%). Of the 499
+#: pairs of the paper's 500-frame sequences, all have a confident state at 40 dB and above,
+#: 105-230 at 20 dB, 49-112 at 17 dB, 20-44 at 15 dB and 0-4 at 10 dB (6 sequences each).
+MIN_PAIRS = 50
+
+
+def log_first(p0, log_stationary):
+    """The log of the first state's distribution: ``p0``, or the stationary one."""
+    if p0 is None:
+        return log_stationary
+    with np.errstate(divide="ignore"):
+        return np.log(p0)
+
+
+#: The ring radii (in widths) the shape search probes after q = 0, side by side.
+SHAPE_PROBES = (1.0, 2.0)
+#: The largest ring radius searched (``rust/hmm/gaussian.rs``'s MAX_SHAPE is 4).
+SHAPE_MAX = 3.0
+#: A vertex nearer than this to a probed shape is not probed (the likelihood is flat at
+#: that scale: measured, 0.25 widths change a 500-frame sequence's by under a nat).
+SHAPE_TOL = 0.25
+
+
+def estimate_shape_ml(
+    log_emission: np.ndarray,
+    state_mesh,
+    step: float,
+    log_likelihood: float,
+    *,
+    prior=None,
+    kernel=None,
+    workers: int = 1,
+) -> tuple[float, float, int]:
+    """The ring radius q (in widths) of the annular walk of ``step`` that maximises the
+    forward-algorithm likelihood of one sequence's log-emissions (T, M): q = 0 (the Gaussian
+    walk, whose ``log_likelihood`` the step search found), the :data:`SHAPE_PROBES`, and
+    then the vertex of the parabola through the best of them and its neighbours (within
+    ``[0, SHAPE_MAX]``), or :data:`SHAPE_MAX` when the largest probe is best. The
+    :data:`SHAPE_PROBES` run side by side on ``workers`` threads. Returns (q, its
+    log-likelihood, number of likelihood evaluations)."""
+    sm = as_mesh(state_mesh)
+    vals = {0.0: log_likelihood}
+
+    def ll(q: float) -> float:
+        trans, lp = gaussian_model(sm, step, kernel, q)
+        return sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
+
+    with ThreadPoolExecutor(max_workers=max(1, min(workers, len(SHAPE_PROBES)))) as pool:
+        vals.update(zip(SHAPE_PROBES, pool.map(ll, SHAPE_PROBES)))
+    xs = sorted(vals)
+    k = int(np.argmax([vals[x] for x in xs]))
+    if k == 0:
+        return 0.0, log_likelihood, len(vals) - 1
+    if k == len(xs) - 1:
+        nxt = SHAPE_MAX
+    else:
+        v = vertex(xs[k - 1], xs[k], xs[k + 1], {x: -vals[x] for x in xs})
+        nxt = xs[k] if v is None else float(np.clip(v, xs[k - 1], xs[k + 1]))
+    if min(abs(nxt - x) for x in xs) >= SHAPE_TOL:
+        vals[nxt] = ll(nxt)
+    best = max(vals, key=vals.get)
+    return float(best), float(vals[best]), len(vals) - 1
