@@ -44,7 +44,7 @@ def main():
         err = np.mean([np.linalg.norm(r.centers - t, axis=1).mean() for r, t in zip(res, truth)])
         stages = {
             key: np.mean([r.info["seconds"][key] for r in res])
-            for key in ("step search", "forward-backward")
+            for key in ("emission", "step search", "shape search and forward-backward")
         }
         steps = np.round([r.info["step"] for r in res], 3)
         print(f"{s:g} dB: mean error {err:.4f}, steps {steps}, {dt:.2f} s/sequence {stages}")

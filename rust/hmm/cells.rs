@@ -254,7 +254,7 @@ pub fn cell_emission(
     let mut x = crate::hmm::emission::projections(y, d, par)?;
     let best: Vec<(usize, f64)> = x
         .chunks_exact(m)
-        .map(|row| crate::hmm::viterbi::first_max(row.iter().copied()))
+        .map(crate::hmm::viterbi::first_max_of)
         .collect();
     let (mismatch, var) = variances(y, |r| best[r].1, noise, mismatch)?;
     let (dof, weight) = match weight {

@@ -99,6 +99,26 @@ pub(crate) fn first_max(values: impl IntoIterator<Item = f64>) -> (usize, f64) {
     (state, best)
 }
 
+/// [`first_max`] of a slice, without the running maximum's chain of dependent steps: the
+/// largest by eight interleaved maxima, then the first entry equal to it (the emission's
+/// best state per frame over thousands of states).
+pub(crate) fn first_max_of(values: &[f64]) -> (usize, f64) {
+    let mut lanes = [f64::NEG_INFINITY; 8];
+    let chunks = values.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..8 {
+            lanes[k] = if c[k] > lanes[k] { c[k] } else { lanes[k] };
+        }
+    }
+    let (_, best) = first_max(lanes.iter().chain(rest).copied());
+    if best == f64::NEG_INFINITY {
+        return (0, best);
+    }
+    let state = values.iter().position(|&v| v == best).unwrap_or(0);
+    (state, best)
+}
+
 pub fn infeasible() -> Error {
     Error::infeasible(
         "log_emission",
@@ -176,6 +196,26 @@ fn run<B: BackPointer>(
 
 #[cfg(test)]
 mod tests {
+    /// The slice version against the running maximum, with ties, NaN and infinities.
+    #[test]
+    fn first_max_of_a_slice_is_first_max() {
+        let cases: Vec<Vec<f64>> = vec![
+            vec![],
+            vec![f64::NAN, f64::NEG_INFINITY, f64::NAN],
+            vec![1.0, 3.0, 3.0, 2.0, 3.0, f64::NAN, 0.5, 3.0, 3.0, 1.0, 3.0],
+            (0..37).map(|i| ((i * 7919) % 23) as f64).collect(),
+            (0..40)
+                .map(|i| if i == 39 { f64::INFINITY } else { -(i as f64) })
+                .collect(),
+        ];
+        for v in cases {
+            let a = first_max(v.iter().copied());
+            let b = first_max_of(&v);
+            assert_eq!(a.0, b.0, "{v:?}");
+            assert_eq!(a.1.to_bits(), b.1.to_bits(), "{v:?}");
+        }
+    }
+
     use super::*;
 
     /// Brute force over all M^T sequences.

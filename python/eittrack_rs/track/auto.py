@@ -236,12 +236,19 @@ class AutoTracker:
             choice("step", step, ("auto",))
             kw = {"prior": p0_c, "kernel": self.kernel(), "workers": workers}
             s, ll, n_evals = estimate_step_ml(em.lc, self.chain_mesh, bounds=self.bounds, **kw)
-            q, _, n_shape = estimate_shape_ml(em.lc, self.chain_mesh, s, ll, **kw)
-            n_evals += n_shape
-        else:
-            s, q, n_evals = positive_scalar("step", step), 0.0, 0
-        t1 = _lap(times, "step search", t1)
-        fit = Fit(self, s, q, n_evals, p0_c, em, times)
+            t1 = _lap(times, "step search", t1)
+
+            def final(q: float) -> tuple:
+                return Fit(self, s, q, 0, p0_c, em, times).smooth(keep)
+
+            q, _, n_shape, post = estimate_shape_ml(
+                em.lc, self.chain_mesh, s, ll, final=final, **kw
+            )
+            fit = Fit(self, s, q, n_evals + n_shape, p0_c, em, times, post)
+            # The final pass runs within the shape search (beside its last probe).
+            _lap(times, "shape search and forward-backward", t1)
+            return fit
+        fit = Fit(self, positive_scalar("step", step), 0.0, 0, p0_c, em, times)
         fit.posterior = fit.smooth(keep)
         _lap(times, "forward-backward", t1)
         return fit

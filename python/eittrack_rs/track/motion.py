@@ -197,14 +197,20 @@ def estimate_shape_ml(
     prior=None,
     kernel=None,
     workers: int = 1,
-) -> tuple[float, float, int]:
+    final=None,
+) -> tuple[float, float, int, object]:
     """The ring radius q (in widths) of the annular walk of ``step`` that maximises the
     forward-algorithm likelihood of one sequence's log-emissions (T, M): q = 0 (the Gaussian
-    walk, whose ``log_likelihood`` the step search found), the :data:`SHAPE_PROBES`, and
-    then the vertex of the parabola through the best of them and its neighbours (within
-    ``[0, SHAPE_MAX]``), or :data:`SHAPE_MAX` when the largest probe is best. The
-    :data:`SHAPE_PROBES` run side by side on ``workers`` threads. Returns (q, its
-    log-likelihood, number of likelihood evaluations)."""
+    walk, whose ``log_likelihood`` the step search found), the :data:`SHAPE_PROBES` (side by
+    side on ``workers`` threads), and then the vertex of the parabola through the best of
+    them and its neighbours (within ``[0, SHAPE_MAX]``), or :data:`SHAPE_MAX` when the
+    largest probe is best.
+
+    ``final``: q -> a tuple whose third entry is the log-likelihood (the final pass,
+    ``auto.cell_posterior``), run on the shape found; with ``workers`` > 1 the last probe is
+    such a pass, beside the pass of the best shape so far, and the better of the two is the
+    result: the final pass costs no time of its own. Returns (q, its log-likelihood, number
+    of evaluations, ``final(q)`` or None)."""
     sm = as_mesh(state_mesh)
     vals = {0.0: log_likelihood}
 
@@ -214,16 +220,29 @@ def estimate_shape_ml(
 
     with ThreadPoolExecutor(max_workers=max(1, min(workers, len(SHAPE_PROBES)))) as pool:
         vals.update(zip(SHAPE_PROBES, pool.map(ll, SHAPE_PROBES)))
+    nxt, cur = next_shape(vals), max(vals, key=vals.get)
+    n = len(vals) - 1 + (nxt is not None)
+    if final is not None and nxt is not None and workers > 1:
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            done = dict(zip((cur, nxt), pool.map(final, (cur, nxt))))
+        best = max(done, key=lambda q: done[q][2])
+        return float(best), float(done[best][2]), n, done[best]
+    if nxt is not None:
+        vals[nxt] = ll(nxt)
+    best = max(vals, key=vals.get)
+    return float(best), float(vals[best]), n, None if final is None else final(best)
+
+
+def next_shape(vals: dict) -> float | None:
+    """The shape to probe after the first ones (:func:`estimate_shape_ml`), or None: the best
+    is the Gaussian walk (q = 0), or the vertex lies within :data:`SHAPE_TOL` of a probe."""
     xs = sorted(vals)
     k = int(np.argmax([vals[x] for x in xs]))
     if k == 0:
-        return 0.0, log_likelihood, len(vals) - 1
+        return None
     if k == len(xs) - 1:
         nxt = SHAPE_MAX
     else:
         v = vertex(xs[k - 1], xs[k], xs[k + 1], {x: -vals[x] for x in xs})
         nxt = xs[k] if v is None else float(np.clip(v, xs[k - 1], xs[k + 1]))
-    if min(abs(nxt - x) for x in xs) >= SHAPE_TOL:
-        vals[nxt] = ll(nxt)
-    best = max(vals, key=vals.get)
-    return float(best), float(vals[best]), len(vals) - 1
+    return nxt if min(abs(nxt - x) for x in xs) >= SHAPE_TOL else None
