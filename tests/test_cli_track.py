@@ -200,6 +200,9 @@ def _bad_inputs(d, data) -> dict:
         "--animate with --online": (["-", "--online", "--animate", *ref], "--animate"),
         "--max-targets with hmm": ([d / "frames.csv", "--max-targets", "2", "--method", "hmm",
                                     *ref], "--max-targets"),
+        "--errors with hmm": ([d / "frames.csv", "--errors", "relative", "--method", "hmm",
+                               *ref], "--errors"),
+        "--errors with --online": (["-", "--online", "--errors", "relative", *ref], "--errors"),
         "--calibration offline": ([d / "frames.csv", "--calibration", d / "frames.csv", *ref],
                                   "--calibration"),
         "--calibration with hmm": (["-", "--online", "--method", "hmm", "--calibration",
@@ -406,6 +409,21 @@ def test_default_method_is_et_track_with_its_spread(tmp_path, data, model):
     assert (rows[:, 6] >= 0).all() and (rows[:, 6] > 0).mean() > 0.5
     info = json.loads((out / "info.json").read_text())
     assert set(info) == set(ref.info)
+    assert info["errors"] == "absolute"
+
+
+@pytest.mark.skipif(not HAS_TRACK, reason="et.track (track/auto.py) is not merged yet")
+def test_relative_errors_are_et_tracks(tmp_path, data, model):
+    """``--errors relative``: ``et.track(..., errors="relative")``'s positions."""
+    from eittrack_rs.track.auto import track
+
+    mesh, protocol, _ = model
+    out = tmp_path / "out"
+    args = write_inputs(tmp_path, data)["npy"]
+    assert run(*args, "--contrast", "insulating", "--errors", "relative", "--out", out) == 0
+    ref = track(data["y"], mesh, protocol=protocol, contrast="insulating", errors="relative")
+    np.testing.assert_allclose(positions(out)[1][:, 1:3], ref.centers, atol=2e-6)
+    assert json.loads((out / "info.json").read_text())["errors"] == "relative"
 
 
 @pytest.mark.skipif(not HAS_MULTI, reason="et.track_multi (track/multi.py) is not merged yet")

@@ -142,25 +142,33 @@ def circle_fit_rms(centers: np.ndarray) -> float:
     return float(np.sqrt(np.mean((r - np.sqrt(c + cx**2 + cy**2)) ** 2)))
 
 
-def test_et_track_on_the_tank_with_its_real_electrodes(iirc):
+@pytest.mark.parametrize(
+    ("electrode_width", "errors", "bound"),
+    [(0.1, "absolute", 0.045), (0.1, "relative", 0.042), (None, "relative", 0.039)],
+)
+def test_et_track_on_the_tank_with_its_real_electrodes(iirc, electrode_width, errors, bound):
     """The tank's electrodes as they are (1 cm on a 20 cm tank: complete-electrode-model
-    electrodes 0.1 rad wide), the same model for the calibration (the reference frame in the
-    model's units) and for et.track's state dictionary. Criteria of issue 11: monotone in at
-    least 98% of steps, 2.6 to 3.0 turns. The best-fit-circle rms is 0.040 here, against JAC's
-    0.036 on the same model (docs/real-data.md: an elliptical distortion of about 0.03 that
-    both share, and a frame-to-frame jitter of about 0.02); the bound 0.045 is the measured
-    value with a margin, the paper HMM's 0.045-0.047 on these data."""
-    mesh = et.disk_mesh(L, h0=0.1, electrode_width=0.1)
+    electrodes 0.1 rad wide; None: point electrodes, the CLI's model), the same model for the
+    calibration (the reference frame in the model's units) and for et.track's state
+    dictionary. Criteria of issue 11: monotone in at least 98% of steps, 2.6 to 3.0 turns.
+    Best-fit-circle rms measured (docs/real-data.md, "What limits the circle": an ellipse of
+    about 0.03 that JAC shares and the reference frame rules out as the tank's or the
+    electrodes' shape, and a frame-to-frame jitter of about 0.02 in the data): 0.040 with
+    absolute errors (bound 0.045, the paper HMM's 0.045-0.047 on these data), 0.039 with
+    errors relative to |v0| (bound 0.042) and 0.036 on point electrodes (bound 0.039); the
+    margins, about 0.003, are the spread of the variants measured there (0.038-0.040).
+    JAC: 0.036 and 0.035 on the two models."""
+    mesh = et.disk_mesh(L, h0=0.1, electrode_width=electrode_width)
     protocol = et.Protocol.adjacent(L)
     fwd = et.ForwardModel(mesh, protocol)
     y = et.calibrate(
         et.from_eidors_layout(iirc["v_rotate"]), et.from_eidors_layout(iirc["v_reference"])[0], fwd
     )
-    res = et.track(y, mesh, protocol=protocol, contrast="insulating")
+    res = et.track(y, mesh, protocol=protocol, contrast="insulating", errors=errors)
     m = motion(res.centers)
     assert m["monotone"] >= 0.98, m
     assert 2.6 <= abs(m["turns"]) <= 3.0, m
-    assert circle_fit_rms(res.centers) <= 0.045
+    assert circle_fit_rms(res.centers) <= bound
     assert res.spread.shape == (N_FRAMES,) and np.isfinite(res.spread).all()
     assert res.info["state_mesh_elements"] > mesh.n_elements
 

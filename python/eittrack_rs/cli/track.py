@@ -69,6 +69,14 @@ def add_track_parser(sub) -> None:
         "with the likelihood emission. With --online: track or hmm",
     )
     t.add_argument(
+        "--errors",
+        choices=("absolute", "relative"),
+        default="absolute",
+        help="et.track's error model (--method track, offline; default %(default)s): "
+        "relative weighs each channel by 1/|v0|, the model's empty-tank voltage, as the "
+        "calibration's per-channel relative model errors suggest",
+    )
+    t.add_argument(
         "--part",
         choices=("real", "abs"),
         default="real",
@@ -160,6 +168,10 @@ def _check_options(args) -> None:
         raise ValueError(
             "--max-targets: uses et.track_multi; not with --online or another --method"
         )
+    if args.errors != "absolute" and (
+        args.online or args.method != "track" or args.max_targets is not None
+    ):
+        raise ValueError("--errors: et.track's error model; only with --method track, offline")
     if args.animate and (args.online or args.max_targets is not None):
         raise ValueError("--animate: draws one offline track; not with --online or --max-targets")
 
@@ -183,7 +195,7 @@ def _track(args, y, mesh, protocol):
     if args.method == "track":
         from ..track.auto import track
 
-        res = track(y, mesh, protocol=protocol, contrast=args.contrast)
+        res = track(y, mesh, protocol=protocol, contrast=args.contrast, errors=args.errors)
     elif args.method == "jac":
         res = track_jac(y, mesh, lam=lam, protocol=protocol, contrast=args.contrast)
     elif args.method == "kf":

@@ -298,7 +298,9 @@ class AutoTracker:
     _kernel: object = field(default=None, repr=False)
 
     @classmethod
-    def build(cls, mesh, *, protocol=None, contrast="conductive", state_mesh="auto"):
+    def build(
+        cls, mesh, *, protocol=None, contrast="conductive", state_mesh="auto", errors="absolute"
+    ):
         t0 = time.perf_counter()
         m = as_mesh(mesh)
         prot = as_protocol(protocol, m.n_electrodes)
@@ -315,7 +317,7 @@ class AutoTracker:
                     f"state_mesh: expected {m.n_electrodes} electrodes (as mesh), "
                     f"got {sm.n_electrodes}"
                 )
-        lik = LikelihoodEmission(sm, protocol=prot, contrast=contrast)
+        lik = LikelihoodEmission(sm, protocol=prot, contrast=contrast, errors=errors)
         if isinstance(state_mesh, str) and levels >= 1:
             chain, size = (m.refined(levels - 1) if levels > 1 else m), 4
         else:
@@ -352,6 +354,7 @@ class AutoTracker:
         at construction or estimated from ``y``, and the amplitude prior and the
         composite-likelihood weight given or estimated from ``y`` (``rust/hmm/cells.rs``)."""
         lik = self.emission
+        y = lik.weigh(y)
         noise = noise_variance(y) if lik.noise_var is None else lik.noise_var
         lc, within, mismatch, amp, dof, w = _core.cell_emission(
             y,
@@ -413,6 +416,7 @@ class AutoTracker:
             "step_bounds": self.bounds,
             "step_at_bound": bool(fit.n_evals > 0 and np.isclose(self.bounds, fit.step).any()),
             "step_evaluations": fit.n_evals,
+            "errors": self.emission.errors,
             "noise_var": em.noise,
             "mismatch_var": em.mismatch,
             "amplitude": None if amp is None else amp[0],
@@ -494,6 +498,7 @@ def track(
     step="auto",
     prior=None,
     return_posterior: bool = False,
+    errors: str = "absolute",
 ):
     """Track a target: the recommended tracker, with every choice made from the data.
 
@@ -514,6 +519,11 @@ def track(
     prior : the first state's distribution over the state mesh, or a state index; None: the
         motion model's stationary distribution.
     return_posterior : keep the (T, M) marginals in ``result.posterior``.
+    errors : "absolute" (the same error variance on every channel) or "relative" (errors in
+        proportion to the channel's empty-surface voltage |v0_k| of the model: for frames
+        from ``et.calibrate``, whose model errors are per-channel relative ones;
+        :class:`LikelihoodEmission`). ``info["noise_var"]`` and ``info["mismatch_var"]``
+        are then those of the weighted channels.
 
     Returns
     -------
@@ -528,7 +538,7 @@ def track(
     arr = real_array("y", y)
     if arr.ndim not in (2, 3):
         raise ValueError(f"y: expected (T, n_meas) or (B, T, n_meas) frames, got shape {arr.shape}")
-    tracker, built = cached_tracker(mesh, protocol, contrast, state_mesh)
+    tracker, built = cached_tracker(mesh, protocol, contrast, state_mesh, errors)
     seqs = arr if arr.ndim == 3 else arr[None]
     n = tracker.n_meas
     if seqs.shape[2] != n or seqs.shape[1] == 0:
@@ -543,13 +553,15 @@ def track(
     return out if arr.ndim == 3 else out[0]
 
 
-#: How many (mesh, protocol, contrast, state mesh) models ``et.track`` keeps built.
+#: How many (mesh, protocol, contrast, state mesh, errors) models ``et.track`` keeps built.
 CACHED_TRACKERS = 4
 _TRACKERS: OrderedDict = OrderedDict()
 _TRACKERS_LOCK = threading.Lock()
 
 
-def cached_tracker(mesh, protocol, contrast, state_mesh) -> tuple[AutoTracker, float]:
+def cached_tracker(
+    mesh, protocol, contrast, state_mesh, errors="absolute"
+) -> tuple[AutoTracker, float]:
     """The :class:`AutoTracker` of these arguments, built on first use and kept for the
     next calls with equal ones (compared by content: their pickles), and the seconds spent
     building it in this call (0 when kept). A tracker's ``fit`` does not change it, so
@@ -557,13 +569,13 @@ def cached_tracker(mesh, protocol, contrast, state_mesh) -> tuple[AutoTracker, f
     m = as_mesh(mesh)
     prot = as_protocol(protocol, m.n_electrodes)
     sm = state_mesh if state_mesh is None or isinstance(state_mesh, str) else as_mesh(state_mesh)
-    key = hashlib.sha1(pickle.dumps((m, prot, contrast, sm))).digest()
+    key = hashlib.sha1(pickle.dumps((m, prot, contrast, sm, errors))).digest()
     with _TRACKERS_LOCK:
         if key in _TRACKERS:
             _TRACKERS.move_to_end(key)
             return _TRACKERS[key], 0.0
     t0 = time.perf_counter()
-    tracker = AutoTracker.build(m, protocol=prot, contrast=contrast, state_mesh=sm)
+    tracker = AutoTracker.build(m, protocol=prot, contrast=contrast, state_mesh=sm, errors=errors)
     with _TRACKERS_LOCK:
         _TRACKERS[key] = tracker
         while len(_TRACKERS) > CACHED_TRACKERS:

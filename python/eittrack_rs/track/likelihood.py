@@ -21,6 +21,11 @@ v = sigma^2 + tau^2 has two parts, both estimated from the frames themselves:
 - model mismatch tau^2: the part of the best-fit residual that the noise does not explain
   (the state mesh is not the true surface; the target is not exactly an element). At high
   SNR it dominates; without it the emission would be overconfident.
+
+``errors="relative"`` takes the errors of channel k in proportion to the model's empty-
+surface voltage |v0_k| instead (what ``et.calibrate``'s per-channel relative model error
+gives): the frames and the dictionary are both divided by |v0_k| / rms(v0) first, and the
+model above holds for the weighted channels.
 """
 
 from __future__ import annotations
@@ -85,7 +90,9 @@ class LikelihoodEmission:
     The dictionary is built once (``ForwardModel.dictionary`` at the background ``sigma0``
     and a target ``TARGET_CONTRAST`` times more, or less for ``contrast="insulating"``,
     conductive). ``noise_var_`` and ``mismatch_var_`` are set by :meth:`log_emission` (or
-    fixed by passing ``noise_var`` / ``mismatch_var``).
+    fixed by passing ``noise_var`` / ``mismatch_var``; they are then in the units of the
+    weighted channels, :meth:`weigh`). ``errors``: "absolute" (the same error variance on
+    every channel) or "relative" (in proportion to the channel's |v0|, module docstring).
     """
 
     def __init__(
@@ -97,29 +104,39 @@ class LikelihoodEmission:
         sigma0: float = 1.0,
         noise_var: float | None = None,
         mismatch_var: float | None = None,
+        errors: str = "absolute",
     ):
         self.state_mesh = as_mesh(state_mesh)
         self.protocol = as_protocol(protocol, self.state_mesh.n_electrodes)
         self.contrast = choice("contrast", contrast, ("conductive", "insulating"))
+        self.errors = choice("errors", errors, ERRORS)
         self.sigma0 = float(sigma0)
         self.noise_var = noise_var
         self.mismatch_var = mismatch_var
         fwd = ForwardModel(self.state_mesh, self.protocol)
         ratio = TARGET_CONTRAST if contrast == "conductive" else 1.0 / TARGET_CONTRAST
-        d = fwd.dictionary(self.sigma0, self.sigma0 * ratio) - fwd.solve(self.sigma0)
+        v0 = fwd.solve(self.sigma0)
+        self.weights_ = None if errors == "absolute" else relative_weights(v0)
+        d = self.weigh(fwd.dictionary(self.sigma0, self.sigma0 * ratio) - v0)
         norms = np.linalg.norm(d, axis=1)
         if (norms == 0).any():
             raise ValueError("state_mesh: an element has no effect on any measurement")
         self.norms_ = norms
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
 
+    def weigh(self, y: np.ndarray) -> np.ndarray:
+        """Frames (..., n_meas) in the weighted channels the emission models: ``y`` itself
+        for ``errors="absolute"``, else ``y`` times :func:`relative_weights` (C-contiguous)."""
+        return y if self.weights_ is None else np.ascontiguousarray(y * self.weights_)
+
     def emission(
         self, y: np.ndarray, noise: float | None = None
     ) -> tuple[np.ndarray, float, float]:
         """(log-emissions (T, M), noise, mismatch) for frames ``y`` (T, n_meas), C-contiguous:
-        the noise fixed at construction, else ``noise`` (the same frames' estimate, made once
-        for several state meshes), else from the spectrum; the rest in Rust (one matrix
+        the noise fixed at construction, else ``noise`` (the same weighted frames' estimate,
+        made once for several state meshes), else from the spectrum; the rest in Rust (one matrix
         product)."""
+        y = self.weigh(y)
         if self.noise_var is not None:
             noise = self.noise_var
         elif noise is None:
@@ -143,6 +160,22 @@ class LikelihoodEmission:
     def log_emission_batch(self, y: np.ndarray) -> np.ndarray:
         """(B, T, M) for B sequences (B, T, n_meas), each with its own variances."""
         return np.stack([self.emission(np.ascontiguousarray(seq))[0] for seq in y])
+
+
+#: The error models of :class:`LikelihoodEmission` (``errors``).
+ERRORS = ("absolute", "relative")
+
+
+def relative_weights(v0: np.ndarray) -> np.ndarray:
+    """Channel weights rms(v0) / |v0_k| (n_meas,): errors in proportion to |v0_k| become
+    equal on every weighted channel, and the weighted frames keep the scale of the raw ones."""
+    a = np.abs(np.asarray(v0, dtype=np.float64))
+    if not (a > 0).all():
+        raise ValueError(
+            f'errors="relative": the model\'s empty-surface voltage is zero on channel '
+            f"{int(np.flatnonzero(a <= 0)[0])}, so no error can be relative to it"
+        )
+    return np.sqrt(np.mean(a**2)) / a
 
 
 #: Candidate motion-model steps (per-axis std of a frame's displacement, disk radius = 1).
