@@ -13,7 +13,12 @@ the circle"). On the CEM model of the tank (``disk_mesh(16, h0=0.1, electrode_wi
    and elliptical (axes 1.03 and 1 / 1.03);
 4. per-channel weights for et.track's likelihood (``errors="relative"``: errors relative to
    the channel's v0; or the best-fit residual's per-channel rms), and the static residual
-   subtracted; the same on the point-electrode model (the CLI's).
+   subtracted; the same on the point-electrode model (the CLI's);
+5. the electrode model fitted to the reference's shape (width and contact impedance), and
+   et.track with the best fit;
+6. the rod's size: the frames' relative changes against simulated disks', and et.track
+   with a dictionary of insulating disks of radius rho (the amplitude fitted to the frames
+   is 1 where rho is the rod's size to the model).
 
     cd /tmp && PYTHONPATH=/work/wt/iirc/python python /work/wt/iirc/benches/diagnose_iirc.py
 
@@ -23,13 +28,16 @@ The data file is read from ``$EITTRACK_SHARED/data/eidors/`` (default ``/work/sh
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import scipy.io
 
 import eittrack_rs as et
+import eittrack_rs.track.likelihood as likelihood
 from eittrack_rs.track.auto import AutoTracker
+from eittrack_rs.track.likelihood import relative_weights
 
 L = 16
 PROTOCOL = et.Protocol.adjacent(L)
@@ -71,6 +79,18 @@ def describe(name: str, c: np.ndarray) -> None:
         f"monotone {np.mean(steps >= -0.01):.2f}",
         flush=True,
     )
+
+
+@contextmanager
+def contact_impedance(z: float):
+    """et.track's dictionary built with contact impedance ``z`` (its forward model takes the
+    default otherwise)."""
+    original = likelihood.ForwardModel
+    likelihood.ForwardModel = lambda m, p: original(m, p, contact_impedance=z)
+    try:
+        yield
+    finally:
+        likelihood.ForwardModel = original
 
 
 def insulating(y, mesh, weights=None, errors="absolute"):
@@ -158,9 +178,10 @@ def describe_reference(name: str, mesh, reference: np.ndarray) -> None:
 # ------------------------------------------------------------------ simulated tanks
 
 
-def simulated(axis: float, blur: bool, frames: int = 100, radius: float = 0.45):
-    """Absolute frames and reference of a 2 cm insulating rod turning 2.8 times on a circle
-    in a tank with axes (axis, 1 / axis), on a finer CEM mesh than the model's. ``blur``:
+def simulated(axis: float, blur: bool, frames: int = 100, radius: float = 0.45, rod: float = 0.1):
+    """Absolute frames and reference of an insulating rod (radius ``rod``: 0.1, 2 cm) turning
+    2.8 times on a circle in a tank with axes (axis, 1 / axis), on a finer CEM mesh than the
+    model's. ``blur``:
     drive i of a frame sees the rod i / 16 of a frame later (sequential drives)."""
     fine = et.disk_mesh(L, h0=0.04, electrode_width=0.1, seed=1)
     fine = et.Mesh(fine.nodes * [axis, 1 / axis], fine.elements, fine.electrodes)
@@ -171,7 +192,7 @@ def simulated(axis: float, blur: bool, frames: int = 100, radius: float = 0.45):
 
     def volts(t: float) -> np.ndarray:
         p = radius * np.array([np.cos(omega * t), np.sin(omega * t)])
-        inside = np.clip((0.1 - np.hypot(*(cent - p).T)) / size + 0.5, 0, 1)
+        inside = np.clip((rod - np.hypot(*(cent - p).T)) / size + 0.5, 0, 1)
         return fwd.solve(1.0 - inside * (1 - 1e-3))
 
     out = np.zeros((frames, len(PAIRS)))
@@ -184,6 +205,58 @@ def simulated(axis: float, blur: bool, frames: int = 100, radius: float = 0.45):
     return out, fwd.solve(1.0)
 
 
+def reference_fit(ref: np.ndarray) -> None:
+    """log(r / v0) less gains over electrode widths and contact impedances, and et.track on
+    the best (the calibration and the dictionary with the same model)."""
+    lref = np.log(np.abs(np.real(ref)))
+    best = None
+    for width in (0.02, 0.05, 0.1, 0.15, 0.2, 0.25):
+        mesh = et.disk_mesh(L, h0=0.1, electrode_width=width)
+        for z in (0.001, 0.01, 0.1, 1.0):
+            v0 = et.ForwardModel(mesh, PROTOCOL, contact_impedance=z).solve(1.0)
+            rms = float(np.std(OFF_GAINS @ (lref - np.log(np.abs(v0)))))
+            print(f"  width {width:<5} z {z:<6} log-ratio less gains rms {rms:.4f}")
+            best = min(best or (rms, width, z), (rms, width, z))
+    rms, width, z = best
+    mesh = et.disk_mesh(L, h0=0.1, electrode_width=width)
+    with contact_impedance(z):
+        y = et.calibrate(FRAMES[0], ref, et.ForwardModel(mesh, PROTOCOL, contact_impedance=z))
+        describe(f"et.track, width {width}, z {z}", insulating(y, mesh)[1])
+
+
+def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
+    """et.track with each state an insulating disk of radius ``rho`` at its centroid (on a
+    finer mesh, each element's share inside the disk linear over one element size), and the
+    median amplitude fitted to the frames in the disk's units (1: the disk as it is)."""
+    fine = et.disk_mesh(L, h0=0.05, electrode_width=0.1, seed=2)
+    fwd = et.ForwardModel(fine, PROTOCOL)
+    cent, size = fine.centroids, np.sqrt(fine.areas)
+    tr = AutoTracker.build(mesh, protocol=PROTOCOL, contrast="insulating", errors=errors)
+    sigma = [
+        1.0 - np.clip((rho - np.hypot(*(cent - p).T)) / size + 0.5, 0, 1) * (1 - 1e-3)
+        for p in tr.state_mesh.centroids
+    ]
+    w = relative_weights(et.ForwardModel(mesh, PROTOCOL).solve(1.0)) if errors == "relative" else 1
+    d = (fwd.solve_many(np.array(sigma)) - fwd.solve(1.0)) * w
+    lik = tr.emission
+    lik.norms_ = np.linalg.norm(d, axis=1)
+    lik.directions_ = np.ascontiguousarray(d / lik.norms_[:, None])
+    tr.scales = lik.norms_ / tr.state_mesh.areas
+    yw = lik.weigh(np.ascontiguousarray(y))
+    proj = yw @ lik.directions_.T
+    best = np.argmax(proj, axis=1)
+    amp = float(np.median(proj[np.arange(len(y)), best] / lik.norms_[best]))
+    return tr.track(np.ascontiguousarray(y)).centers, amp
+
+
+def rod_changes(frames: np.ndarray, ref: np.ndarray) -> str:
+    rel = np.abs((np.real(frames) - np.real(ref)) / np.real(ref))
+    return f"relative change median {np.median(rel):.3f}, largest {rel.max():.2f}"
+
+
+FRAMES: list = []
+
+
 def main() -> None:
     print(f"load average {os.getloadavg()}")
     data = scipy.io.loadmat(SHARED / "data" / "eidors" / "iirc_data_2006.mat")
@@ -192,6 +265,7 @@ def main() -> None:
     mesh = et.disk_mesh(L, h0=0.1, electrode_width=0.1)
     fwd = et.ForwardModel(mesh, PROTOCOL)
     y = et.calibrate(frames, ref, fwd)
+    FRAMES.append(frames)
 
     print("1. the IIRC tracks")
     for lam in (0.001, 0.003, 0.01, 0.03, 0.1):
@@ -243,6 +317,25 @@ def main() -> None:
         jac, auto = insulating(yp, point, errors=errors)
         describe(f"point electrodes, errors={errors}", auto)
     describe("point electrodes, JAC", jac)
+
+    print("5. the electrode model fitted to the reference")
+    reference_fit(ref)
+
+    print("6. the rod's size")
+    print(f"  IIRC frames: {rod_changes(frames, ref)}")
+    for rho in (0.1, 0.2):
+        f, r = simulated(1.0, False, rod=rho)
+        print(f"  simulated rod of radius {rho}: {rod_changes(f, r)}")
+        if rho == 0.2:
+            sim = et.calibrate(f, r, fwd)
+            describe("  et.track", insulating(sim, mesh)[1])
+            centers, amp = disk_dictionary(sim, mesh, rho, "absolute")
+            describe(f"  its disk dictionary rho {rho} (amplitude {amp:.2f})", centers)
+    for errors in ("absolute", "relative"):
+        for rho in (0.1, 0.15, 0.2, 0.25, 0.3):
+            centers, amp = disk_dictionary(y, mesh, rho, errors)
+            describe(f"{errors}, rho {rho} (amplitude {amp:.2f})", centers)
+    print(f"load average {os.getloadavg()}")
 
 
 if __name__ == "__main__":
