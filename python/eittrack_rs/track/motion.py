@@ -27,7 +27,7 @@ from scipy.spatial import ConvexHull
 
 from .. import _core
 from ..model.mesh import as_mesh
-from .search1d import bounded_search, bracket_search, vertex
+from .search1d import bounded_search, bracket_search
 
 #: The step search's lower bound, in state-mesh element sizes (sqrt of the mean area): below
 #: it the Gaussian kernel keeps almost all its mass on the element itself.
@@ -179,13 +179,11 @@ def log_first(p0, log_stationary):
         return np.log(p0)
 
 
-#: The ring radii (in widths) the shape search probes after q = 0, side by side.
-SHAPE_PROBES = (1.0, 2.0)
-#: The largest ring radius searched (``rust/hmm/gaussian.rs``'s MAX_SHAPE is 4).
-SHAPE_MAX = 3.0
-#: A vertex nearer than this to a probed shape is not probed (the likelihood is flat at
-#: that scale: measured, 0.25 widths change a 500-frame sequence's by under a nat).
-SHAPE_TOL = 0.25
+#: The ring radii (in widths) the shape search tries besides q = 0 (the Gaussian walk), side
+#: by side. The likelihood is flat in q at this scale: measured on the experiment's walk,
+#: adding the vertex of the parabola through the three best (a fourth pass) changed the
+#: mean error by under 1e-4 (16 sequences at 20 dB, 12 at 100 dB).
+SHAPES = (1.0, 2.0)
 
 
 def estimate_shape_ml(
@@ -199,50 +197,30 @@ def estimate_shape_ml(
     workers: int = 1,
     final=None,
 ) -> tuple[float, float, int, object]:
-    """The ring radius q (in widths) of the annular walk of ``step`` that maximises the
-    forward-algorithm likelihood of one sequence's log-emissions (T, M): q = 0 (the Gaussian
-    walk, whose ``log_likelihood`` the step search found), the :data:`SHAPE_PROBES` (side by
-    side on ``workers`` threads), and then the vertex of the parabola through the best of
-    them and its neighbours (within ``[0, SHAPE_MAX]``), or :data:`SHAPE_MAX` when the
-    largest probe is best.
+    """The ring radius q (in widths) of the annular walk of ``step``, of q = 0 (the Gaussian
+    walk, whose ``log_likelihood`` the step search found) and the :data:`SHAPES`, with the
+    largest forward-algorithm likelihood of one sequence's log-emissions (T, M).
 
     ``final``: q -> a tuple whose third entry is the log-likelihood (the final pass,
-    ``auto.cell_posterior``), run on the shape found; with ``workers`` > 1 the last probe is
-    such a pass, beside the pass of the best shape so far, and the better of the two is the
-    result: the final pass costs no time of its own. Returns (q, its log-likelihood, number
-    of evaluations, ``final(q)`` or None)."""
+    ``auto.cell_posterior``), run on the shape found. With ``workers`` > 1 the
+    :data:`SHAPES` are tried by such passes, side by side, so that the final pass costs no
+    time of its own unless q = 0 wins; otherwise by forward passes, then ``final`` once.
+    Returns (q, its log-likelihood, number of evaluations, ``final(q)`` or None)."""
     sm = as_mesh(state_mesh)
-    vals = {0.0: log_likelihood}
+    n = len(SHAPES)
+    if final is not None and workers > 1:
+        with ThreadPoolExecutor(max_workers=min(workers, n)) as pool:
+            done = dict(zip(SHAPES, pool.map(final, SHAPES)))
+        best = max(done, key=lambda q: done[q][2])
+        if done[best][2] >= log_likelihood:
+            return float(best), float(done[best][2]), n, done[best]
+        return 0.0, log_likelihood, n, final(0.0)
 
     def ll(q: float) -> float:
         trans, lp = gaussian_model(sm, step, kernel, q)
         return sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
 
-    with ThreadPoolExecutor(max_workers=max(1, min(workers, len(SHAPE_PROBES)))) as pool:
-        vals.update(zip(SHAPE_PROBES, pool.map(ll, SHAPE_PROBES)))
-    nxt, cur = next_shape(vals), max(vals, key=vals.get)
-    n = len(vals) - 1 + (nxt is not None)
-    if final is not None and nxt is not None and workers > 1:
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            done = dict(zip((cur, nxt), pool.map(final, (cur, nxt))))
-        best = max(done, key=lambda q: done[q][2])
-        return float(best), float(done[best][2]), n, done[best]
-    if nxt is not None:
-        vals[nxt] = ll(nxt)
+    with ThreadPoolExecutor(max_workers=max(1, min(workers, n))) as pool:
+        vals = {0.0: log_likelihood, **dict(zip(SHAPES, pool.map(ll, SHAPES)))}
     best = max(vals, key=vals.get)
     return float(best), float(vals[best]), n, None if final is None else final(best)
-
-
-def next_shape(vals: dict) -> float | None:
-    """The shape to probe after the first ones (:func:`estimate_shape_ml`), or None: the best
-    is the Gaussian walk (q = 0), or the vertex lies within :data:`SHAPE_TOL` of a probe."""
-    xs = sorted(vals)
-    k = int(np.argmax([vals[x] for x in xs]))
-    if k == 0:
-        return None
-    if k == len(xs) - 1:
-        nxt = SHAPE_MAX
-    else:
-        v = vertex(xs[k - 1], xs[k], xs[k + 1], {x: -vals[x] for x in xs})
-        nxt = xs[k] if v is None else float(np.clip(v, xs[k - 1], xs[k + 1]))
-    return nxt if min(abs(nxt - x) for x in xs) >= SHAPE_TOL else None
