@@ -26,7 +26,8 @@ The rules (measured in ``docs/likelihood.md``, "et.track"):
   maximum-likelihood ones of the sequence itself (the Gaussian walk is its ring radius 0).
 
 The HMM recursions run in two kernel calls only: ``motion.sequence_log_likelihood`` (the
-search) and :func:`cell_posterior` (the final pass).
+search) and :func:`cell_posterior` (the final pass, whose states' moments
+:func:`state_moments` gives).
 """
 
 from __future__ import annotations
@@ -87,23 +88,27 @@ def auto_state_mesh(mesh, target: int = TARGET_STATES) -> tuple[Mesh, int]:
 # ------------------------------------------------------------------ the kernel call
 
 
-def cell_posterior(em, tracker, trans, log_prior: np.ndarray, keep: bool):
-    """Posterior mean (T, 2), spread (T,) (the root of the trace of the position's posterior
-    covariance), log-likelihood, and the state mesh's marginals (T, M) when ``keep``, from
-    a :class:`CellEmission` and the motion model on the cells. The final pass's only kernel
-    calls: the cells' marginals, then the states' within them."""
+def cell_posterior(em, tracker, trans, log_prior: np.ndarray) -> tuple[float, np.ndarray]:
+    """The sequence's log-likelihood and the cells' posterior marginals (T, C), from a
+    :class:`CellEmission` and the motion model on the cells: the final pass's recursions."""
     _, _, ll, gamma = _core.posterior_batch(
         em.lc[None], trans, log_prior, tracker.chain_mesh.centroids, marginals=True
     )
-    mean, spread, post = _core.cell_moments(
-        gamma[0],
+    return float(ll[0]), gamma[0]
+
+
+def state_moments(em, tracker, gamma: np.ndarray, keep: bool):
+    """Posterior mean (T, 2), spread (T,) (the root of the trace of the position's posterior
+    covariance) and, when ``keep``, marginals (T, M) of the states, from the cells' posterior
+    ``gamma`` (:func:`cell_posterior`) and each state's share of its cell."""
+    return _core.cell_moments(
+        gamma,
         em.within,
         tracker.state_mesh.centroids,
         tracker.log_weights,
         tracker.cell_size,
         marginals=keep,
     )
-    return mean, spread, float(ll[0]), post
 
 
 # ------------------------------------------------------------------ the tracker
@@ -242,12 +247,13 @@ class AutoTracker:
             t1 = _lap(times, "step search", t1)
 
             def final(q: float) -> tuple:
-                return Fit(self, s, q, 0, p0_c, em, times).smooth(keep)
+                return Fit(self, s, q, 0, p0_c, em, times).chain_posterior()
 
-            q, _, n_shape, post = estimate_shape_ml(
+            q, _, n_shape, chain = estimate_shape_ml(
                 em.lc, self.chain_mesh, s, ll, final=final, **kw
             )
-            fit = Fit(self, s, q, n_evals + n_shape, p0_c, em, times, post)
+            fit = Fit(self, s, q, n_evals + n_shape, p0_c, em, times)
+            fit.posterior = fit.moments(chain, keep)
             # The final pass runs within the shape search (beside its last probe).
             _lap(times, "shape search and forward-backward", t1)
             return fit
@@ -336,9 +342,18 @@ class Fit:
         trans, lp = gaussian_model(tr.chain_mesh, self.step, kernel, self.shape)
         return trans, log_first(self.p0, lp)
 
+    def chain_posterior(self) -> tuple[float, np.ndarray]:
+        """(log-likelihood, the cells' marginals) of the final pass."""
+        return cell_posterior(self.emission, self.tracker, *self.transition())
+
+    def moments(self, chain: tuple, keep: bool) -> tuple:
+        """(mean, spread, log-likelihood, marginals or None) from :meth:`chain_posterior`."""
+        ll, gamma = chain
+        mean, spread, post = state_moments(self.emission, self.tracker, gamma, keep)
+        return mean, spread, ll, post
+
     def smooth(self, keep: bool) -> tuple:
-        trans, lp = self.transition()
-        return cell_posterior(self.emission, self.tracker, trans, lp, keep)
+        return self.moments(self.chain_posterior(), keep)
 
 
 def nearest_state(positions: np.ndarray, points: np.ndarray) -> np.ndarray:

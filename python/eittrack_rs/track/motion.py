@@ -37,8 +37,9 @@ STEP_LO_ELEMENTS = 0.5
 STEP_HI_DOMAIN = 0.1
 #: Relative precision of the step (the search's tolerance on log(step)): the errors of the
 #: paper's experiment agree to 4 decimals between 0.03 and 0.2 (docs/likelihood.md), and
-#: each halving of it costs one or two more passes.
-STEP_LOG_TOL = 0.1
+#: each halving of it costs one or two more passes (0.1 -> 0.2: 0.2-0.9 fewer passes per
+#: sequence, the same errors; 12-16 sequences at 100, 40 and 20 dB).
+STEP_LOG_TOL = 0.2
 #: The Gaussian kernel's truncation, in steps (``transition_matrix``'s default).
 CUTOFF = 3.0
 
@@ -201,8 +202,8 @@ def estimate_shape_ml(
     walk, whose ``log_likelihood`` the step search found) and the :data:`SHAPES`, with the
     largest forward-algorithm likelihood of one sequence's log-emissions (T, M).
 
-    ``final``: q -> a tuple whose third entry is the log-likelihood (the final pass,
-    ``auto.cell_posterior``), run on the shape found. With ``workers`` > 1 the
+    ``final``: q -> (log-likelihood, result) (the final pass, ``auto.cell_posterior``), run
+    on the shape found. With ``workers`` > 1 the
     :data:`SHAPES` are tried by such passes, side by side, so that the final pass costs no
     time of its own unless q = 0 wins; otherwise by forward passes, then ``final`` once.
     Returns (q, its log-likelihood, number of evaluations, ``final(q)`` or None)."""
@@ -211,9 +212,9 @@ def estimate_shape_ml(
     if final is not None and workers > 1:
         with ThreadPoolExecutor(max_workers=min(workers, n)) as pool:
             done = dict(zip(SHAPES, pool.map(final, SHAPES)))
-        best = max(done, key=lambda q: done[q][2])
-        if done[best][2] >= log_likelihood:
-            return float(best), float(done[best][2]), n, done[best]
+        best = max(done, key=lambda q: done[q][0])
+        if done[best][0] >= log_likelihood:
+            return float(best), float(done[best][0]), n, done[best]
         return 0.0, log_likelihood, n, final(0.0)
 
     def ll(q: float) -> float:
