@@ -166,3 +166,17 @@ def test_resume_refuses_the_tasks_of_the_other_scenario(tmp_path):
     Store(str(tmp_path / "p"), Config())
     with pytest.raises(ValueError, match="differs in scenario"):
         Store(str(tmp_path / "p"), Config(), "multi")
+
+
+@pytest.mark.parametrize(
+    "extra, named",
+    [(["--methods", "jac"], "--methods"), (["--tune"], "--tune"), (["--lam", "0.1"], "--lam")],
+)
+def test_single_target_options_are_refused_for_the_multi_scenario(tmp_path, capsys, extra, named):
+    """The multi scenario runs track_multi and its baselines; an option it would ignore is a
+    one-line error naming it, before any work, and nothing is written."""
+    out = tmp_path / "run"
+    assert _cli(out, *extra) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and named in err[0] and "single-target" in err[0], err
+    assert not out.exists()

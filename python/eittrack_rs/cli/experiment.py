@@ -141,7 +141,29 @@ def add_experiment_parser(sub) -> None:
     )
 
 
+#: The options of the single-target scenario alone: the multi scenario runs track_multi
+#: and its two baselines, with the baselines' own tuning (docs/multi-target.md).
+SINGLE_ONLY = ("methods", "lam", "q", "r", "tune", "tune_seed", "tune_reps")
+
+
+def _check_scenario(args) -> None:
+    if args.scenario != "multi":
+        return
+    d = Config()
+    given = [
+        name
+        for name in SINGLE_ONLY
+        if getattr(args, name) != (None if name == "tune_seed" else getattr(d, name))
+    ]
+    if given:
+        raise ValueError(
+            f"--{given[0].replace('_', '-')}: an option of the single-target scenario; "
+            "--scenario multi runs track_multi and its two baselines"
+        )
+
+
 def cmd_experiment(args) -> int:
+    _check_scenario(args)
     cfg = Config(
         reps=5 if args.quick else args.reps,
         frames=100 if args.quick else args.frames,
