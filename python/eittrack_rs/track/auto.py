@@ -2,8 +2,9 @@
 
 The likelihood emission (``track/likelihood.py``: noise and model mismatch estimated from the
 frames) on a state mesh finer than the inverse mesh, with the target's amplitude drawn from a
-prior estimated from the sequence, a Gaussian motion model whose step is the maximum-
-likelihood step of the sequence itself, and the posterior mean with its spread. Nothing comes
+prior estimated from the sequence, a random walk whose step and shape (Gaussian or annular,
+``track/motion.py``) are the maximum-likelihood ones of the sequence itself, and the posterior
+mean with its spread. Nothing comes
 from the true SNR, a tuning seed or the true positions.
 
 The rules (measured in ``docs/likelihood.md``, "et.track"):
@@ -376,8 +377,9 @@ def track(
     """Track a target: the recommended tracker, with every choice made from the data.
 
     The likelihood HMM (:class:`LikelihoodEmission`: noise and model mismatch estimated from
-    the frames) on a state mesh finer than ``mesh``, a Gaussian motion model whose step is
-    the maximum-likelihood step of the frames themselves, and the posterior mean.
+    the frames) on a state mesh finer than ``mesh``, a random walk whose step and shape
+    (Gaussian or annular: a target that moves about as far every frame) are the
+    maximum-likelihood ones of the frames themselves, and the posterior mean.
 
     Parameters
     ----------
@@ -387,8 +389,9 @@ def track(
     contrast : "conductive" or "insulating" (a target less conductive than the background).
     state_mesh : "auto" (``mesh.refined(levels)``, :func:`auto_state_mesh`), a mesh with the
         same electrodes, or None for ``mesh`` itself.
-    step : "auto" (maximum likelihood, :func:`estimate_step_ml`) or a positive number (the
-        per-axis displacement per frame, in the mesh's length unit).
+    step : "auto" (maximum likelihood, :func:`estimate_step_ml`, and the walk's shape after
+        it, ``motion.estimate_shape_ml``) or a positive number (the per-axis displacement per
+        frame, in the mesh's length unit, of a Gaussian walk).
     prior : the first state's distribution over the state mesh, or a state index; None: the
         motion model's stationary distribution.
     return_posterior : keep the (T, M) marginals in ``result.posterior``.
