@@ -13,7 +13,9 @@
 //! beta_t off A_t bounded by max_i u_(t+1)(i) / max beta_t (a mixture of u).
 //!
 //! Anything the checks refuse, a frame with more than a quarter of the states active, or a
-//! normaliser below `TINY`, returns None: the caller runs the dense tiers instead.
+//! normaliser below `TINY`, returns None: the caller runs the dense tiers instead. The
+//! backward step and its check ([`retreat_active`], [`combine_active`]) also serve the
+//! online tracker's window (`hmm::online`).
 
 use crate::error::Result;
 use crate::exp::exp_nonpositive;
@@ -21,7 +23,7 @@ use crate::hmm::scaled::{from_log, mean_and_spread, Posterior, PRUNE_TOL};
 use crate::hmm::transition::{sparse_dot, Transition};
 
 /// Entries below this times a frame's largest leave its active set (as `scaled::FAST`).
-const NEGLIGIBLE: f64 = 1e-18;
+pub(crate) const NEGLIGIBLE: f64 = 1e-18;
 /// A normaliser below this is left to the dense tiers and their underflow handling.
 const TINY: f64 = 1e-30;
 
@@ -200,13 +202,10 @@ pub(crate) fn posterior(
     for t in (0..t_len).rev() {
         let (lo, hi) = (f.off[t], f.off[t + 1]);
         let (states, alpha) = (&f.idx[lo..hi], &f.val[lo..hi]);
-        gamma.clear();
-        gamma.extend(alpha.iter().zip(&beta).map(|(a, b)| a * b));
-        let s: f64 = gamma.iter().sum();
-        if s.is_nan() || s < TINY || f.dropped[t] * beta_bound > PRUNE_TOL * s {
+        let alpha = alpha.iter().copied();
+        if combine_active(alpha, &beta, f.dropped[t], beta_bound, &mut gamma).is_none() {
             return Ok(None);
         }
-        gamma.iter_mut().for_each(|g| *g /= s);
         pos.clear();
         pos.extend(
             states
@@ -224,27 +223,13 @@ pub(crate) fn posterior(
         if t == 0 {
             break;
         }
-        // u = e_t * beta_t on A_t, then beta_(t-1) on A_(t-1) by the columns of P.
-        let row = &le[t * m..(t + 1) * m];
-        let mut max_u = 0.0f64;
-        for (&i, &b) in states.iter().zip(&beta) {
-            u[i] = exp_nonpositive(row[i] - f.top[t]) * b;
-            max_u = max_u.max(u[i]);
-        }
-        prev.clear();
-        for &j in &f.idx[f.off[t - 1]..f.off[t]] {
-            let (to, p) = trans.outgoing(j);
-            prev.push(sparse_dot(to, p, &u));
-        }
-        for &i in states {
-            u[i] = 0.0;
-        }
-        let mb = prev.iter().copied().fold(0.0, f64::max);
-        if !(mb > 0.0 && mb.is_finite()) {
+        let (row, top) = (&le[t * m..(t + 1) * m], f.top[t]);
+        let e = |i: usize| exp_nonpositive(row[i] - top);
+        let before = &f.idx[f.off[t - 1]..f.off[t]];
+        let Some(bound) = retreat_active(trans, states, &beta, e, before, &mut u, &mut prev) else {
             return Ok(None);
-        }
-        prev.iter_mut().for_each(|b| *b /= mb);
-        beta_bound = max_u / mb;
+        };
+        beta_bound = bound;
         std::mem::swap(&mut beta, &mut prev);
     }
     Ok(Some(Posterior {
@@ -253,6 +238,77 @@ pub(crate) fn posterior(
         log_likelihood: f.log_likelihood,
         marginals: marginals.then_some(post),
     }))
+}
+
+/// The states of a distribution `p` over all states above [`NEGLIGIBLE`] times its largest,
+/// ascending, into `states`; returns the mass left out.
+pub(crate) fn active_states(p: &[f64], states: &mut Vec<usize>) -> f64 {
+    let floor = NEGLIGIBLE * p.iter().copied().fold(0.0, f64::max);
+    states.clear();
+    let mut dropped = 0.0;
+    for (i, &v) in p.iter().enumerate() {
+        if v > floor {
+            states.push(i);
+        } else {
+            dropped += v;
+        }
+    }
+    dropped
+}
+
+/// One backward step on the active states: u = e_t * beta_t on A_t (`states`, `beta` on
+/// them, `e(i)` frame t's scaled emission), then beta_(t-1) on A_(t-1) (`before`) by the
+/// columns of P into `prev`, normalised to a maximum of 1. `u` is scratch over all states,
+/// zero before and after. Returns the bound on beta_(t-1) off A_(t-1), max u / max
+/// beta_(t-1) (there it is a mixture of u), or None when beta_(t-1) vanishes or overflows.
+pub(crate) fn retreat_active(
+    trans: &Transition,
+    states: &[usize],
+    beta: &[f64],
+    e: impl Fn(usize) -> f64,
+    before: &[usize],
+    u: &mut [f64],
+    prev: &mut Vec<f64>,
+) -> Option<f64> {
+    let mut max_u = 0.0f64;
+    for (&i, &b) in states.iter().zip(beta) {
+        u[i] = e(i) * b;
+        max_u = max_u.max(u[i]);
+    }
+    prev.clear();
+    for &j in before {
+        let (to, p) = trans.outgoing(j);
+        prev.push(sparse_dot(to, p, u));
+    }
+    for &i in states {
+        u[i] = 0.0;
+    }
+    let mb = prev.iter().copied().fold(0.0, f64::max);
+    if !(mb > 0.0 && mb.is_finite()) {
+        return None;
+    }
+    prev.iter_mut().for_each(|b| *b /= mb);
+    Some(max_u / mb)
+}
+
+/// gamma = alpha * beta on the active states A_t, normalised, into `gamma`; None when the
+/// overlap is below `TINY`, or when the states left out of A_t (`dropped` of alpha_t's mass,
+/// beta_t at most `beta_bound` there) could weigh more than [`PRUNE_TOL`] of it.
+pub(crate) fn combine_active(
+    alpha: impl Iterator<Item = f64>,
+    beta: &[f64],
+    dropped: f64,
+    beta_bound: f64,
+    gamma: &mut Vec<f64>,
+) -> Option<()> {
+    gamma.clear();
+    gamma.extend(alpha.zip(beta).map(|(a, b)| a * b));
+    let s: f64 = gamma.iter().sum();
+    if s.is_nan() || s < TINY || dropped * beta_bound > PRUNE_TOL * s {
+        return None;
+    }
+    gamma.iter_mut().for_each(|g| *g /= s);
+    Some(())
 }
 
 #[cfg(test)]

@@ -286,7 +286,7 @@ impl PyOnlineHmm {
         let transition = PyTransition {
             inner: h.transition().clone(),
         };
-        let weights = to_array2(py, h.weights().to_vec(), m, h.weights().len() / m)?;
+        let weights = to_array2(py, h.weights(), m, h.n_meas())?;
         let positions = to_array2(py, h.positions().to_vec(), m, 2)?;
         let (mut amplitude, mut scales, mut weight) = (None, None, 1.0);
         let (kind, log_pi, floor, sign, variance) = match h.model() {

@@ -29,8 +29,8 @@ impl OnlineHmm {
         &self.trans
     }
     /// The (M x n) weights, row-major.
-    pub fn weights(&self) -> &[f64] {
-        &self.weights
+    pub fn weights(&self) -> Vec<f64> {
+        self.weights.to_rows()
     }
     pub fn model(&self) -> &EmissionModel {
         &self.model
@@ -124,13 +124,17 @@ impl OnlineHmm {
         for ((alpha, log_em), within) in rows.zip(state.withins) {
             let mut e = vec![0.0; m];
             let top = scaled_emission(&log_em, &mut e)?;
-            window.push_back(Slot {
+            let mut slot = Slot {
                 alpha,
                 e,
                 top,
                 log_em,
                 within,
-            });
+                active: Vec::new(),
+                dropped: 0.0,
+            };
+            slot.activate();
+            window.push_back(slot);
         }
         self.window = window;
         self.frame = state.frame;
