@@ -238,23 +238,34 @@ mod tests {
             .unwrap();
         let own = Transition::gaussian(&m, step, cutoff).unwrap();
         assert_eq!(big.csc(), own.csc());
-        let n = c.len();
-        for j in 0..n {
-            let w: Vec<f64> = (0..n)
+        let k = |d: f64| (-d * d / (2.0 * step * step)).exp();
+        assert_brute_force(&own, &c, cutoff * step, k, 1e-15);
+    }
+
+    /// P(i | j) = k(d_ij) / sum_i k(d_ij) over the pairs within `reach`, every column.
+    fn assert_brute_force(
+        t: &Transition,
+        c: &[[f64; 2]],
+        reach: f64,
+        k: impl Fn(f64) -> f64,
+        tol: f64,
+    ) {
+        for j in 0..c.len() {
+            let w: Vec<f64> = (0..c.len())
                 .map(|i| {
-                    let d2 = (c[i][0] - c[j][0]).powi(2) + (c[i][1] - c[j][1]).powi(2);
-                    if d2 <= (cutoff * step).powi(2) {
-                        (-d2 / (2.0 * step * step)).exp()
+                    let d = ((c[i][0] - c[j][0]).powi(2) + (c[i][1] - c[j][1]).powi(2)).sqrt();
+                    if d <= reach {
+                        k(d)
                     } else {
                         0.0
                     }
                 })
                 .collect();
             let total: f64 = w.iter().sum();
-            let (dst, val) = own.outgoing(j);
+            let (dst, val) = t.outgoing(j);
             assert_eq!(dst.len(), w.iter().filter(|&&x| x > 0.0).count());
             for (&i, &p) in dst.iter().zip(val) {
-                assert!((p - w[i] / total).abs() < 1e-15);
+                assert!((p - w[i] / total).abs() < tol);
             }
         }
     }
@@ -291,24 +302,8 @@ mod tests {
         );
         let ring = k.ring(step, q, cutoff).unwrap();
         let w = ring_width(step, q);
-        for j in 0..c.len() {
-            let wts: Vec<f64> = (0..c.len())
-                .map(|i| {
-                    let d = ((c[i][0] - c[j][0]).powi(2) + (c[i][1] - c[j][1]).powi(2)).sqrt();
-                    if d <= cutoff * step {
-                        (-(d - q * w).powi(2) / (2.0 * w * w)).exp()
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            let total: f64 = wts.iter().sum();
-            let (dst, val) = ring.outgoing(j);
-            assert_eq!(dst.len(), wts.iter().filter(|&&x| x > 0.0).count());
-            for (&i, &p) in dst.iter().zip(val) {
-                assert!((p - wts[i] / total).abs() < 1e-14);
-            }
-        }
+        let kernel = |d: f64| (-(d - q * w).powi(2) / (2.0 * w * w)).exp();
+        assert_brute_force(&ring, &c, cutoff * step, kernel, 1e-14);
         for bad in [-0.1, MAX_SHAPE + 0.1, f64::NAN] {
             assert!(k.ring(step, bad, cutoff).is_err());
         }
