@@ -236,10 +236,11 @@ def hopping():
 
 
 def test_motion_shape_is_the_likelihoods_best_and_its_posterior_the_dense_rings(hopping):
-    """The walk's ring radius: the one found (the best of 0, 1 and 2 widths) has the largest
-    dense log-likelihood of those three, within 1e-9, and lies within 1 nat of the peak of 31
-    shapes over 0..3 widths (the curve is flat at that scale; its spread is tens of nats),
-    and the posterior equals the dense recursions' on the annular kernel built here (1e-9).
+    """The walk's ring radius: the one found (the better of 0 and ``motion.RING`` widths)
+    has the larger dense log-likelihood of the two, within 1e-9, and lies within 1 nat of the
+    peak of 31 shapes over 0..3 widths (the curve is flat at that scale; its spread is tens
+    of nats), and the posterior equals the dense recursions' on the annular kernel built
+    here (1e-9).
     The walk moves to an adjacent element every frame, so the likelihood prefers a ring
     (q > 0) and the Gaussian walk is not the answer."""
     mesh, y, _ = hopping
@@ -249,13 +250,14 @@ def test_motion_shape_is_the_likelihoods_best_and_its_posterior_the_dense_rings(
     amp = (res.info["amplitude"], res.info["amplitude_spread"])
     le = dense_log_emission(y, mesh, var, *amp, res.info["emission_weight"])
     shapes = np.linspace(0, 3, 31)
+    assert np.isclose(shapes, motion.RING).any()
     lls = np.array(
         [dense_forward_backward(le, *dense_ring(mesh.centroids, step, x))[1] for x in shapes]
     )
     post, ll = dense_forward_backward(le, *dense_ring(mesh.centroids, step, q))
     assert q > 0 and ll > lls[0] + 1.0, (q, ll, lls[0])
     assert ll >= lls.max() - 1.0, (q, shapes[np.argmax(lls)], ll, lls.max())
-    tried = {x: lls[np.argmin(abs(shapes - x))] for x in (0.0, *motion.SHAPES)}
+    tried = {x: lls[np.argmin(abs(shapes - x))] for x in (0.0, motion.RING)}
     assert abs(ll - max(tried.values())) < 1e-9 * abs(ll), (q, tried)
     assert_posterior(res, post, ll, mesh.centroids)
 

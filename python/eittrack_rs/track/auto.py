@@ -243,8 +243,10 @@ class AutoTracker:
         t1 = _lap(times, "emission", t0)
         if isinstance(step, str):
             choice("step", step, ("auto",))
-            kw = {"prior": p0_c, "kernel": self.kernel(), "workers": workers}
-            s, ll, n_evals = estimate_step_ml(em.lc, self.chain_mesh, bounds=self.bounds, **kw)
+            kw = {"prior": p0_c, "kernel": self.kernel()}
+            s, ll, n_evals = estimate_step_ml(
+                em.lc, self.chain_mesh, bounds=self.bounds, workers=workers, **kw
+            )
             t1 = _lap(times, "step search", t1)
 
             def final(q: float) -> tuple:
@@ -255,7 +257,7 @@ class AutoTracker:
             )
             fit = Fit(self, s, q, n_evals + n_shape, p0_c, em, times)
             fit.posterior = fit.moments(chain, keep)
-            # The final pass runs within the shape search (beside its last probe).
+            # The annular walk is tried by the final pass itself.
             _lap(times, "shape search and forward-backward", t1)
             return fit
         fit = Fit(self, positive_scalar("step", step), 0.0, 0, p0_c, em, times)

@@ -180,11 +180,12 @@ def log_first(p0, log_stationary):
         return np.log(p0)
 
 
-#: The ring radii (in widths) the shape search tries besides q = 0 (the Gaussian walk), side
-#: by side. The likelihood is flat in q at this scale: measured on the experiment's walk,
-#: adding the vertex of the parabola through the three best (a fourth pass) changed the
-#: mean error by under 1e-4 (16 sequences at 20 dB, 12 at 100 dB).
-SHAPES = (1.0, 2.0)
+#: The annular walk's ring radius (in widths) that the search weighs against the Gaussian walk
+#: (q = 0). The likelihood is flat in q at this scale: measured on the experiment's walk, the
+#: best of q = 0, 1, 2 (and a fourth pass at the vertex of the parabola through them) gave
+#: the same mean errors to 1e-4 as the better of 0 and 1.5 (16 sequences at 20 dB, 12 at 40
+#: and at 100 dB), which costs one pass.
+RING = 1.5
 
 
 def estimate_shape_ml(
@@ -195,33 +196,22 @@ def estimate_shape_ml(
     *,
     prior=None,
     kernel=None,
-    workers: int = 1,
     final=None,
 ) -> tuple[float, float, int, object]:
-    """The ring radius q (in widths) of the annular walk of ``step``, of q = 0 (the Gaussian
-    walk, whose ``log_likelihood`` the step search found) and the :data:`SHAPES`, with the
-    largest forward-algorithm likelihood of one sequence's log-emissions (T, M).
+    """The walk's ring radius q (in widths) at ``step``: :data:`RING` (an annular walk) or 0
+    (the Gaussian walk, whose ``log_likelihood`` the step search found), whichever gives one
+    sequence's log-emissions (T, M) the larger forward-algorithm likelihood.
 
-    ``final``: q -> (log-likelihood, result) (the final pass, ``auto.cell_posterior``), run
-    on the shape found. With ``workers`` > 1 the
-    :data:`SHAPES` are tried by such passes, side by side, so that the final pass costs no
-    time of its own unless q = 0 wins; otherwise by forward passes, then ``final`` once.
-    Returns (q, its log-likelihood, number of evaluations, ``final(q)`` or None)."""
-    sm = as_mesh(state_mesh)
-    n = len(SHAPES)
-    if final is not None and workers > 1:
-        with ThreadPoolExecutor(max_workers=min(workers, n)) as pool:
-            done = dict(zip(SHAPES, pool.map(final, SHAPES)))
-        best = max(done, key=lambda q: done[q][0])
-        if done[best][0] >= log_likelihood:
-            return float(best), float(done[best][0]), n, done[best]
-        return 0.0, log_likelihood, n, final(0.0)
-
-    def ll(q: float) -> float:
-        trans, lp = gaussian_model(sm, step, kernel, q)
-        return sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
-
-    with ThreadPoolExecutor(max_workers=max(1, min(workers, n))) as pool:
-        vals = {0.0: log_likelihood, **dict(zip(SHAPES, pool.map(ll, SHAPES)))}
-    best = max(vals, key=vals.get)
-    return float(best), float(vals[best]), n, None if final is None else final(best)
+    ``final``: q -> (log-likelihood, result) (the final pass, ``auto.cell_posterior``). Given,
+    the annular walk is tried by a final pass, so that the search costs no pass of its own
+    unless the Gaussian walk wins (then its final pass follows). Returns (q, its
+    log-likelihood, number of evaluations, ``final(q)`` or None)."""
+    if final is not None:
+        ring = final(RING)
+        if ring[0] >= log_likelihood:
+            return RING, float(ring[0]), 1, ring
+        return 0.0, log_likelihood, 1, final(0.0)
+    trans, lp = gaussian_model(as_mesh(state_mesh), step, kernel, RING)
+    ll = sequence_log_likelihood(log_emission, trans, log_first(prior, lp))
+    best = RING if ll >= log_likelihood else 0.0
+    return best, max(ll, log_likelihood), 1, None
