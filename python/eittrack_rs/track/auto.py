@@ -190,6 +190,11 @@ class AutoTracker:
         return {**self.__dict__, "_kernel": None}
 
     @cached_property
+    def state_tree(self) -> cKDTree:
+        """The states' centroids, for the state nearest to each posterior mean."""
+        return cKDTree(self.state_mesh.centroids)
+
+    @cached_property
     def bounds(self) -> tuple[float, float]:
         """The step search's range (:func:`step_bounds`) on the motion model's mesh: a step
         below half of its elements keeps nearly all the mass on the element there, so the
@@ -292,7 +297,7 @@ class AutoTracker:
         }
         # The most probable state per frame is the posterior's argmax when kept; otherwise the
         # state nearest to the mean (no second pass over the marginals).
-        path = np.argmax(post, axis=1) if post is not None else nearest_state(sm.centroids, mean)
+        path = np.argmax(post, axis=1) if post is not None else self.state_tree.query(mean)[1]
         return TrackResult(
             path=path.astype(np.int64),
             centers=mean,
@@ -357,11 +362,6 @@ class Fit:
 
     def smooth(self, keep: bool) -> tuple:
         return self.moments(self.chain_posterior(), keep)
-
-
-def nearest_state(positions: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """The index of the nearest position (M, 2) to each point (T, 2)."""
-    return cKDTree(positions).query(points)[1].astype(np.int64)
 
 
 def track(

@@ -30,6 +30,8 @@ model above holds for the weighted channels.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import integrate, optimize
 
@@ -46,8 +48,11 @@ TARGET_CONTRAST = 1000.0
 NOISE_QUANTILE = 0.25
 
 
+@functools.lru_cache(maxsize=256)
 def marchenko_pastur_quantile(q: float, gamma: float) -> float:
-    """The q-quantile of the Marchenko-Pastur law with ratio gamma = n / T <= 1, unit variance."""
+    """The q-quantile of the Marchenko-Pastur law with ratio gamma = n / T <= 1, unit variance
+    (kept per (q, gamma): a millisecond of quadrature, the same for every sequence of a
+    length)."""
     lo, hi = (1 - np.sqrt(gamma)) ** 2, (1 + np.sqrt(gamma)) ** 2
 
     def density(x):
