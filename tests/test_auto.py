@@ -473,7 +473,7 @@ def test_experiment_method_is_et_track_with_its_defaults(experiment_frames):
 @pytest.mark.parametrize("snr", [20.0, 60.0])
 def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
     """OnlineTracker(emission="likelihood") calibrated on the frames it then tracks: the same
-    automatic state mesh and cells, step, noise, mismatch and amplitude prior as et.track
+    automatic state mesh and cells, walk, noise, mismatch and amplitude prior as et.track
     (at a low and a high SNR), and with lag >= T its smoothed estimates and spreads are
     et.track's posterior means and spreads (another order of the same sums: 1e-9)."""
     cfg, setup, y = experiment_frames
@@ -483,7 +483,7 @@ def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
         setup.inverse_mesh, emission="likelihood", estimate="posterior_mean", lag=len(seq)
     ).calibrate(seq)
     np.testing.assert_array_equal(tr.state_mesh.centroids, off.state_mesh.centroids)
-    assert tr.step_ == off.info["step"]
+    assert (tr.step_, tr.shape_) == (off.info["step"], off.info["motion_shape"])
     assert (tr.noise_var, tr.mismatch_var) == (off.info["noise_var"], off.info["mismatch_var"])
     assert tr.amplitude_ == (off.info["amplitude"], off.info["amplitude_spread"])
     assert tr.weight_ == off.info["emission_weight"]

@@ -43,8 +43,9 @@ class OnlineTracker:
     given, ``floor``, ``contrast``, the neighbour transition on ``mesh``) or ``"likelihood"``,
     which is ``et.track``'s model: ``state_mesh="auto"`` (``auto_state_mesh(mesh)``, the
     motion over the cells of the mesh one refinement coarser; a mesh, or None for ``mesh``
-    itself) and ``step="auto"`` (a Gaussian motion model whose step :meth:`calibrate` sets by
-    maximum likelihood; or a number, in which case the motion runs on the cells too). Its
+    itself) and ``step="auto"`` (et.track's walk, whose step ``step_`` and shape ``shape_``
+    :meth:`calibrate` sets by maximum likelihood; or a number, a Gaussian walk, in which case
+    the motion runs on the cells too). Its
     variances are fixed online: give ``noise_var`` and ``mismatch_var`` (the amplitude then
     profiled), or call :meth:`calibrate` on recorded frames first, which also sets the
     amplitude prior, the composite-likelihood weight and an automatic step. A ``transition``
@@ -180,7 +181,7 @@ class OnlineTracker:
         self.noise_var, self.mismatch_var = em.noise, em.mismatch
         self.amplitude_, self.weight_ = em.amplitude, em.weight
         if self.auto_step:
-            self.step_ = fit.step
+            self.step_, self.shape_ = fit.step, fit.shape
             self._trans = fit.transition()[0]
         self._build()
         return self
