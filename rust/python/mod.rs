@@ -203,11 +203,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyProtocol>()?;
     m.add_class::<model::PyForwardModel>()?;
     m.add_class::<multi::PyJointModel>()?;
+    m.add_class::<multi::PyTargetScan>()?;
     m.add_class::<sequences::PyTransition>()?;
     m.add_class::<sequences::PyBlockedTransition>()?;
     m.add_class::<sequences::PyGaussianKernel>()?;
     m.add_class::<filters::PyKalmanFilter>()?;
     m.add_class::<filters::PyOnlineHmm>()?;
+    m.add_function(wrap_pyfunction!(multi::mixture_log_lik, m)?)?;
     m.add_function(wrap_pyfunction!(model::ring_disk, m)?)?;
     m.add_function(wrap_pyfunction!(model::jac_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::neighbour_stationary, m)?)?;

@@ -1,11 +1,15 @@
 //! Bindings of the K-target forward model (`fem::multi`).
 
 use super::model::PyForwardModel;
-use super::{slice1, to_array2};
+use super::{c_slice, slice1, slice2, to_array2};
 use crate::error::{checked_count, ensure_finite, ensure_fits, Error};
 use crate::fem::multi::JointModel;
+use crate::hmm::one_more::{Mixture, TargetScan};
 use numpy::ndarray::Array3;
-use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 
 #[pyclass(name = "JointModel", module = "eittrack_rs._core", frozen)]
@@ -97,4 +101,95 @@ impl PyJointModel {
             .map_err(|e| Error::arg("output", e.to_string()))?
             .into_pyarray(py))
     }
+}
+
+/// The scan for one more target over the states' unit directions (`hmm::one_more`).
+#[pyclass(name = "TargetScan", module = "eittrack_rs._core", frozen)]
+pub struct PyTargetScan {
+    inner: TargetScan,
+}
+
+#[pymethods]
+impl PyTargetScan {
+    /// `directions` (M, n): the states' unit single-target responses.
+    #[new]
+    fn new(directions: PyReadonlyArray2<'_, f64>) -> PyResult<Self> {
+        let n = directions.shape()[1];
+        let d = slice2(&directions, "directions")?.into_owned();
+        Ok(PyTargetScan {
+            inner: TargetScan::new(d, n)?,
+        })
+    }
+
+    /// (present (T, M), absent (T,)) for frames `y` (T, n), the others' fitted `signal`
+    /// (T, n) and orthonormal `basis` (T, K, n), noise variance `sigma2`, the mismatch
+    /// ratio's grid `rho2` (G,) and the mismatch's channels `dof`.
+    #[allow(clippy::too_many_arguments)] // the Python signature's
+    fn scan<'py>(
+        &self,
+        py: Python<'py>,
+        y: PyReadonlyArray2<'py, f64>,
+        signal: PyReadonlyArray2<'py, f64>,
+        basis: PyReadonlyArray3<'py, f64>,
+        sigma2: f64,
+        rho2: PyReadonlyArray1<'py, f64>,
+        dof: f64,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+        let n = self.inner.n_meas();
+        let (t, k, nb) = basis.as_array().dim();
+        for (arg, shape) in [("y", y.shape()), ("signal", signal.shape())] {
+            if shape != [t, n] {
+                return Err(
+                    Error::arg(arg, format!("expected shape ({t}, {n}), got {shape:?}")).into(),
+                );
+            }
+        }
+        if nb != n {
+            return Err(Error::arg("basis", format!("expected {n} columns, got {nb}")).into());
+        }
+        let (yv, sv, bv) = (
+            slice2(&y, "y")?,
+            slice2(&signal, "signal")?,
+            c_slice(&basis, "basis")?,
+        );
+        let mix = Mixture::new(sigma2, &slice1(&rho2, "rho2")?, n, dof)?;
+        let scan = &self.inner;
+        let (present, absent) = py.detach(|| scan.scan(&yv, &sv, &bv, k, &mix))?;
+        Ok((
+            to_array2(py, present, t, scan.n_states())?,
+            PyArray1::from_vec(py, absent),
+        ))
+    }
+}
+
+/// The mixture's log-likelihood (`hmm::one_more::Mixture`) of residual energies `resid2`
+/// with signal energies `signal2` (both (N,)), for frames of `n_meas` measurements.
+#[pyfunction]
+pub fn mixture_log_lik<'py>(
+    py: Python<'py>,
+    resid2: PyReadonlyArray1<'py, f64>,
+    signal2: PyReadonlyArray1<'py, f64>,
+    sigma2: f64,
+    rho2: PyReadonlyArray1<'py, f64>,
+    n_meas: usize,
+    dof: f64,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (r, s) = (slice1(&resid2, "resid2")?, slice1(&signal2, "signal2")?);
+    if r.len() != s.len() {
+        return Err(Error::arg(
+            "signal2",
+            format!(
+                "expected {} values (one per resid2), got {}",
+                r.len(),
+                s.len()
+            ),
+        )
+        .into());
+    }
+    ensure_finite("resid2", &r)?;
+    ensure_finite("signal2", &s)?;
+    let mix = Mixture::new(sigma2, &slice1(&rho2, "rho2")?, n_meas, dof)?;
+    let mut out = vec![0.0; r.len()];
+    mix.log_lik(&r, &s, &mut out);
+    Ok(PyArray1::from_vec(py, out))
 }

@@ -26,8 +26,6 @@ from .. import _core
 from ..model.forward import ForwardModel
 from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
 
-#: Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
-MIN_RESIDUAL_NORM2 = 1e-6
 #: The mismatch ratio's grid: the G mid-quantiles (g + 1/2) / G of the frames' relative
 #: residuals, over which each frame's likelihood is averaged (docs/multi-target.md). Eight
 #: resolve a spread of ~30x (0.4-13 % of the response energy) by factors of ~1.6.
@@ -54,6 +52,7 @@ class JointLikelihood:
         self.state_mesh = self.emission.state_mesh
         self.protocol = self.emission.protocol
         self.directions = self.emission.directions_
+        self.scan = _core.TargetScan(self.directions)
         m = self.state_mesh.n_elements
         fwd = ForwardModel(self.state_mesh, self.protocol)
         self.joint = _core.JointModel(fwd, np.full(m, float(sigma0)))
@@ -184,52 +183,41 @@ class JointLikelihood:
     def log_lik(self, resid2, signal2, sigma2: float, rho2, dof: float):
         """The frame's log-likelihood under the scale mixture of the mismatch ratio: the mean
         over the grid ``rho2`` (G,) of the likelihood at each, log (1/G) sum_g L(rho_g^2)
-        (docs/multi-target.md; one value is a mixture of one)."""
-        out = None
-        for r in np.atleast_1d(rho2):
-            x = self._log_lik_at(resid2, signal2, sigma2, float(r), dof)
-            out = x if out is None else np.logaddexp(out, x)
-        return out - np.log(np.size(rho2))
-
-    def _log_lik_at(self, resid2, signal2, sigma2: float, rho2: float, dof: float):
-        """log N(residual; 0, v I), v = sigma^2 + mu, mu = rho^2 |s|^2 / n, relative to the
-        noise alone's normalisation (without (n/2) log(2 pi sigma^2), the same for every
-        hypothesis), tempered by the frame's share of independent information
+        (docs/multi-target.md; one value is a mixture of one), L(rho^2) = log N(residual;
+        0, v I), v = sigma^2 + mu, mu = rho^2 |s|^2 / n, relative to the noise alone's
+        normalisation (without (n/2) log(2 pi sigma^2), the same for every hypothesis),
+        tempered by the frame's share of independent information
         w = (sigma^2 + mu) / (sigma^2 + mu n / n_m): a composite likelihood that counts the
         mismatch's n channels as the n_m they are worth (1 when there is no mismatch). The
         weight multiplies the part that differs between hypotheses only: weighting
         -(n/2) log v itself would make the comparison depend on the units of y (at v << 1 it
-        rewards a low weight, i.e. a missed target, by up to (1 - w) (n/2) |log v|)."""
-        mu = rho2 * signal2 / self.n_meas
-        v = sigma2 + mu
-        w = v / (sigma2 + mu * (self.n_meas / dof))
-        return w * (-resid2 / (2.0 * v) - 0.5 * self.n_meas * np.log(v / sigma2))
+        rewards a low weight, i.e. a missed target, by up to (1 - w) (n/2) |log v|).
+        ``_core.mixture_log_lik``, elementwise over ``resid2`` and ``signal2``."""
+        r, s = np.broadcast_arrays(np.asarray(resid2, dtype=float), np.asarray(signal2, float))
+        out = _core.mixture_log_lik(
+            np.ascontiguousarray(r.ravel()),
+            np.ascontiguousarray(s.ravel()),
+            float(sigma2),
+            np.atleast_1d(np.asarray(rho2, dtype=float)),
+            self.n_meas,
+            float(dof),
+        )
+        return out.reshape(r.shape)
 
-    def one_more(self, y, signal, basis, sigma2: float, rho2: float, dof: float):
+    def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,
-        and (T,) that of the others alone. The new target's amplitude is profiled on its
-        direction off the others' span (first order in its interaction with them)."""
-        r = y - signal
-        r2 = np.einsum("ij,ij->i", r, r)
-        s2 = np.einsum("ij,ij->i", signal, signal)
-        proj = r @ self.directions.T
-        t, k, n = basis.shape
-        if k:
-            qu = (basis.reshape(t * k, n) @ self.directions.T).reshape(t, k, -1)
-            denom = np.maximum(1.0 - np.einsum("tkm,tkm->tm", qu, qu), MIN_RESIDUAL_NORM2)
-            proj -= np.einsum("tkm,tk->tm", qu, np.einsum("tkn,tn->tk", basis, r))
-        else:
-            denom = 1.0
-        gain = np.maximum(proj, 0.0) ** 2 / denom
-        gain = np.minimum(gain, r2[:, None])
-        absent = self.log_lik(r2, s2, sigma2, rho2, dof)
-        # A state that gains nothing (its direction against the residual: about half of
-        # them) has the others' likelihood itself; the mixture is evaluated on the rest.
-        on = gain > 0
-        rows = np.nonzero(on)[0]
-        present = np.repeat(absent[:, None], gain.shape[1], axis=1)
-        present[on] = self.log_lik(r2[rows] - gain[on], s2[rows] + gain[on], sigma2, rho2, dof)
-        return present, absent
+        and (T,) that of the others alone (``_core.TargetScan``, rust/hmm/one_more.rs). The
+        new target's amplitude is profiled on its direction off the others' span (first
+        order in its interaction with them); a state that gains nothing has the others'
+        likelihood itself."""
+        return self.scan.scan(
+            np.ascontiguousarray(y, dtype=float),
+            np.ascontiguousarray(signal, dtype=float),
+            np.ascontiguousarray(basis, dtype=float),
+            float(sigma2),
+            np.atleast_1d(np.asarray(rho2, dtype=float)),
+            float(dof),
+        )
 
 
 def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:

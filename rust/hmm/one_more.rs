@@ -1,0 +1,331 @@
+//! The multi-target tracker's scan for one more target (`JointLikelihood.one_more` in
+//! `track/multi_model.py`, derived in docs/multi-target.md): for every state i, the
+//! log-likelihood of a frame with a new target on i beside the fitted others, its amplitude
+//! profiled on its unit direction d_i taken off the others' span Q (orthonormal rows):
+//!
+//!   gain_i = ((d_i . r - sum_k (q_k . d_i)(q_k . r))_+)^2 / max(1 - sum_k (q_k . d_i)^2, eps),
+//!
+//! r the residual of the others' fit, and the frame's likelihood the mixture over the
+//! mismatch ratio's grid at residual |r|^2 - gain_i and signal |s|^2 + gain_i. One product
+//! [r; Q] D^T per block of frames gives every dot product with a direction; the mixture is
+//! evaluated with the package's branch-free `exp` and `ln` (a few ulp from the C library's).
+
+use crate::error::{ensure_finite, Error, Result};
+use crate::exp::exp_nonpositive;
+use crate::ln::ln_normal;
+
+/// Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
+pub const MIN_RESIDUAL_NORM2: f64 = 1e-6;
+/// Rows ([r; Q] of consecutive frames) per product: a table of ROWS x M stays in cache.
+const ROWS: usize = 256;
+/// The product's tile: ROW_TILE rows (then single rows) by STATE_TILE states.
+const ROW_TILE: usize = 4;
+const STATE_TILE: usize = 32;
+
+/// The frame's likelihood under the scale mixture of the mismatch ratio rho^2 over a grid:
+/// log (1/G) sum_g w_g (-|r|^2 / (2 v_g) - (n/2) log(v_g / sigma^2)),
+/// v_g = sigma^2 + rho_g^2 |s|^2 / n, w_g = v_g / (sigma^2 + rho_g^2 |s|^2 / n_m).
+pub struct Mixture {
+    sigma2: f64,
+    rho2: Vec<f64>,
+    n: f64,
+    dof: f64,
+    ln_g: f64,
+}
+
+impl Mixture {
+    pub fn new(sigma2: f64, rho2: &[f64], n_meas: usize, dof: f64) -> Result<Self> {
+        if !(sigma2.is_finite() && sigma2 > 0.0) {
+            return Err(Error::arg(
+                "sigma2",
+                format!("expected a positive finite variance, got {sigma2}"),
+            ));
+        }
+        if rho2.is_empty() || rho2.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
+            return Err(Error::arg(
+                "rho2",
+                format!("expected at least one finite ratio >= 0, got {rho2:?}"),
+            ));
+        }
+        if !(dof.is_finite() && dof > 0.0) {
+            return Err(Error::arg(
+                "dof",
+                format!("expected a positive finite number of channels, got {dof}"),
+            ));
+        }
+        Ok(Mixture {
+            sigma2,
+            rho2: rho2.to_vec(),
+            n: n_meas as f64,
+            dof,
+            ln_g: (rho2.len() as f64).ln(),
+        })
+    }
+
+    /// `out[i]`: the mixture's log-likelihood of residual energy `resid2[i]` with signal
+    /// energy `signal2[i]`, grid point by grid point over all i (so that the loops
+    /// vectorise), then log-sum-exp'd.
+    pub fn log_lik(&self, resid2: &[f64], signal2: &[f64], out: &mut [f64]) {
+        let mut terms = vec![0.0; self.rho2.len() * resid2.len()];
+        mixture_kernel(self, resid2, signal2, out, &mut terms);
+    }
+}
+
+crate::simd::multiversion! {
+    fn mixture_kernel(
+        mix: &Mixture,
+        resid2: &[f64],
+        signal2: &[f64],
+        out: &mut [f64],
+        terms: &mut [f64],
+    ) => mixture_terms
+}
+
+#[inline(always)]
+fn mixture_terms(
+    mix: &Mixture,
+    resid2: &[f64],
+    signal2: &[f64],
+    out: &mut [f64],
+    terms: &mut [f64],
+) {
+    let len = resid2.len();
+    let (sigma2, n, ratio) = (mix.sigma2, mix.n, mix.n / mix.dof);
+    out.fill(f64::NEG_INFINITY);
+    for (x, &r) in terms.chunks_mut(len).zip(&mix.rho2) {
+        for (((x, o), &a), &b) in x.iter_mut().zip(out.iter_mut()).zip(resid2).zip(signal2) {
+            let mu = r * b / n;
+            let v = sigma2 + mu;
+            let w = v / (sigma2 + mu * ratio);
+            *x = w * (-a / (2.0 * v) - 0.5 * n * ln_normal(v / sigma2));
+            *o = o.max(*x);
+        }
+    }
+    let mut sum = vec![0.0; len];
+    for x in terms.chunks(len) {
+        for ((s, &x), &o) in sum.iter_mut().zip(x).zip(out.iter()) {
+            *s += exp_nonpositive(x - o);
+        }
+    }
+    for (o, &s) in out.iter_mut().zip(&sum) {
+        *o += ln_normal(s) - mix.ln_g;
+    }
+}
+
+/// The states' unit directions d_i (M x n), kept transposed (n x M_p, M_p = M rounded up
+/// to a whole STATE_TILE, zero-padded) for [`products`].
+pub struct TargetScan {
+    dt: Vec<f64>,
+    m: usize,
+    n: usize,
+}
+
+impl TargetScan {
+    pub fn new(directions: Vec<f64>, n: usize) -> Result<Self> {
+        if n == 0 || directions.is_empty() || directions.len() % n != 0 {
+            return Err(Error::arg(
+                "directions",
+                format!(
+                    "expected a non-empty (M, n) table, got {} values for n = {n}",
+                    directions.len()
+                ),
+            ));
+        }
+        ensure_finite("directions", &directions)?;
+        let m = directions.len() / n;
+        let mp = m.div_ceil(STATE_TILE) * STATE_TILE;
+        let mut dt = vec![0.0; n * mp];
+        for (i, d) in directions.chunks(n).enumerate() {
+            for (c, &v) in d.iter().enumerate() {
+                dt[c * mp + i] = v;
+            }
+        }
+        Ok(TargetScan { dt, m, n })
+    }
+
+    pub fn n_states(&self) -> usize {
+        self.m
+    }
+
+    pub fn n_meas(&self) -> usize {
+        self.n
+    }
+
+    /// (present (T x M, row-major), absent (T,)): each state's log-likelihood as one more
+    /// target, and the others' alone, for frames `y` and the others' fitted `signal` (T x n)
+    /// and orthonormal `basis` (T x K x n; all-zero rows are unused slots). A state that
+    /// gains nothing has the others' likelihood itself.
+    pub fn scan(
+        &self,
+        y: &[f64],
+        signal: &[f64],
+        basis: &[f64],
+        k: usize,
+        mix: &Mixture,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
+        let (n, m) = (self.n, self.n_states());
+        let t = y.len() / n;
+        if y.len() != t * n || signal.len() != y.len() || basis.len() != t * k * n {
+            return Err(Error::arg(
+                "basis",
+                format!(
+                    "expected y and signal ({t}, {n}) and basis ({t}, {k}, {n}), got {}, {} and {} values",
+                    y.len(),
+                    signal.len(),
+                    basis.len()
+                ),
+            ));
+        }
+        for (arg, v) in [("y", y), ("signal", signal), ("basis", basis)] {
+            ensure_finite(arg, v)?;
+        }
+        let mp = self.dt.len() / n;
+        let mut present = vec![0.0; t * m];
+        let mut absent = vec![0.0; t];
+        let (mut proj, mut sq) = (vec![0.0; m], vec![0.0; m]);
+        let mut t0 = 0;
+        while t0 < t {
+            // [r_t; live rows of basis_t] for frames t0..t1, whole frames only.
+            let (mut rows, mut spans) = (Vec::new(), Vec::new());
+            let mut t1 = t0;
+            while t1 < t && (t1 == t0 || rows.len() / n + 1 + k <= ROWS) {
+                let start = rows.len() / n;
+                let (yt, st) = (&y[t1 * n..(t1 + 1) * n], &signal[t1 * n..(t1 + 1) * n]);
+                rows.extend(yt.iter().zip(st).map(|(a, b)| a - b));
+                for q in basis[t1 * k * n..(t1 + 1) * k * n].chunks(n) {
+                    if q.iter().any(|&v| v != 0.0) {
+                        rows.extend_from_slice(q);
+                    }
+                }
+                spans.push(start..rows.len() / n);
+                t1 += 1;
+            }
+            let mut table = vec![0.0; rows.len() / n * mp];
+            products(&rows, &self.dt, n, &mut table);
+            for (ti, span) in (t0..t1).zip(spans) {
+                let row = |j: usize| &rows[j * n..(j + 1) * n];
+                let r = row(span.start);
+                let r2 = dot(r, r);
+                let s2 = dot(&signal[ti * n..(ti + 1) * n], &signal[ti * n..(ti + 1) * n]);
+                proj.copy_from_slice(&table[span.start * mp..span.start * mp + m]);
+                sq.fill(0.0);
+                for j in span.start + 1..span.end {
+                    let br = dot(row(j), r);
+                    for ((p, s), &qu) in proj
+                        .iter_mut()
+                        .zip(sq.iter_mut())
+                        .zip(&table[j * mp..j * mp + m])
+                    {
+                        *p -= qu * br;
+                        *s += qu * qu;
+                    }
+                }
+                // gain 0 gives the others' own likelihood, to the bit (the same operations).
+                let (resid, sig) = (&mut proj, &mut sq);
+                for (p, s) in resid.iter_mut().zip(sig.iter_mut()) {
+                    let gain = (p.max(0.0).powi(2) / (1.0 - *s).max(MIN_RESIDUAL_NORM2)).min(r2);
+                    (*p, *s) = (r2 - gain, s2 + gain);
+                }
+                mix.log_lik(resid, sig, &mut present[ti * m..(ti + 1) * m]);
+                let mut a = [0.0];
+                mix.log_lik(&[r2], &[s2], &mut a);
+                absent[ti] = a[0];
+            }
+            t0 = t1;
+        }
+        Ok((present, absent))
+    }
+}
+
+crate::simd::multiversion! {
+    /// table (R x M_p, row-major) = rows (R x n) D^T, from D^T (n x M_p): one frame's
+    /// [r; Q] is a few rows, where a general product runs at a third of this tiling's speed
+    /// (measured: 9 rows by 863 states, 200 us against 60).
+    fn products(rows: &[f64], dt: &[f64], n: usize, table: &mut [f64]) => products_kernel
+}
+
+#[inline(always)]
+fn products_kernel(rows: &[f64], dt: &[f64], n: usize, table: &mut [f64]) {
+    let mp = dt.len() / n;
+    let whole = rows.len() / (ROW_TILE * n) * ROW_TILE;
+    let (head, tail) = rows.split_at(whole * n);
+    let (out_head, out_tail) = table.split_at_mut(whole * mp);
+    tiles::<ROW_TILE>(head, dt, n, out_head);
+    tiles::<1>(tail, dt, n, out_tail);
+}
+
+/// [`products`] B rows at a time (rows.len() a multiple of B n), STATE_TILE states by B
+/// rows accumulated in registers.
+#[inline(always)]
+fn tiles<const B: usize>(rows: &[f64], dt: &[f64], n: usize, table: &mut [f64]) {
+    let mp = dt.len() / n;
+    for (block, out) in rows.chunks_exact(B * n).zip(table.chunks_exact_mut(B * mp)) {
+        for s0 in (0..mp).step_by(STATE_TILE) {
+            let mut acc = [[0.0; STATE_TILE]; B];
+            for c in 0..n {
+                let d: &[f64; STATE_TILE] = dt[c * mp + s0..c * mp + s0 + STATE_TILE]
+                    .try_into()
+                    .expect("a whole tile");
+                for (a, row) in acc.iter_mut().zip(block.chunks_exact(n)) {
+                    let x = row[c];
+                    for (a, &dv) in a.iter_mut().zip(d) {
+                        *a += x * dv;
+                    }
+                }
+            }
+            for (a, o) in acc.iter().zip(out.chunks_exact_mut(mp)) {
+                o[s0..s0 + STATE_TILE].copy_from_slice(a);
+            }
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The grid's mixture by its definition (libm's exp and ln, the mean taken directly).
+    #[test]
+    fn mixture_is_the_mean_of_the_grids_likelihoods() {
+        let (sigma2, rho2, n, dof) = (0.3, [0.0, 0.02, 0.5, 3.0], 40, 7.5);
+        let mix = Mixture::new(sigma2, &rho2, n, dof).unwrap();
+        for (resid2, signal2) in [(12.0, 0.0), (30.0, 400.0), (1e3, 1e4), (0.0, 5.0)] {
+            let mean: f64 = rho2
+                .iter()
+                .map(|&r| {
+                    let mu = r * signal2 / n as f64;
+                    let v = sigma2 + mu;
+                    let w = v / (sigma2 + mu * n as f64 / dof);
+                    (w * (-resid2 / (2.0 * v) - 0.5 * n as f64 * (v / sigma2).ln())).exp()
+                })
+                .sum::<f64>()
+                / rho2.len() as f64;
+            let mut got = [0.0];
+            mix.log_lik(&[resid2], &[signal2], &mut got);
+            let got = got[0];
+            assert!((got - mean.ln()).abs() < 1e-12 * mean.ln().abs().max(1.0));
+        }
+    }
+
+    #[test]
+    fn refuses_bad_arguments() {
+        assert!(Mixture::new(0.0, &[0.0], 4, 4.0).is_err());
+        assert!(Mixture::new(1.0, &[], 4, 4.0).is_err());
+        assert!(Mixture::new(1.0, &[-0.1], 4, 4.0).is_err());
+        assert!(Mixture::new(1.0, &[0.1], 4, 0.0).is_err());
+        assert!(TargetScan::new(vec![1.0; 5], 2).is_err());
+        assert!(TargetScan::new(vec![f64::NAN, 1.0], 2).is_err());
+        let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2).unwrap();
+        let mix = Mixture::new(1.0, &[0.0], 2, 2.0).unwrap();
+        assert!(scan
+            .scan(&[1.0, 2.0], &[0.0, 0.0], &[1.0], 1, &mix)
+            .is_err());
+        assert!(scan
+            .scan(&[1.0, f64::NAN], &[0.0, 0.0], &[], 0, &mix)
+            .is_err());
+    }
+}

@@ -1,0 +1,110 @@
+"""The scan for one more target (``_core.TargetScan``, rust/hmm/one_more.rs) and the mismatch
+mixture's likelihood (``_core.mixture_log_lik``) against the numpy code they replaced, on
+random inputs."""
+
+import numpy as np
+import pytest
+from checks import raises_named
+
+from eittrack_rs import _core
+
+MIN_RESIDUAL_NORM2 = 1e-6
+
+
+def ref_log_lik(resid2, signal2, sigma2, rho2, n, dof):
+    """The mixture as numpy computed it: logaddexp over the grid of each ratio's tempered
+    Gaussian log-likelihood."""
+    out = None
+    for r in np.atleast_1d(rho2):
+        mu = r * signal2 / n
+        v = sigma2 + mu
+        w = v / (sigma2 + mu * (n / dof))
+        x = w * (-resid2 / (2.0 * v) - 0.5 * n * np.log(v / sigma2))
+        out = x if out is None else np.logaddexp(out, x)
+    return out - np.log(np.size(rho2))
+
+
+def ref_one_more(directions, y, signal, basis, sigma2, rho2, dof):
+    """``JointLikelihood.one_more`` as numpy computed it (every basis row, zero or not)."""
+    n = y.shape[1]
+    r = y - signal
+    r2 = np.einsum("ij,ij->i", r, r)
+    s2 = np.einsum("ij,ij->i", signal, signal)
+    proj = r @ directions.T
+    t, k, _ = basis.shape
+    if k:
+        qu = (basis.reshape(t * k, n) @ directions.T).reshape(t, k, -1)
+        denom = np.maximum(1.0 - np.einsum("tkm,tkm->tm", qu, qu), MIN_RESIDUAL_NORM2)
+        proj -= np.einsum("tkm,tk->tm", qu, np.einsum("tkn,tn->tk", basis, r))
+    else:
+        denom = 1.0
+    gain = np.minimum(np.maximum(proj, 0.0) ** 2 / denom, r2[:, None])
+    absent = ref_log_lik(r2, s2, sigma2, rho2, n, dof)
+    on = gain > 0
+    rows = np.nonzero(on)[0]
+    present = np.repeat(absent[:, None], gain.shape[1], axis=1)
+    present[on] = ref_log_lik(r2[rows] - gain[on], s2[rows] + gain[on], sigma2, rho2, n, dof)
+    return present, absent
+
+
+def problem(rng, t, k, m, n):
+    """Unit directions, frames with a signal along a few of them, and per frame an
+    orthonormal basis of k rows of which a random few are zero (unused slots)."""
+    d = rng.standard_normal((m, n))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    signal = rng.standard_normal((t, 3)) @ d[:3] * 5.0
+    y = signal + rng.standard_normal((t, n)) + 3.0 * d[rng.integers(m, size=t)]
+    basis = np.zeros((t, k, n))
+    for ti in range(t):
+        q, _ = np.linalg.qr(rng.standard_normal((n, k)) if k else np.zeros((n, 0)))
+        basis[ti] = q.T * (rng.random(k) < 0.7)[:, None]
+    return d, y, signal, basis
+
+
+@pytest.mark.parametrize("k", [0, 1, 4, 8])
+@pytest.mark.parametrize("rho2", [[0.0], [0.0, 0.003, 0.02, 0.1, 0.4]])
+def test_scan_matches_the_numpy_one_more(k, rho2):
+    """Every state's log-likelihood and the others' alone, to 1e-10 relative: the two sum
+    the same terms in other orders and use exp and ln a few ulp apart, on values of a few
+    hundred. 300 frames span more than one block of the kernel's products; 70 states are
+    not a whole tile of them."""
+    rng = np.random.default_rng(k)
+    d, y, signal, basis = problem(rng, 300, k, 70, 24)
+    rho2 = np.array(rho2)
+    got = _core.TargetScan(d).scan(y, signal, basis, 0.8, rho2, 9.0)
+    want = ref_one_more(d, y, signal, basis, 0.8, rho2, 9.0)
+    for g, w in zip(got, want):
+        assert g.shape == w.shape
+        np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-10 * np.abs(w).max())
+    # Some states gain nothing, some have their gain capped by the residual: both branches.
+    assert (got[0] == got[1][:, None]).any() and (got[0] != got[1][:, None]).any()
+
+
+def test_capped_gain_and_mixture_match_numpy():
+    """A frame that is one direction exactly (the gain capped at the residual, the
+    residual 0) and the mixture on its own, at 1e-10 relative."""
+    rng = np.random.default_rng(5)
+    d, _, _, _ = problem(rng, 1, 0, 30, 12)
+    y = 4.0 * d[[7]]
+    zero = np.zeros_like(y)
+    rho2 = np.array([0.0, 0.05])
+    got = _core.TargetScan(d).scan(y, zero, np.zeros((1, 0, 12)), 0.5, rho2, 3.0)
+    want = ref_one_more(d, y, zero, np.zeros((1, 0, 12)), 0.5, rho2, 3.0)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-10)
+    resid2, signal2 = rng.random(1000) * 500.0, rng.random(1000) * 3000.0
+    ll = _core.mixture_log_lik(resid2, signal2, 0.7, rho2, 12, 3.0)
+    np.testing.assert_allclose(ll, ref_log_lik(resid2, signal2, 0.7, rho2, 12, 3.0), rtol=1e-10)
+
+
+def test_bad_input_is_named():
+    scan = _core.TargetScan(np.eye(3))
+    y, b, g = np.ones((2, 3)), np.zeros((2, 1, 3)), np.zeros(1)
+    err = _core.EitError
+    raises_named(err, "basis", scan.scan, y, y, np.zeros((2, 1, 4)), 1.0, g, 3.0)
+    raises_named(err, "signal", scan.scan, y, np.ones((1, 3)), b, 1.0, g, 3.0)
+    raises_named(err, "sigma2", scan.scan, y, y, b, 0.0, g, 3.0)
+    raises_named(err, "rho2", scan.scan, y, y, b, 1.0, np.array([-1.0]), 3.0)
+    raises_named(err, "dof", scan.scan, y, y, b, 1.0, g, 0.0)
+    raises_named(err, "y", scan.scan, np.full((2, 3), np.nan), y, b, 1.0, g, 3.0)
+    raises_named(err, "directions", _core.TargetScan, np.full((2, 3), np.inf))
+    raises_named(err, "signal2", _core.mixture_log_lik, np.ones(3), np.ones(2), 1.0, g, 3, 3.0)
