@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from checks import raises_named
 
+import eittrack_rs as et
 from eittrack_rs import _core
 
 MIN_RESIDUAL_NORM2 = 1e-6
@@ -108,3 +109,45 @@ def test_bad_input_is_named():
     raises_named(err, "y", scan.scan, np.full((2, 3), np.nan), y, b, 1.0, g, 3.0)
     raises_named(err, "directions", _core.TargetScan, np.full((2, 3), np.inf))
     raises_named(err, "signal2", _core.mixture_log_lik, np.ones(3), np.ones(2), 1.0, g, 3, 3.0)
+
+
+def test_orthonormal_rows_match_a_qr():
+    """Gram-Schmidt's rows are the Q of a Householder QR of the rows (numpy's, an
+    independent algorithm), each with the sign of its R diagonal, and a row in the span of
+    those before it gives zero. 1e-10: six well-conditioned rows of 40 lose a few ulp per
+    projection."""
+    rng = np.random.default_rng(3)
+    c = rng.standard_normal((6, 40))
+    c[3] = 2.0 * c[0] - c[2]  # dependent: zero
+    q = _core.orthonormal_rows(c)
+    keep = [0, 1, 2, 4, 5]
+    qr_q, qr_r = np.linalg.qr(c[keep].T)
+    np.testing.assert_allclose(q[keep], (qr_q * np.sign(np.diag(qr_r))).T, atol=1e-10)
+    assert np.abs(q[3]).max() < 1e-10
+    raises_named(_core.EitError, "c", _core.orthonormal_rows, np.full((2, 3), np.nan))
+
+
+def test_predict_log_matches_scipy():
+    """``Transition.predict_log`` (the online multi-target tracker's prediction) against the
+    scipy product it replaced, log(P exp(a - max)) + max, on a flat message (the row
+    product) and a peaked one (the column product from its few live states), 1e-12
+    relative on values of order 10-1000: one rounding of a sum of ~50 positive terms."""
+    from eittrack_rs.track.hmm import _to_scipy
+
+    mesh = et.disk_mesh(16, h0=0.2, seed=1)
+    trans = _core.Transition.gaussian(mesh, 0.15, 4.0)
+    p = _to_scipy(trans).tocsr()
+    rng = np.random.default_rng(2)
+    m = trans.n_states
+    flat = -rng.random(m) * 10.0
+    peaked = np.where(rng.random(m) < 0.1, -rng.random(m), -1e3)
+    peaked[5] = -np.inf
+    for a in (flat, peaked):
+        with np.errstate(divide="ignore"):
+            want = np.log(p @ np.exp(a - a.max())) + a.max()
+        got = trans.predict_log(a)
+        fin = np.isfinite(want)
+        assert np.array_equal(np.isfinite(got), fin)
+        np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12)
+    raises_named(_core.EitError, "log_p", trans.predict_log, np.full(m, -np.inf))
+    raises_named(_core.EitError, "log_p", trans.predict_log, np.zeros(m + 1))

@@ -42,6 +42,21 @@ fn predict(trans: &Transition, log_p: &[f64], shifted: &mut [f64], out: &mut [f6
     }
 }
 
+/// out_i = log sum_j P(i | j) exp(log_p_j) (-inf where nothing arrives), for a log_p with
+/// no NaN or +inf, and not all -inf. Unlike [`predict`], no state is carried at a bound:
+/// the shifted terms below exp(-708) count as 0, so that a peaked message (the
+/// multi-target tracker's slots') is propagated from its few live states only
+/// ([`Transition::propagate`]'s column product).
+pub fn predict_log(trans: &Transition, log_p: &[f64], out: &mut [f64]) {
+    let top = log_p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut shifted = vec![0.0; log_p.len()];
+    crate::exp::exp_shifted(log_p, top, &mut shifted);
+    trans.propagate(&shifted, out);
+    for o in out.iter_mut() {
+        *o = o.ln() + top;
+    }
+}
+
 /// out_j = log sum_i P(i | j) exp(u_i): the backward message.
 fn back_propagate(trans: &Transition, u: &[f64], shifted: &mut [f64], out: &mut [f64]) {
     let top = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);

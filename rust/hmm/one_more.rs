@@ -237,6 +237,35 @@ impl TargetScan {
     }
 }
 
+/// Gram-Schmidt on the rows of `c` (K x n, row-major), in place: row i becomes its part
+/// off rows 0..i, normalised (classical Gram-Schmidt, each projection from the original
+/// row), or zero when that part is below 1e-12 of the row (in the span of the others).
+/// The fitted others' orthonormal basis that [`TargetScan::scan`] takes.
+pub fn orthonormal_rows(c: &mut [f64], n: usize) {
+    let k = c.len().checked_div(n).unwrap_or(0);
+    let mut coef = vec![0.0; k];
+    for i in 0..k {
+        let (done, rest) = c.split_at_mut(i * n);
+        let row = &mut rest[..n];
+        let norm = dot(row, row).sqrt();
+        for (a, q) in coef.iter_mut().zip(done.chunks(n)) {
+            *a = dot(q, row);
+        }
+        for (&a, q) in coef.iter().zip(done.chunks(n)) {
+            for (v, &qv) in row.iter_mut().zip(q) {
+                *v -= a * qv;
+            }
+        }
+        let nv = dot(row, row).sqrt();
+        let scale = if nv > 1e-12 * norm.max(1e-300) {
+            1.0 / nv
+        } else {
+            0.0
+        };
+        row.iter_mut().for_each(|v| *v *= scale);
+    }
+}
+
 crate::simd::multiversion! {
     /// table (R x M_p, row-major) = rows (R x n) D^T, from D^T (n x M_p): one frame's
     /// [r; Q] is a few rows, where a general product runs at a third of this tiling's speed

@@ -4,7 +4,7 @@ use super::model::PyForwardModel;
 use super::{c_slice, slice1, slice2, to_array2};
 use crate::error::{checked_count, ensure_finite, ensure_fits, Error};
 use crate::fem::multi::JointModel;
-use crate::hmm::one_more::{Mixture, TargetScan};
+use crate::hmm::one_more::{orthonormal_rows as gram_schmidt, Mixture, TargetScan};
 use numpy::ndarray::Array3;
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
@@ -192,4 +192,18 @@ pub fn mixture_log_lik<'py>(
     let mut out = vec![0.0; r.len()];
     mix.log_lik(&r, &s, &mut out);
     Ok(PyArray1::from_vec(py, out))
+}
+
+/// Gram-Schmidt on the rows of `c` (K, n) (`hmm::one_more::orthonormal_rows`): each row off
+/// the ones before it, normalised, or zero when in their span.
+#[pyfunction]
+pub fn orthonormal_rows<'py>(
+    py: Python<'py>,
+    c: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (k, n) = c.as_array().dim();
+    let mut q = slice2(&c, "c")?.into_owned();
+    ensure_finite("c", &q)?;
+    gram_schmidt(&mut q, n);
+    to_array2(py, q, k, n)
 }

@@ -105,6 +105,30 @@ impl PyTransition {
         (conv(p), conv(i), PyArray1::from_slice(py, d))
     }
 
+    /// log(P exp(log_p)): the predicted log-distribution (unnormalised as `log_p`; -inf
+    /// where nothing arrives).
+    fn predict_log<'py>(
+        &self,
+        py: Python<'py>,
+        log_p: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let m = self.inner.n_states();
+        let lp = slice1(&log_p, "log_p")?;
+        if lp.len() != m {
+            return Err(shape_err(
+                "log_p",
+                format!("expected {m} states, got {}", lp.len()),
+            ));
+        }
+        check_log_table("log_p", &lp, m)?;
+        if lp.iter().all(|&v| v == f64::NEG_INFINITY) {
+            return Err(Error::arg("log_p", "expected at least one state > -inf").into());
+        }
+        let mut out = vec![0.0; m];
+        py.detach(|| hmm::predict_log(&self.inner, &lp, &mut out));
+        Ok(PyArray1::from_vec(py, out))
+    }
+
     fn stationary<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let s = py.detach(|| self.inner.stationary())?;
         Ok(PyArray1::from_vec(py, s))

@@ -142,7 +142,7 @@ def relabel(states: np.ndarray, transition) -> np.ndarray:
     cannot find it itself: two slots that took each other's targets at a crossing (or a
     slot that died where another is born) each cannot move alone, the other's target
     being closed to it. ``transition``: the (M + 1)-state chain of
-    :func:`birth_death_transition` as a scipy sparse matrix (to, from)."""
+    :func:`birth_death_transition` as a scipy sparse matrix or a dense array (to, from)."""
     k, t = states.shape
     if k < 2 or t < 2:
         return states

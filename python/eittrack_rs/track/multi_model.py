@@ -96,7 +96,7 @@ class JointLikelihood:
                 continue
             a, _ = nnls(c[ti, live].T, y[ti])
             rows = np.concatenate([c[ti, live], *self.correction[states[ti, live]]])
-            q = _orthonormal(rows)
+            q = _core.orthonormal_rows(rows)
             q_corr = q[live.size :]
             fitted = a @ c[ti, live]
             signal[ti] = fitted + ((y[ti] - fitted) @ q_corr.T) @ q_corr
@@ -251,14 +251,3 @@ def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.
         keep = min(dim, int((sv > 1e-9 * max(sv[0], 1e-300)).sum()))
         out[i, :keep] = vt[:keep]
     return out
-
-
-def _orthonormal(c: np.ndarray) -> np.ndarray:
-    """Gram-Schmidt on the rows of ``c`` (K, n); a row in the span of the others is zero."""
-    q = np.zeros_like(c)
-    for i, row in enumerate(c):
-        v = row - q[:i].T @ (q[:i] @ row)
-        nv = np.linalg.norm(v)
-        if nv > 1e-12 * max(np.linalg.norm(row), 1e-300):
-            q[i] = v / nv
-    return q

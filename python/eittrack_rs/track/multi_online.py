@@ -84,8 +84,11 @@ class OnlineMultiTracker:
         trans, self._log_prior = birth_death_transition(
             _core.Transition.gaussian(self.model.state_mesh, s, CUTOFF), self.birth, self.death
         )
+        self._trans = trans
         self._blocked = viterbi_blocks(trans, self.model.centroids)
-        self._p = _to_scipy(trans).tocsr()
+        # Dense (to, from) for relabel's look-ups of a few pairs per frame, where scipy's
+        # sparse indexing costs more than the rest of a frame's relabelling.
+        self._p = _to_scipy(trans).toarray()
 
     def calibrate(self, y) -> None:
         """Noise, mismatch and step from recorded frames (``track_multi`` on them)."""
@@ -105,11 +108,7 @@ class OnlineMultiTracker:
         self._next = 0
 
     def _predict(self, alpha):
-        if alpha is None:
-            return self._log_prior
-        a = np.exp(alpha - alpha.max())
-        with np.errstate(divide="ignore"):
-            return np.log(self._p @ a) + alpha.max()
+        return self._log_prior if alpha is None else self._trans.predict_log(alpha)
 
     def update(self, y_t):
         """Adds one frame; returns the fixed-lag estimate of frame t - lag (None before)."""
