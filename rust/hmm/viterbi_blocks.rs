@@ -10,10 +10,24 @@
 //! any other not above the best is skipped. Rounding is monotone, so fl(delta + l) never
 //! exceeds fl(bound + lmax): each maximum is exact. The predecessors are found again in the
 //! backtrack, with `viterbi::viterbi`'s ties (the smaller source index).
+//!
+//! States that cannot lie on a best path are pruned first ([`PathBound`]): a state i at
+//! frame t is on one only if delta_t(i) + beta_t(i) = the best score, and
+//! delta_t(i) <= max_j delta_{t-1}(j) + max_j log P(i | j) + e_t(i), while beta_t(i), the
+//! best continuation, is at most that of i's block in the chain of blocks (each block's
+//! largest emission, each pair's largest log-transition), a Viterbi over a few dozen
+//! blocks. A state whose bound is below a path's score (the greedy path's) is given -inf
+//! instead of its message: a lower bound, and it changes no best path, none of whose
+//! states is pruned (their bounds reach the best score) and whose predecessors, ties
+//! included, are on best paths too. The comparison keeps a margin of 1e-9 of the scores'
+//! scale for the sums' rounding.
 
 use crate::error::{Error, Result};
 use crate::hmm::transition::Transition;
 use crate::hmm::viterbi::{check_log_table, check_prior_entries, first_max, infeasible};
+
+/// The pruning's margin, relative to the scale of the scores (their terms' magnitudes).
+const MARGIN: f64 = 1e-9;
 
 /// A transition's incoming lists grouped by the block of their sources.
 #[derive(Debug, Clone)]
@@ -29,6 +43,21 @@ pub struct BlockedTransition {
     group_ptr: Vec<usize>,
     src: Vec<usize>,
     log: Vec<f64>,
+    bound: PathBound,
+}
+
+/// What the pruning needs: the block chain (its edges by source block, each with the
+/// largest log-transition between the two blocks), each state's largest incoming
+/// log-transition, and the outgoing lists (for the greedy path).
+#[derive(Debug, Clone)]
+struct PathBound {
+    edge_ptr: Vec<usize>,
+    edge_dst: Vec<usize>,
+    edge_lmax: Vec<f64>,
+    in_lmax: Vec<f64>,
+    out_ptr: Vec<usize>,
+    out_dst: Vec<usize>,
+    out_log: Vec<f64>,
 }
 
 impl BlockedTransition {
@@ -58,6 +87,7 @@ impl BlockedTransition {
             group_ptr: vec![0],
             src: Vec::with_capacity(trans.nnz()),
             log: Vec::with_capacity(trans.nnz()),
+            bound: PathBound::new(trans, labels, n_blocks),
         };
         let mut order = Vec::new();
         for i in 0..n {
@@ -96,12 +126,19 @@ impl BlockedTransition {
         let m = self.n;
         let t_len = check_log_table("log_emission", log_emission, m)?;
         check_prior_entries(log_prior, m)?;
+        let (lower, future, margin) = self.bound.plan(self, log_emission, log_prior);
+        let keep = |t: usize, i: usize, ub: f64| {
+            ub + future[t * self.n_blocks + self.labels[i]] >= lower - margin
+        };
         let mut delta = vec![f64::NEG_INFINITY; t_len * m];
-        for (d, (a, b)) in delta
+        for (i, (d, (a, b))) in delta
             .iter_mut()
             .zip(log_prior.iter().zip(&log_emission[..m]))
+            .enumerate()
         {
-            *d = a + b;
+            if keep(0, i, a + b) {
+                *d = a + b;
+            }
         }
         let mut bound = vec![f64::NEG_INFINITY; self.n_blocks];
         let mut group_bound = Vec::new();
@@ -112,9 +149,12 @@ impl BlockedTransition {
             for (&b, &d) in self.labels.iter().zip(prev) {
                 bound[b] = bound[b].max(d);
             }
+            let top = bound.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let em = &log_emission[t * m..(t + 1) * m];
             for (i, next) in rest[..m].iter_mut().enumerate() {
-                *next = self.best_source(i, prev, &bound, &mut group_bound) + em[i];
+                if keep(t, i, top + self.bound.in_lmax[i] + em[i]) {
+                    *next = self.best_source(i, prev, &bound, &mut group_bound) + em[i];
+                }
             }
         }
         let last = &delta[(t_len - 1) * m..];
@@ -183,6 +223,102 @@ impl BlockedTransition {
     }
 }
 
+impl PathBound {
+    fn new(trans: &Transition, labels: &[usize], n_blocks: usize) -> Self {
+        let n = trans.n_states();
+        let mut edges = Vec::new();
+        let mut in_lmax = vec![f64::NEG_INFINITY; n];
+        let (mut out_ptr, mut out_dst, mut out_log) = (vec![0], Vec::new(), Vec::new());
+        for i in 0..n {
+            let (src, lp) = trans.incoming(i);
+            for (&j, &l) in src.iter().zip(lp) {
+                edges.push((labels[j], labels[i], l));
+                in_lmax[i] = in_lmax[i].max(l);
+            }
+        }
+        for j in 0..n {
+            let (dst, lp) = trans.outgoing_log(j);
+            out_dst.extend_from_slice(dst);
+            out_log.extend_from_slice(lp);
+            out_ptr.push(out_dst.len());
+        }
+        edges.sort_by_key(|e| (e.0, e.1));
+        let (mut edge_ptr, mut edge_dst, mut edge_lmax) = (vec![0; n_blocks + 1], vec![], vec![]);
+        for (k, &(a, b, l)) in edges.iter().enumerate() {
+            if k > 0 && edges[k - 1].0 == a && edges[k - 1].1 == b {
+                let last = edge_lmax.len() - 1;
+                edge_lmax[last] = f64::max(edge_lmax[last], l);
+            } else {
+                edge_dst.push(b);
+                edge_lmax.push(l);
+                edge_ptr[a + 1] = edge_dst.len();
+            }
+        }
+        for a in 0..n_blocks {
+            edge_ptr[a + 1] = edge_ptr[a + 1].max(edge_ptr[a]);
+        }
+        PathBound {
+            edge_ptr,
+            edge_dst,
+            edge_lmax,
+            in_lmax,
+            out_ptr,
+            out_dst,
+            out_log,
+        }
+    }
+
+    /// (the greedy path's score (the best first state, then each frame's best successor;
+    /// -inf if it reaches a dead end), the block chain's best continuation per frame and
+    /// block (T x blocks), the margin).
+    fn plan(&self, bt: &BlockedTransition, le: &[f64], prior: &[f64]) -> (f64, Vec<f64>, f64) {
+        let (m, nb) = (bt.n, bt.n_blocks);
+        let t_len = le.len() / m;
+        let mut emax = vec![f64::NEG_INFINITY; t_len * nb];
+        for (e, row) in emax.chunks_mut(nb).zip(le.chunks(m)) {
+            for (&b, &v) in bt.labels.iter().zip(row) {
+                e[b] = e[b].max(v);
+            }
+        }
+        let mut future = vec![0.0; t_len * nb];
+        for t in (0..t_len.saturating_sub(1)).rev() {
+            let (now, later) = future.split_at_mut((t + 1) * nb);
+            let (now, later) = (&mut now[t * nb..], &later[..nb]);
+            let e = &emax[(t + 1) * nb..(t + 2) * nb];
+            for (a, f) in now.iter_mut().enumerate() {
+                let r = self.edge_ptr[a]..self.edge_ptr[a + 1];
+                *f = self.edge_dst[r.clone()]
+                    .iter()
+                    .zip(&self.edge_lmax[r])
+                    .map(|(&b, &l)| l + e[b] + later[b])
+                    .fold(f64::NEG_INFINITY, f64::max);
+            }
+        }
+        let (mut x, mut lower) = first_max(prior.iter().zip(&le[..m]).map(|(a, b)| a + b));
+        let mut scale = lower.abs();
+        for row in le.chunks(m).skip(1) {
+            let r = self.out_ptr[x]..self.out_ptr[x + 1];
+            let (k, v) = first_max(
+                self.out_dst[r.clone()]
+                    .iter()
+                    .zip(&self.out_log[r.clone()])
+                    .map(|(&i, &l)| l + row[i]),
+            );
+            if v == f64::NEG_INFINITY {
+                return (f64::NEG_INFINITY, future, 0.0);
+            }
+            x = self.out_dst[r.start + k];
+            lower += v;
+            scale += v.abs();
+        }
+        // The scale of the scores: the magnitudes of the terms that any of the sums adds.
+        let finite_abs = |v: &f64| if v.is_finite() { v.abs() } else { 0.0 };
+        scale += prior.iter().map(finite_abs).fold(0.0, f64::max);
+        scale += emax.iter().map(finite_abs).sum::<f64>();
+        (lower, future, MARGIN * scale)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -236,6 +372,42 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Peaked emissions (a few states per frame near the top, the rest hundreds below,
+    /// some impossible), where most states are pruned: the same paths and scores as the
+    /// plain Viterbi, exact ties included.
+    #[test]
+    fn pruning_keeps_every_best_path() {
+        let mut pruned = 0;
+        for seed in 0..60 {
+            let (n, t) = (5 + (seed as usize % 30), 2 + (seed as usize % 9));
+            let (tr, mut le, prior) = problem(n, t, seed + 1000);
+            for (k, v) in le.iter_mut().enumerate() {
+                *v = match k % 11 {
+                    3 => f64::NEG_INFINITY,
+                    _ if *v > -6.0 => v.round(),
+                    _ => (*v * 40.0).round(),
+                };
+            }
+            for n_blocks in [1, 3, n] {
+                let labels: Vec<usize> = (0..n).map(|i| i * n_blocks / n).collect();
+                let bt = BlockedTransition::new(&tr, &labels).unwrap();
+                assert_eq!(
+                    bt.viterbi(&le, &prior).unwrap(),
+                    viterbi(&le, &tr, &prior).unwrap(),
+                    "seed {seed}, {n_blocks} blocks"
+                );
+                let (lower, future, margin) = bt.bound.plan(&bt, &le, &prior);
+                pruned += (0..n)
+                    .filter(|&i| {
+                        let d = prior[i] + le[i];
+                        d.is_finite() && d + future[labels[i]] < lower - margin
+                    })
+                    .count();
+            }
+        }
+        assert!(pruned > 100, "only {pruned} first-frame states pruned");
     }
 
     #[test]
