@@ -396,6 +396,29 @@ def test_parallel_first_probes_change_nothing_but_the_count(small):
     assert two.info["step_evaluations"] >= one.info["step_evaluations"] >= 3
 
 
+def test_speculation_beside_the_first_probes_is_used_only_at_the_guess(small):
+    """``motion.step_search``'s speculation (et.track's final pass at the guessed step) runs
+    beside the first probes and is handed back exactly when the search ends at the guess;
+    the search itself is the one-thread one."""
+    mesh, y, _ = small
+    tracker = auto.AutoTracker.build(mesh)
+    lc = tracker.cell_emission(y).lc
+    kw = {"bounds": tracker.bounds, "kernel": tracker.kernel()}
+    guess = motion.moment_step(lc, tracker.chain_mesh)
+    calls = []
+
+    def spec(s):
+        calls.append(s)
+        return ("ahead", s)
+
+    one = motion.step_search(lc, tracker.chain_mesh, workers=1, speculate=spec, **kw)
+    assert one[3] is None and calls == []  # one thread: nothing runs ahead
+    two = motion.step_search(lc, tracker.chain_mesh, workers=2, speculate=spec, **kw)
+    assert two[:2] == one[:2]
+    assert len(calls) == 1 and np.isclose(calls[0], guess)
+    assert two[3] == ((two[0], ("ahead", two[0])) if two[0] == calls[0] else None)
+
+
 def test_batch_is_a_list_of_single_calls(small):
     """(B, T, n) frames: one result per sequence, each with its own step and variances,
     equal to tracking the sequences one by one."""

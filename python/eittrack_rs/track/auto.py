@@ -52,12 +52,13 @@ from ..model.protocol import as_protocol
 from .hmm import first_state_prior
 from .likelihood import LikelihoodEmission, noise_variance
 from .motion import (
+    RING,
     estimate_shape_ml,
-    estimate_step_ml,
     gaussian_model,
     log_first,
     step_bounds,
     step_kernel,
+    step_search,
 )
 from .result import TrackResult
 
@@ -249,16 +250,24 @@ class AutoTracker:
         if isinstance(step, str):
             choice("step", step, ("auto",))
             kw = {"prior": p0_c, "kernel": self.kernel()}
-            s, ll, n_evals = estimate_step_ml(
-                em.lc, self.chain_mesh, bounds=self.bounds, workers=workers, **kw
-            )
-            t1 = _lap(times, "step search", t1)
 
-            def final(q: float) -> tuple:
+            def final_at(s: float, q: float) -> tuple:
                 return Fit(self, s, q, 0, p0_c, em, times).chain_posterior()
 
+            # The annular walk's final pass at the guessed step runs beside the step
+            # search's first probes: the search usually ends there.
+            s, ll, n_evals, ahead = step_search(
+                em.lc,
+                self.chain_mesh,
+                bounds=self.bounds,
+                workers=workers,
+                speculate=lambda g: final_at(g, RING),
+                **kw,
+            )
+            t1 = _lap(times, "step search", t1)
+            ring = ahead[1] if ahead is not None and ahead[0] == s else None
             q, _, n_shape, chain = estimate_shape_ml(
-                em.lc, self.chain_mesh, s, ll, final=final, **kw
+                em.lc, self.chain_mesh, s, ll, final=lambda q: final_at(s, q), ring=ring, **kw
             )
             fit = Fit(self, s, q, n_evals + n_shape, p0_c, em, times)
             fit.posterior = fit.moments(chain, keep)

@@ -107,6 +107,26 @@ def estimate_step_ml(
     and its neighbours, which it needs unless the optimum lies far below) run side by side
     on that many threads; the result is the same. Returns (step, its log-likelihood,
     number of likelihood evaluations)."""
+    return step_search(
+        log_emission, state_mesh, bounds=bounds, prior=prior, kernel=kernel, workers=workers
+    )[:3]
+
+
+def step_search(
+    log_emission: np.ndarray,
+    state_mesh,
+    *,
+    bounds=None,
+    prior=None,
+    kernel=None,
+    workers: int = 1,
+    speculate=None,
+) -> tuple[float, float, int, tuple | None]:
+    """:func:`estimate_step_ml`, and ``speculate(step)`` run at the guess beside the first
+    probes, on a thread that would otherwise wait for them (``workers`` > 1 and a guess):
+    the search usually ends at the guess, and the caller then has its next stage's result
+    already. Returns (step, log-likelihood, evaluations, (guess, ``speculate(guess)``) or
+    None)."""
     sm = as_mesh(state_mesh)
     lo, hi = step_bounds(sm) if bounds is None else bounds
     if not (0 < lo < hi and np.isfinite(hi)):
@@ -122,20 +142,29 @@ def estimate_step_ml(
 
     guess = moment_step(log_emission, sm)
     log_bounds = (np.log(lo), np.log(hi))
+    ahead, spec = None, None
     if guess is None:
         best = bounded_search(negll, log_bounds, STEP_LOG_TOL)
     else:
         start = np.log(max(guess, lo))
+        clip = lambda x: float(min(max(x, log_bounds[0]), log_bounds[1]))  # noqa: E731
+        first = [clip(x) for x in (start, start - STEP_LOG_TOL, start + STEP_LOG_TOL)]
         if workers > 1:
-            first = [start, start - STEP_LOG_TOL, start + STEP_LOG_TOL]
-            with ThreadPoolExecutor(max_workers=min(workers, len(first))) as pool:
-                list(
-                    pool.map(
-                        negll, [float(min(max(x, log_bounds[0]), log_bounds[1])) for x in first]
-                    )
-                )
+            pool = ThreadPoolExecutor(max_workers=min(workers, len(first)))
+            try:
+                probes = [pool.submit(negll, x) for x in first]
+                if speculate is not None:
+                    ahead = pool.submit(speculate, float(np.exp(first[0])))
+                for f in probes:
+                    f.result()
+            finally:
+                # The speculation goes on beside the rest of the search; it is waited for
+                # only if the search ends at the guess.
+                pool.shutdown(wait=False)
         best = bracket_search(negll, start, log_bounds, STEP_LOG_TOL)[0]
-    return float(np.exp(best)), -cache[best], len(cache)
+        if ahead is not None and best == first[0]:
+            spec = (float(np.exp(best)), ahead.result())
+    return float(np.exp(best)), -cache[best], len(cache), spec
 
 
 def moment_step(log_emission: np.ndarray, state_mesh) -> float | None:
@@ -197,6 +226,7 @@ def estimate_shape_ml(
     prior=None,
     kernel=None,
     final=None,
+    ring=None,
 ) -> tuple[float, float, int, object]:
     """The walk's ring radius q (in widths) at ``step``: :data:`RING` (an annular walk) or 0
     (the Gaussian walk, whose ``log_likelihood`` the step search found), whichever gives one
@@ -204,10 +234,11 @@ def estimate_shape_ml(
 
     ``final``: q -> (log-likelihood, result) (the final pass, ``auto.cell_posterior``). Given,
     the annular walk is tried by a final pass, so that the search costs no pass of its own
-    unless the Gaussian walk wins (then its final pass follows). Returns (q, its
-    log-likelihood, number of evaluations, ``final(q)`` or None)."""
+    unless the Gaussian walk wins (then its final pass follows); ``ring``: ``final(RING)``
+    if already run. Returns (q, its log-likelihood, number of evaluations, ``final(q)`` or
+    None)."""
     if final is not None:
-        ring = final(RING)
+        ring = final(RING) if ring is None else ring
         if ring[0] >= log_likelihood:
             return RING, float(ring[0]), 1, ring
         return 0.0, log_likelihood, 1, final(0.0)
