@@ -252,10 +252,15 @@ pub fn cell_emission(
     check_scales(scales)?;
     check_variances(noise, mismatch)?;
     let mut x = crate::hmm::emission::projections(y, d, par)?;
-    let best: Vec<(usize, f64)> = x
-        .chunks_exact(m)
-        .map(crate::hmm::viterbi::first_max_of)
-        .collect();
+    let best: Vec<(usize, f64)> = if t >= PARALLEL_FRAMES {
+        x.par_chunks_exact(m)
+            .map(crate::hmm::viterbi::first_max_of)
+            .collect()
+    } else {
+        x.chunks_exact(m)
+            .map(crate::hmm::viterbi::first_max_of)
+            .collect()
+    };
     let (mismatch, var) = variances(y, |r| best[r].1, noise, mismatch)?;
     let (dof, weight) = match weight {
         Some(w) => (None, w),
@@ -316,18 +321,43 @@ pub fn cell_moments(
             format!("expected T x {c} cell marginals, T x {m} shares and {m} x 2 positions"),
         ));
     }
-    let mut q = crate::error::try_filled("gamma", if marginals { t * m } else { m }, 0.0)?;
+    // Each frame's states' posterior is written into its row of q (kept) or into a
+    // scratch row per task (dropped); frames in parallel from PARALLEL_FRAMES on.
+    let mut q = crate::error::try_filled("gamma", if marginals { t * m } else { 0 }, 0.0)?;
     let (mut means, mut spreads) = (vec![0.0; 2 * t], vec![0.0; t]);
-    for k in 0..t {
-        let out = if marginals {
-            &mut q[k * m..(k + 1) * m]
-        } else {
-            &mut q[..]
-        };
+    let frame = |k: usize, out: &mut [f64], mean: &mut [f64], spread: &mut f64| {
         cells.expand(&gamma[k * c..(k + 1) * c], &within[k * m..(k + 1) * m], out);
-        let (mean, spread) = crate::hmm::scaled::mean_and_spread(out, positions);
-        means[2 * k..2 * k + 2].copy_from_slice(&mean);
-        spreads[k] = spread;
+        let (mu, s) = crate::hmm::scaled::mean_and_spread(out, positions);
+        mean.copy_from_slice(&mu);
+        *spread = s;
+    };
+    let parallel = t >= PARALLEL_FRAMES;
+    if marginals && parallel {
+        means
+            .par_chunks_exact_mut(2)
+            .zip(spreads.par_iter_mut())
+            .zip(q.par_chunks_exact_mut(m))
+            .enumerate()
+            .for_each(|(k, ((mu, s), out))| frame(k, out, mu, s));
+    } else if marginals {
+        let rows = means
+            .chunks_exact_mut(2)
+            .zip(&mut spreads)
+            .zip(q.chunks_exact_mut(m));
+        for (k, ((mu, s), out)) in rows.enumerate() {
+            frame(k, out, mu, s);
+        }
+    } else if parallel {
+        means
+            .par_chunks_exact_mut(2)
+            .zip(spreads.par_iter_mut())
+            .enumerate()
+            .for_each_init(|| vec![0.0; m], |out, (k, (mu, s))| frame(k, out, mu, s));
+    } else {
+        let mut out = vec![0.0; m];
+        for (k, (mu, s)) in means.chunks_exact_mut(2).zip(&mut spreads).enumerate() {
+            frame(k, &mut out, mu, s);
+        }
     }
     Ok((means, spreads, marginals.then_some(q)))
 }

@@ -126,9 +126,31 @@ pub(crate) fn projections(
     }
     let (t, m) = (y.nrows(), d.nrows());
     let mut out = vec![0.0; t * m];
-    let st = faer::MatMut::from_column_major_slice_mut(&mut out, m, t);
-    faer::linalg::matmul::matmul(st, faer::Accum::Replace, d, y.transpose(), 1.0, par);
-    crate::simd::clear_upper_everywhere();
+    // One product per thread on its own block of frames: faer's own split of this shape
+    // (thousands of states, a few hundred frames and channels) ran no faster on two threads
+    // than on one (measured: 9-15 ms against 8.5-9 ms for 500 x 192 by 192 x 2,448).
+    let blocks = match par {
+        faer::Par::Seq => 1,
+        faer::Par::Rayon(n) => n.get().min(t),
+    };
+    let per = t.div_ceil(blocks.max(1)).max(1);
+    out.par_chunks_mut(per * m)
+        .enumerate()
+        .for_each(|(b, chunk)| {
+            let frames = chunk.len() / m;
+            let st = faer::MatMut::from_column_major_slice_mut(chunk, m, frames);
+            let yb = y.subrows(b * per, frames);
+            faer::linalg::matmul::matmul(
+                st,
+                faer::Accum::Replace,
+                d,
+                yb.transpose(),
+                1.0,
+                faer::Par::Seq,
+            );
+            crate::simd::clear_upper();
+        });
+    crate::simd::clear_upper();
     Ok(out)
 }
 

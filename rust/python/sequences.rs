@@ -646,8 +646,9 @@ pub fn cell_moments<'py>(
         slice2(&within, "within")?,
         slice2(&positions, "positions")?,
     );
-    let (means, spreads, q) =
-        py.detach(|| crate::hmm::cells::cell_moments(&cells, &g, &w, &p, marginals))?;
+    let (means, spreads, q) = py.detach(|| {
+        crate::threads::run(|_| crate::hmm::cells::cell_moments(&cells, &g, &w, &p, marginals))
+    })?;
     let m = cells.n_states();
     Ok((
         to_array2(py, means, t, 2)?,
