@@ -20,7 +20,8 @@ use crate::hmm::emission::{check_variances, variances};
 use crate::ln::ln_normal;
 use rayon::prelude::*;
 
-/// Below this many frames the emission is computed on the calling thread.
+/// Frames go to the threads in runs of at least this many (a shorter sequence is one run):
+/// a smaller share costs more to hand out than it saves.
 const PARALLEL_FRAMES: usize = 128;
 
 /// Children grouped into cells of `size` consecutive states, each with its log-weight
@@ -252,15 +253,11 @@ pub fn cell_emission(
     check_scales(scales)?;
     check_variances(noise, mismatch)?;
     let mut x = crate::hmm::emission::projections(y, d, par)?;
-    let best: Vec<(usize, f64)> = if t >= PARALLEL_FRAMES {
-        x.par_chunks_exact(m)
-            .map(crate::hmm::viterbi::first_max_of)
-            .collect()
-    } else {
-        x.chunks_exact(m)
-            .map(crate::hmm::viterbi::first_max_of)
-            .collect()
-    };
+    let best: Vec<(usize, f64)> = x
+        .par_chunks_exact(m)
+        .with_min_len(PARALLEL_FRAMES)
+        .map(crate::hmm::viterbi::first_max_of)
+        .collect();
     let (mismatch, var) = variances(y, |r| best[r].1, noise, mismatch)?;
     let (dof, weight) = match weight {
         Some(w) => (None, w),
@@ -282,13 +279,10 @@ pub fn cell_emission(
         model.log_emission(row);
         cells.aggregate(row, out);
     };
-    if t >= PARALLEL_FRAMES {
-        x.par_chunks_mut(m)
-            .zip(lc.par_chunks_mut(c))
-            .for_each(frame);
-    } else {
-        x.chunks_mut(m).zip(lc.chunks_mut(c)).for_each(frame);
-    }
+    x.par_chunks_mut(m)
+        .zip(lc.par_chunks_mut(c))
+        .with_min_len(PARALLEL_FRAMES)
+        .for_each(frame);
     Ok(CellEmission {
         log_emission: lc,
         within: x,
@@ -322,7 +316,7 @@ pub fn cell_moments(
         ));
     }
     // Each frame's states' posterior is written into its row of q (kept) or into a
-    // scratch row per task (dropped); frames in parallel from PARALLEL_FRAMES on.
+    // scratch row per task (dropped).
     let mut q = crate::error::try_filled("gamma", if marginals { t * m } else { 0 }, 0.0)?;
     let (mut means, mut spreads) = (vec![0.0; 2 * t], vec![0.0; t]);
     let frame = |k: usize, out: &mut [f64], mean: &mut [f64], spread: &mut f64| {
@@ -331,33 +325,17 @@ pub fn cell_moments(
         mean.copy_from_slice(&mu);
         *spread = s;
     };
-    let parallel = t >= PARALLEL_FRAMES;
-    if marginals && parallel {
-        means
-            .par_chunks_exact_mut(2)
-            .zip(spreads.par_iter_mut())
-            .zip(q.par_chunks_exact_mut(m))
-            .enumerate()
-            .for_each(|(k, ((mu, s), out))| frame(k, out, mu, s));
-    } else if marginals {
-        let rows = means
-            .chunks_exact_mut(2)
-            .zip(&mut spreads)
-            .zip(q.chunks_exact_mut(m));
-        for (k, ((mu, s), out)) in rows.enumerate() {
-            frame(k, out, mu, s);
-        }
-    } else if parallel {
-        means
-            .par_chunks_exact_mut(2)
-            .zip(spreads.par_iter_mut())
-            .enumerate()
-            .for_each_init(|| vec![0.0; m], |out, (k, (mu, s))| frame(k, out, mu, s));
+    let rows = means
+        .par_chunks_exact_mut(2)
+        .zip(spreads.par_iter_mut())
+        .enumerate();
+    if marginals {
+        rows.zip(q.par_chunks_exact_mut(m))
+            .with_min_len(PARALLEL_FRAMES)
+            .for_each(|((k, (mu, s)), out)| frame(k, out, mu, s));
     } else {
-        let mut out = vec![0.0; m];
-        for (k, (mu, s)) in means.chunks_exact_mut(2).zip(&mut spreads).enumerate() {
-            frame(k, &mut out, mu, s);
-        }
+        rows.with_min_len(PARALLEL_FRAMES)
+            .for_each_init(|| vec![0.0; m], |out, (k, (mu, s))| frame(k, out, mu, s));
     }
     Ok((means, spreads, marginals.then_some(q)))
 }

@@ -69,6 +69,15 @@ impl GaussianKernel {
     /// P(i | j) proportional to exp(-|c_i - c_j|^2 / (2 step^2)) for distances up to
     /// `cutoff * step` (which must not exceed the kernel's radius).
     pub fn transition(&self, step: f64, cutoff: f64) -> Result<Transition> {
+        let r = self.reach(step, cutoff)?;
+        self.weighted(r * r, |w| {
+            crate::exp::exp_scaled_in_place(w, -0.5 / (step * step))
+        })
+    }
+
+    /// The truncation radius `cutoff * step`, checked: both positive and finite, and within
+    /// the kernel's radius.
+    fn reach(&self, step: f64, cutoff: f64) -> Result<f64> {
         if !(step.is_finite() && step > 0.0) {
             return Err(Error::arg(
                 "step",
@@ -93,9 +102,7 @@ impl GaussianKernel {
                 ),
             ));
         }
-        self.weighted(r * r, |w| {
-            crate::exp::exp_scaled_in_place(w, -0.5 / (step * step))
-        })
+        Ok(r)
     }
 
     /// The annular walk: P(i | j) proportional to exp(-(|c_i - c_j| - q w)^2 / (2 w^2))
@@ -114,8 +121,7 @@ impl GaussianKernel {
         if shape == 0.0 {
             return self.transition(step, cutoff);
         }
-        self.transition(step, cutoff)?; // the step's and the cutoff's checks
-        let r = cutoff * step;
+        let r = self.reach(step, cutoff)?;
         let w = ring_width(step, shape);
         let (centre, scale) = (shape * w, -0.5 / (w * w));
         self.weighted(r * r, |v| {

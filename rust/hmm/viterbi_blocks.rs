@@ -363,15 +363,29 @@ mod tests {
             let (n, t) = (3 + (seed as usize % 20), 2 + (seed as usize % 7));
             let (tr, le, prior) = problem(n, t, seed);
             for n_blocks in [1, 2, 3, n] {
-                let labels: Vec<usize> = (0..n).map(|i| i * n_blocks / n).collect();
-                let bt = BlockedTransition::new(&tr, &labels).unwrap();
-                assert_eq!(
-                    bt.viterbi(&le, &prior).unwrap(),
-                    viterbi(&le, &tr, &prior).unwrap(),
-                    "seed {seed}, {n_blocks} blocks"
-                );
+                blocked_equals_plain(&tr, &le, &prior, n_blocks, seed);
             }
         }
+    }
+
+    /// The blocked Viterbi of `n_blocks` consecutive blocks against the plain one: the same
+    /// path and score. Returns the blocked transition and its labels.
+    fn blocked_equals_plain(
+        tr: &Transition,
+        le: &[f64],
+        prior: &[f64],
+        n_blocks: usize,
+        seed: u64,
+    ) -> (BlockedTransition, Vec<usize>) {
+        let n = prior.len();
+        let labels: Vec<usize> = (0..n).map(|i| i * n_blocks / n).collect();
+        let bt = BlockedTransition::new(tr, &labels).unwrap();
+        assert_eq!(
+            bt.viterbi(le, prior).unwrap(),
+            viterbi(le, tr, prior).unwrap(),
+            "seed {seed}, {n_blocks} blocks"
+        );
+        (bt, labels)
     }
 
     /// Peaked emissions (a few states per frame near the top, the rest hundreds below,
@@ -391,13 +405,7 @@ mod tests {
                 };
             }
             for n_blocks in [1, 3, n] {
-                let labels: Vec<usize> = (0..n).map(|i| i * n_blocks / n).collect();
-                let bt = BlockedTransition::new(&tr, &labels).unwrap();
-                assert_eq!(
-                    bt.viterbi(&le, &prior).unwrap(),
-                    viterbi(&le, &tr, &prior).unwrap(),
-                    "seed {seed}, {n_blocks} blocks"
-                );
+                let (bt, labels) = blocked_equals_plain(&tr, &le, &prior, n_blocks, seed);
                 let (lower, future, margin) = bt.bound.plan(&bt, &le, &prior);
                 pruned += (0..n)
                     .filter(|&i| {

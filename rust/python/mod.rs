@@ -4,6 +4,7 @@
 // The bindings return numpy tuples, whose types are long by nature.
 #![allow(clippy::type_complexity)]
 
+mod emissions;
 mod filters;
 mod model;
 mod multi;
@@ -221,12 +222,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sequences::posterior_mean_batch, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::posterior_batch, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::log_likelihood_batch, m)?)?;
-    m.add_function(wrap_pyfunction!(sequences::profiled_emission, m)?)?;
-    m.add_function(wrap_pyfunction!(sequences::cell_emission, m)?)?;
-    m.add_function(wrap_pyfunction!(sequences::cell_moments, m)?)?;
-    m.add_function(wrap_pyfunction!(sequences::paper_log_emission, m)?)?;
+    m.add_function(wrap_pyfunction!(emissions::profiled_emission, m)?)?;
+    m.add_function(wrap_pyfunction!(emissions::cell_emission, m)?)?;
+    m.add_function(wrap_pyfunction!(emissions::cell_moments, m)?)?;
+    m.add_function(wrap_pyfunction!(emissions::paper_log_emission, m)?)?;
     m.add_function(wrap_pyfunction!(filters::neighbour_state_matrix, m)?)?;
-    m.add_function(wrap_pyfunction!(sequences::profiled_log_likelihood, m)?)?;
+    m.add_function(wrap_pyfunction!(emissions::profiled_log_likelihood, m)?)?;
     m.add_function(wrap_pyfunction!(simulated::noisy_frames, m)?)?;
     m.add_function(wrap_pyfunction!(simulated::track_simulated, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::reconstruct_frames, m)?)?;

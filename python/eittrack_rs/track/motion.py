@@ -69,7 +69,7 @@ def gaussian_model(state_mesh, step: float, kernel=None, shape: float = 0.0):
     state mesh whose radius covers ``CUTOFF * step``, so that many steps share one
     neighbour search."""
     if kernel is None:
-        kernel = _core.GaussianKernel(as_mesh(state_mesh), CUTOFF * float(step) * (1 + 1e-9))
+        kernel = step_kernel(state_mesh, (step, step))
     trans = kernel.ring(float(step), float(shape), CUTOFF)
     return trans, np.log(trans.stationary())
 
