@@ -147,6 +147,29 @@ def test_profiled_emission_is_the_documented_formula(sim):
     raises_named(ValueError, "mismatch_var", _core.profiled_emission, y, d, 0.0, -1.0)
 
 
+def test_projections_through_the_dictionary_span(sim):
+    """The emission's projections taken through the dictionary's row space
+    (``LikelihoodEmission.span_``): the basis is orthonormal and holds every single-element
+    response (to 1e-12: rounding), its dimension is the transfer matrix's 76 for 16
+    electrodes with the opposite-adjacent protocol (the conductivity-independent count), and
+    the cell emission through it equals the full product's (1e-12 relative: the same sums in
+    another order); a span of the wrong shape is refused by name."""
+    mesh, lik, data = sim
+    basis, reduced = lik.span_
+    d = lik.directions_
+    assert basis.shape == (76, 192)
+    assert np.abs(basis @ basis.T - np.eye(76)).max() < 1e-12
+    assert np.abs(reduced @ basis - d).max() < 1e-12
+    y = np.ascontiguousarray(data[40.0][0][0])
+    args = (y, d, lik.norms_ / mesh.areas, np.zeros(mesh.n_elements), 1, 1e-6)
+    full, spanned = _core.cell_emission(*args), _core.cell_emission(*args, span=lik.span_)
+    scale = np.abs(full[0]).max()
+    assert np.abs(full[0] - spanned[0]).max() < 1e-12 * scale
+    assert spanned[2] == pytest.approx(full[2], rel=1e-12)
+    raises_named(ValueError, "span", _core.cell_emission, *args, span=(basis[:, :100], reduced))
+    raises_named(ValueError, "span", _core.cell_emission, *args, span=(basis, reduced[:10]))
+
+
 def online(mesh, lik, lag, variance):
     trans = _core.Transition.gaussian(mesh, 0.12, 3.0)
     lp = np.log(trans.stationary())
@@ -229,6 +252,7 @@ def test_online_tracker_wrapper_gives_spread_and_posterior_means(sim):
         1,
         tr.noise_var,
         tr.mismatch_var,
+        span=auto.emission.span_,
     )
     assert amp == tr.amplitude_ and w == tr.weight_ and np.all(within == 1.0)
     trans = _core.Transition.gaussian(mesh, 0.12, 3.0)

@@ -227,6 +227,7 @@ def cell_emission(
     mismatch_var: Optional[float] = None,
     amplitude: Optional[tuple[float, float]] = None,
     weight: Optional[float] = None,
+    span: Optional[tuple[_F64, _F64]] = None,
 ) -> tuple[_F64, _F64, float, Optional[tuple[float, float]], Optional[float], float]: ...
 def cell_moments(
     gamma: _F64,

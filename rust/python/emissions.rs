@@ -1,6 +1,7 @@
 //! Bindings for the emissions: the paper's, the profiled likelihood, and et.track's cells.
 
 use super::*;
+use crate::hmm::cells::Span;
 
 /// The paper's log-emissions (T x M) from reconstructions (T x M).
 #[pyfunction]
@@ -88,9 +89,10 @@ pub fn profiled_emission<'py>(
 /// grouped in cells of `cell_size` with log-weights `log_weights` (M,). Returns the cells'
 /// log-emissions (T, M / cell_size), each state's share of its cell (T, M), the mismatch
 /// variance, the amplitude prior (a0, spread) used or None (profiled), n_m (None when
-/// `weight` is given) and the composite-likelihood weight.
+/// `weight` is given) and the composite-likelihood weight. `span`: (basis (r, n), d in it
+/// (M, r)), the dictionary's row space when r < n (`hmm::cells::Span`), for the projections.
 #[pyfunction]
-#[pyo3(signature = (y, d, scales, log_weights, cell_size, noise_var, mismatch_var=None, amplitude=None, weight=None))]
+#[pyo3(signature = (y, d, scales, log_weights, cell_size, noise_var, mismatch_var=None, amplitude=None, weight=None, span=None))]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 pub fn cell_emission<'py>(
     py: Python<'py>,
@@ -103,6 +105,7 @@ pub fn cell_emission<'py>(
     mismatch_var: Option<f64>,
     amplitude: Option<(f64, f64)>,
     weight: Option<f64>,
+    span: Option<(PyReadonlyArray2<'py, f64>, PyReadonlyArray2<'py, f64>)>,
 ) -> PyResult<(
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
@@ -132,6 +135,15 @@ pub fn cell_emission<'py>(
     }
     let scales = slice1(&scales, "scales")?.to_vec();
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 16)?;
+    let span = match &span {
+        Some((basis, reduced)) => {
+            let (bv, rv) = (slice2(basis, "span")?, slice2(reduced, "span")?);
+            crate::error::ensure_finite("span", &bv)?;
+            crate::error::ensure_finite("span", &rv)?;
+            Some((bv, basis.as_array().dim(), rv, reduced.as_array().dim()))
+        }
+        None => None,
+    };
     let em = py.detach(|| {
         crate::threads::run(|par| {
             let work = t.saturating_mul(m).saturating_mul(n);
@@ -144,6 +156,10 @@ pub fn cell_emission<'py>(
                 mismatch_var,
                 amplitude,
                 weight,
+                span.as_ref().map(|(bv, (r, nb), rv, (mr, rr))| Span {
+                    basis: mat_ref(bv, *r, *nb),
+                    reduced: mat_ref(rv, *mr, *rr),
+                }),
                 crate::threads::par_for_work(work, par),
             )
         })

@@ -230,6 +230,7 @@ class AutoTracker:
             lik.mismatch_var,
             amplitude,
             weight,
+            lik.span_,
         )
         return CellEmission(lc, within, float(noise), float(mismatch), amp, dof, w)
 

@@ -89,6 +89,21 @@ def _noise_variance(y: np.ndarray, quantile: float) -> float:
     return float(np.quantile(ev, quantile) / marchenko_pastur_quantile(quantile, gamma))
 
 
+def row_space(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal bases ((r, n), (n - r, n)) of the span of the single-element responses
+    ``directions`` (M, n), r their numerical rank, and of its complement. Every noise-free
+    voltage change lies in that span, whatever the conductivity: the measurements are linear
+    in the (symmetric, reciprocal) transfer matrix between the electrodes, which has fewer
+    degrees of freedom than a redundant protocol has measurements (16 electrodes, opposite
+    drive, adjacent measurements: r = 76 of n = 192). The elements' responses reach all of
+    it."""
+    m, n = directions.shape
+    # All n right singular vectors; the (M, M) left ones only when there are fewer rows.
+    _, sv, vt = np.linalg.svd(directions, full_matrices=m < n)
+    r = int((sv > sv[0] * max(directions.shape) * np.finfo(float).eps).sum())
+    return np.ascontiguousarray(vt[:r]), np.ascontiguousarray(vt[r:])
+
+
 class LikelihoodEmission:
     """Log-emissions log p(y_t | target in state i) over the elements of ``state_mesh``.
 
@@ -128,6 +143,14 @@ class LikelihoodEmission:
             raise ValueError("state_mesh: an element has no effect on any measurement")
         self.norms_ = norms
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
+        span, _ = row_space(self.directions_)
+        # The projections on the dictionary through its span (``_core.cell_emission``),
+        # when the protocol's redundancy makes that smaller than the channels.
+        self.span_ = (
+            None
+            if len(span) == len(self.directions_[0])
+            else (span, np.ascontiguousarray(self.directions_ @ span.T))
+        )
 
     def weigh(self, y: np.ndarray) -> np.ndarray:
         """Frames (..., n_meas) in the weighted channels the emission models: ``y`` itself

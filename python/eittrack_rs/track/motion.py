@@ -152,9 +152,11 @@ def step_search(
         if workers > 1:
             pool = ThreadPoolExecutor(max_workers=min(workers, len(first)))
             try:
-                probes = [pool.submit(negll, x) for x in first]
+                # The speculation first: it is the longest task (a forward-backward pass
+                # against a probe's forward pass), so the probes share the other thread.
                 if speculate is not None:
                     ahead = pool.submit(speculate, float(np.exp(first[0])))
+                probes = [pool.submit(negll, x) for x in first]
                 for f in probes:
                     f.result()
             finally:

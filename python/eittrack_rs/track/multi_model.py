@@ -24,7 +24,7 @@ from scipy.optimize import nnls
 
 from .. import _core
 from ..model.forward import ForwardModel
-from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
+from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance, row_space
 
 #: The mismatch ratio's grid: the G mid-quantiles (g + 1/2) / G of the frames' relative
 #: residuals, over which each frame's likelihood is averaged (docs/multi-target.md). Eight
@@ -227,14 +227,9 @@ def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 def noise_complement(directions: np.ndarray) -> np.ndarray:
     """(n - r, n): an orthonormal basis of the complement of the span of the single-element
-    responses ``directions`` (M, n), r their numerical rank. Every noise-free voltage change
-    lies in that span, whatever the conductivity: the measurements are linear in the
-    (symmetric, reciprocal) transfer matrix between the electrodes, which has fewer degrees
-    of freedom than a redundant protocol has measurements (16 electrodes, opposite drive,
-    adjacent measurements: r = 76 of n = 192). The elements' responses reach all of it."""
-    _, sv, vt = np.linalg.svd(directions, full_matrices=True)
-    r = int((sv > sv[0] * max(directions.shape) * np.finfo(float).eps).sum())
-    return np.ascontiguousarray(vt[r:])
+    responses ``directions`` (M, n) (:func:`likelihood.row_space`): a target puts nothing
+    there."""
+    return row_space(directions)[1]
 
 
 def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.ndarray:
