@@ -493,17 +493,24 @@ def test_experiment_method_is_et_track_with_its_defaults(experiment_frames):
         np.testing.assert_array_equal(got[r], et.track(y[r], setup.inverse_mesh).centers)
 
 
-@pytest.mark.parametrize("snr", [20.0, 60.0])
-def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr):
+@pytest.mark.parametrize(
+    ("snr", "errors"), [(20.0, "absolute"), (60.0, "absolute"), (60.0, "relative")]
+)
+def test_online_smoothed_with_full_lag_equals_et_track(experiment_frames, snr, errors):
     """OnlineTracker(emission="likelihood") calibrated on the frames it then tracks: the same
     automatic state mesh and cells, walk, noise, mismatch and amplitude prior as et.track
-    (at a low and a high SNR), and with lag >= T its smoothed estimates and spreads are
-    et.track's posterior means and spreads (another order of the same sums: 1e-9)."""
+    (at a low and a high SNR, and with relative errors, whose channel weights the online
+    tracker folds into its projection), and with lag >= T its smoothed estimates and spreads
+    are et.track's posterior means and spreads (another order of the same sums: 1e-9)."""
     cfg, setup, y = experiment_frames
     seq = y[snr][0]
-    off = et.track(seq, setup.inverse_mesh)
+    off = et.track(seq, setup.inverse_mesh, errors=errors)
     tr = et.OnlineTracker(
-        setup.inverse_mesh, emission="likelihood", estimate="posterior_mean", lag=len(seq)
+        setup.inverse_mesh,
+        emission="likelihood",
+        estimate="posterior_mean",
+        lag=len(seq),
+        errors=errors,
     ).calibrate(seq)
     np.testing.assert_array_equal(tr.state_mesh.centroids, off.state_mesh.centroids)
     assert (tr.step_, tr.shape_) == (off.info["step"], off.info["motion_shape"])

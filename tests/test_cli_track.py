@@ -309,23 +309,25 @@ def test_online_equals_the_offline_marginals(tmp_path, data, model, lag, width):
     np.testing.assert_allclose(rows[:, 1:3], mesh.centroids[best], atol=1e-6)
 
 
-def test_online_with_calibration_is_et_track_at_full_lag(tmp_path, data, model):
+@pytest.mark.parametrize("errors", ["absolute", "relative"])
+def test_online_with_calibration_is_et_track_at_full_lag(tmp_path, data, model, errors):
     """``- --online --calibration CAL`` with CAL the very frames then streamed and a lag of
-    T: the likelihood tracker calibrated on them makes et.track's choices, and its smoothed
-    estimates are et.track's posterior means (1e-9 in the library, so equal to the printed
-    6 decimals); the element column indexes the tracker's state mesh."""
+    T: the likelihood tracker calibrated on them makes et.track's choices (``--errors``
+    included), and its smoothed estimates are et.track's posterior means (1e-9 in the
+    library, so equal to the printed 6 decimals); the element column indexes the tracker's
+    state mesh."""
     from eittrack_rs.track.auto import track
 
     mesh, protocol, _ = model
     np.savetxt(tmp_path / "ref.csv", data["ref"][None], delimiter=",")
     np.savetxt(tmp_path / "cal.csv", data["frames"], delimiter=",")
     proc = eittrack(
-        "-", "--online", "--contrast", "insulating", "--lag", T,
+        "-", "--online", "--contrast", "insulating", "--lag", T, "--errors", errors,
         "--calibration", tmp_path / "cal.csv", "--reference", tmp_path / "ref.csv",
         stdin=csv_lines(data["frames"]),
     )  # fmt: skip
     rows = online_rows(proc)
-    ref = track(data["y"], mesh, protocol=protocol, contrast="insulating")
+    ref = track(data["y"], mesh, protocol=protocol, contrast="insulating", errors=errors)
     np.testing.assert_array_equal(rows[:, 0], np.arange(T))
     np.testing.assert_allclose(rows[:, 1:3], ref.centers, atol=1e-6)
     assert rows[:, 3].max() < ref.state_mesh.n_elements

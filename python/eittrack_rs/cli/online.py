@@ -86,6 +86,7 @@ def online_tracker(args, mesh, protocol, fwd, ref):
             contrast=args.contrast,
             emission="likelihood",
             estimate="posterior_mean",
+            errors=args.errors,
         )
         return tracker.calibrate(calibrate(frames, ref.frame, fwd, part=args.part))
     lam = DEFAULT_LAM if args.lam is None else args.lam

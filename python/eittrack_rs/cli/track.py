@@ -72,7 +72,8 @@ def add_track_parser(sub) -> None:
         "--errors",
         choices=("absolute", "relative"),
         default="absolute",
-        help="et.track's error model (--method track, offline; default %(default)s): "
+        help="et.track's error model (--method track, offline or --online --calibration; "
+        "default %(default)s): "
         "relative weighs each channel by 1/|v0|, the model's empty-tank voltage, as the "
         "calibration's per-channel relative model errors suggest",
     )
@@ -169,9 +170,14 @@ def _check_options(args) -> None:
             "--max-targets: uses et.track_multi; not with --online or another --method"
         )
     if args.errors != "absolute" and (
-        args.online or args.method != "track" or args.max_targets is not None
+        args.method != "track"
+        or args.max_targets is not None
+        or (args.online and args.calibration is None)
     ):
-        raise ValueError("--errors: et.track's error model; only with --method track, offline")
+        raise ValueError(
+            "--errors: et.track's error model; only with --method track, offline or "
+            "--online with --calibration"
+        )
     if args.animate and (args.online or args.max_targets is not None):
         raise ValueError("--animate: draws one offline track; not with --online or --max-targets")
 

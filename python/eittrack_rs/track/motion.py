@@ -152,11 +152,12 @@ def step_search(
         if workers > 1:
             pool = ThreadPoolExecutor(max_workers=min(workers, len(first)))
             try:
-                # The speculation first: it is the longest task (a forward-backward pass
-                # against a probe's forward pass), so the probes share the other thread.
+                # Longest first, so that the two threads finish together: the speculation
+                # (a forward-backward pass), then the probes by falling step (a pass costs
+                # as the kernel's reach squared: the longest step's 1.5x the guess's).
                 if speculate is not None:
                     ahead = pool.submit(speculate, float(np.exp(first[0])))
-                probes = [pool.submit(negll, x) for x in first]
+                probes = [pool.submit(negll, x) for x in sorted(first, reverse=True)]
                 for f in probes:
                     f.result()
             finally:

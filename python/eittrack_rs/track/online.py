@@ -12,6 +12,7 @@ from ..model.reconstruction import DEFAULT_LAM, model_and_protocol, reconstructi
 from .auto import AutoTracker, auto_state_mesh
 from .hmm import core_transition, first_state_prior
 from .hmm_tracker import ESTIMATES, state_model
+from .likelihood import ERRORS
 from .motion import gaussian_model
 from .paper_emission import DEFAULT_FLOOR
 from .result import contrast_sign
@@ -49,8 +50,10 @@ class OnlineTracker:
     variances are fixed online: give ``noise_var`` and ``mismatch_var`` (the amplitude then
     profiled), or call :meth:`calibrate` on recorded frames first, which also sets the
     amplitude prior, the composite-likelihood weight and an automatic step. A ``transition``
-    is over the state mesh (no cells). Online there is no Viterbi path: the estimate is the
-    most probable state's centroid (default) or the posterior mean.
+    is over the state mesh (no cells). ``errors``: the likelihood's error model, as
+    ``et.track``'s ("absolute", or "relative" to each channel's empty-surface voltage).
+    Online there is no Viterbi path: the estimate is the most probable state's centroid
+    (default) or the posterior mean.
     """
 
     def __init__(
@@ -71,12 +74,16 @@ class OnlineTracker:
         transition=None,
         noise_var: float | None = None,
         mismatch_var: float | None = None,
+        errors: str = "absolute",
     ):
         if isinstance(lag, bool) or int(lag) != lag or lag < 0:
             raise ValueError(f"lag: expected a non-negative integer, got {lag}")
         self.lag = int(lag)
         self.emission = choice("emission", emission, ("paper", "likelihood"))
         self.estimate = choice("estimate", estimate, ESTIMATES)
+        self.errors = choice("errors", errors, ERRORS)
+        if emission == "paper" and errors != "absolute":
+            raise ValueError("errors: the paper's emission has no error model; use 'likelihood'")
         self.mesh, self.protocol = model_and_protocol(mesh, protocol)
         self.contrast, self.floor, self.lam = contrast, positive_scalar("floor", floor), lam
         auto_mesh = isinstance(state_mesh, str) and choice("state_mesh", state_mesh, ("auto",))
@@ -100,7 +107,7 @@ class OnlineTracker:
                 else state_mesh
             )
             self._auto = AutoTracker.build(
-                self.mesh, protocol=self.protocol, contrast=contrast, state_mesh=sm
+                self.mesh, protocol=self.protocol, contrast=contrast, state_mesh=sm, errors=errors
             )
             self.auto_step = self.auto_step and transition is None
             self._fixed_step = None if self.auto_step else step
@@ -118,10 +125,20 @@ class OnlineTracker:
         self._mean = self.estimate == "posterior_mean"
         self._centroids = self.state_mesh.centroids
         self.noise_var, self.mismatch_var = noise_var, mismatch_var
+        # A frame's projections are weights @ (project @ y_t): the likelihood's through the
+        # dictionary's span where it is smaller than the channels (76 of 192: 40% of the
+        # product), the channels' weights of errors="relative" folded into the first factor.
+        self._project = None
         if emission == "paper":
             self._weights = reconstruction_for(self.mesh, self.protocol, H, lam)
         else:
-            self._weights = self._auto.emission.directions_
+            lik = self._auto.emission
+            w = np.ones(self.protocol.n_meas) if lik.weights_ is None else lik.weights_
+            if lik.span_ is None:
+                self._weights = lik.directions_ * w
+            else:
+                self._weights = lik.span_[1]
+                self._project = np.ascontiguousarray(lik.span_[0] * w)
         self._first = first_state_prior(prior, self.state_mesh.n_elements)
         self._core = None
         if self._ready():
@@ -202,6 +219,9 @@ class OnlineTracker:
             y_t = real_array("y_t", y_t, ndim=1)
         if y_t.shape != (self.protocol.n_meas,):
             raise ValueError(f"y_t: expected shape ({self.protocol.n_meas},), got {y_t.shape}")
+        if self._project is not None:
+            with np.errstate(invalid="ignore", over="ignore"):
+                y_t = self._project @ y_t
         # The kernel refuses NaN and infinities by name ("y").
         f, s = self._core.update(y_t)
         return self._wrap(f), (None if s is None else self._wrap(s))
