@@ -541,6 +541,12 @@ def test_online_likelihood_needs_calibration_or_numbers(experiment_frames):
     assert 0 <= f.state < setup.inverse_mesh.n_elements
     with pytest.raises(ValueError, match="emission"):
         et.OnlineTracker(setup.inverse_mesh).calibrate(y[0])
+    # The paper's emission has no error model to weigh; a misspelt one is named.
+    raises_named(ValueError, "errors", et.OnlineTracker, setup.inverse_mesh, errors="relative")
+    raises_named(
+        ValueError, "errors", et.OnlineTracker, setup.inverse_mesh, emission="likelihood",
+        errors="relativ",
+    )  # fmt: skip
 
 
 @pytest.mark.slow
