@@ -215,7 +215,11 @@ def forward_step(transition: Transition, log_p: _F64, log_em: _F64) -> float: ..
 def paper_log_emission(recon: _F64, log_pi: _F64, floor: float, sign: float) -> _F64: ...
 def profiled_log_likelihood(y: _F64, d: _F64, variance: float) -> _F64: ...
 def profiled_emission(
-    y: _F64, d: _F64, noise_var: float, mismatch_var: Optional[float] = None
+    y: _F64,
+    d: _F64,
+    noise_var: float,
+    mismatch_var: Optional[float] = None,
+    span: Optional[tuple[_F64, _F64]] = None,
 ) -> tuple[_F64, float]: ...
 def cell_emission(
     y: _F64,

@@ -16,7 +16,7 @@
 use crate::error::{ensure_finite, Error, Result};
 use crate::exp::exp_nonpositive;
 use crate::hmm::amplitude::{amplitude_prior, check_scales, AmplitudePrior, StateEmission};
-use crate::hmm::emission::{check_variances, variances};
+use crate::hmm::emission::{check_variances, variances, Span};
 use crate::ln::ln_normal;
 use rayon::prelude::*;
 
@@ -206,46 +206,6 @@ fn mismatch_dof(
     Ok((s1 * s1 / s2).clamp(1.0, n as f64))
 }
 
-/// The row space of a dictionary d (M x n) whose rows span only r < n dimensions (a
-/// redundant protocol: every noise-free voltage change lies in an r-dimensional subspace,
-/// docs/likelihood.md): an orthonormal basis B (r x n) and the rows in it, d B^T (M x r).
-/// The projections d y^T = (d B^T)(B y^T) then cost r / n of the full product, and agree
-/// with it to rounding, d's part outside the span being rounding itself.
-#[derive(Clone, Copy)]
-pub struct Span<'a> {
-    pub basis: faer::MatRef<'a, f64>,
-    pub reduced: faer::MatRef<'a, f64>,
-}
-
-impl Span<'_> {
-    /// The projections (T x M, row-major) of frames `y` (T x n) on the `m` rows.
-    fn projections(&self, y: faer::MatRef<'_, f64>, m: usize, par: faer::Par) -> Result<Vec<f64>> {
-        let (r, n) = (self.basis.nrows(), self.basis.ncols());
-        if self.reduced.nrows() != m || self.reduced.ncols() != r || y.ncols() != n {
-            return Err(Error::arg(
-                "span",
-                format!(
-                    "expected a basis (r x {}) and {m} x r reduced rows, got {r} x {n} and {} x {}",
-                    y.ncols(),
-                    self.reduced.nrows(),
-                    self.reduced.ncols()
-                ),
-            ));
-        }
-        let mut coords = faer::Mat::<f64>::zeros(y.nrows(), r);
-        faer::linalg::matmul::matmul(
-            coords.as_mut(),
-            faer::Accum::Replace,
-            y,
-            self.basis.transpose(),
-            1.0,
-            faer::Par::Seq,
-        );
-        crate::simd::clear_upper();
-        crate::hmm::emission::projections(coords.as_ref(), self.reduced, par)
-    }
-}
-
 /// A sequence's cell emission: the cells' log-emissions (T x C, row-major), the states'
 /// shares of their cells (T x M), the mismatch variance, the amplitude prior (a0, spread)
 /// used (None: profiled), n_m (None when the weight was given) and the composite-likelihood
@@ -293,10 +253,7 @@ pub fn cell_emission(
     }
     check_scales(scales)?;
     check_variances(noise, mismatch)?;
-    let mut x = match span {
-        Some(span) => span.projections(y, m, par)?,
-        None => crate::hmm::emission::projections(y, d, par)?,
-    };
+    let mut x = crate::hmm::emission::dictionary_projections(y, d, span, par)?;
     let best: Vec<(usize, f64)> = x
         .par_chunks_exact(m)
         .with_min_len(PARALLEL_FRAMES)

@@ -110,6 +110,60 @@ pub(crate) fn check_variance(arg: &str, var: f64) -> Result<()> {
     }
 }
 
+/// The row space of a dictionary d (M x n) whose rows span only r < n dimensions (a
+/// redundant protocol: every noise-free voltage change lies in an r-dimensional subspace,
+/// docs/likelihood.md): an orthonormal basis B (r x n) and the rows in it, d B^T (M x r).
+/// The projections d y^T = (d B^T)(B y^T) then cost r / n of the full product, and agree
+/// with it to rounding, d's part outside the span being rounding itself.
+#[derive(Clone, Copy)]
+pub struct Span<'a> {
+    pub basis: faer::MatRef<'a, f64>,
+    pub reduced: faer::MatRef<'a, f64>,
+}
+
+impl Span<'_> {
+    /// The projections (T x M, row-major) of frames `y` (T x n) on the `m` rows.
+    fn projections(&self, y: faer::MatRef<'_, f64>, m: usize, par: faer::Par) -> Result<Vec<f64>> {
+        let (r, n) = (self.basis.nrows(), self.basis.ncols());
+        if self.reduced.nrows() != m || self.reduced.ncols() != r || y.ncols() != n {
+            return Err(Error::arg(
+                "span",
+                format!(
+                    "expected a basis (r x {}) and {m} x r reduced rows, got {r} x {n} and {} x {}",
+                    y.ncols(),
+                    self.reduced.nrows(),
+                    self.reduced.ncols()
+                ),
+            ));
+        }
+        let mut coords = faer::Mat::<f64>::zeros(y.nrows(), r);
+        faer::linalg::matmul::matmul(
+            coords.as_mut(),
+            faer::Accum::Replace,
+            y,
+            self.basis.transpose(),
+            1.0,
+            faer::Par::Seq,
+        );
+        crate::simd::clear_upper();
+        projections(coords.as_ref(), self.reduced, par)
+    }
+}
+
+/// The projections of frames `y` (T x n) on the rows of `d` (M x n), through its `span`
+/// when given: (T x M), row-major.
+pub(crate) fn dictionary_projections(
+    y: faer::MatRef<'_, f64>,
+    d: faer::MatRef<'_, f64>,
+    span: Option<Span<'_>>,
+    par: faer::Par,
+) -> Result<Vec<f64>> {
+    match span {
+        Some(span) => span.projections(y, d.nrows(), par),
+        None => projections(y, d, par),
+    }
+}
+
 /// The projections d_i . y_t of frames `y` (T x n) on unit dictionary rows `d` (M x n),
 /// as a (T x M) row-major table: written as S^T = d y^T (M x T, column-major, the same
 /// memory) by one product, so the table is the product's own buffer.
@@ -231,6 +285,7 @@ pub fn profiled_emission(
     d: faer::MatRef<'_, f64>,
     noise: f64,
     mismatch: Option<f64>,
+    span: Option<Span<'_>>,
     par: faer::Par,
 ) -> Result<(Vec<f64>, f64)> {
     check_variances(noise, mismatch)?;
@@ -241,7 +296,7 @@ pub fn profiled_emission(
             format!("expected at least one frame of measurements, got shape ({t}, {n})"),
         ));
     }
-    let mut s = projections(y, d, par)?;
+    let mut s = dictionary_projections(y, d, span, par)?;
     let m = d.nrows();
     let (mismatch, var) = variances(
         y,

@@ -1,7 +1,7 @@
 //! Bindings for the emissions: the paper's, the profiled likelihood, and et.track's cells.
 
 use super::*;
-use crate::hmm::cells::Span;
+use crate::hmm::emission::Span;
 
 /// The paper's log-emissions (T x M) from reconstructions (T x M).
 #[pyfunction]
@@ -51,17 +51,51 @@ pub fn profiled_log_likelihood<'py>(
     to_array2(py, out, t, m)
 }
 
+/// A dictionary's span from Python: (basis (r, n), the rows in it (M, r)).
+type SpanArg<'py> = (PyReadonlyArray2<'py, f64>, PyReadonlyArray2<'py, f64>);
+
+/// A [`SpanArg`]'s data, checked finite, with its shapes.
+struct SpanViews<'a> {
+    basis: (Cow<'a, [f64]>, (usize, usize)),
+    reduced: (Cow<'a, [f64]>, (usize, usize)),
+}
+
+impl<'a> SpanViews<'a> {
+    fn new(span: &'a Option<SpanArg<'_>>) -> PyResult<Option<Self>> {
+        let Some((basis, reduced)) = span else {
+            return Ok(None);
+        };
+        let (bv, rv) = (slice2(basis, "span")?, slice2(reduced, "span")?);
+        crate::error::ensure_finite("span", &bv)?;
+        crate::error::ensure_finite("span", &rv)?;
+        Ok(Some(SpanViews {
+            basis: (bv, basis.as_array().dim()),
+            reduced: (rv, reduced.as_array().dim()),
+        }))
+    }
+
+    fn span(&self) -> Span<'_> {
+        let ((b, (r, n)), (d, (m, rr))) = (&self.basis, &self.reduced);
+        Span {
+            basis: mat_ref(b, *r, *n),
+            reduced: mat_ref(d, *m, *rr),
+        }
+    }
+}
+
 /// The likelihood emission of frames `y` (T, n) against unit dictionary rows `d` (M, n):
 /// (log-emissions (T, M), mismatch variance), with v = noise_var + mismatch_var and the
 /// mismatch estimated from the frames' best-fit residual unless given (docs/likelihood.md).
+/// `span` as in [`cell_emission`].
 #[pyfunction]
-#[pyo3(signature = (y, d, noise_var, mismatch_var=None))]
+#[pyo3(signature = (y, d, noise_var, mismatch_var=None, span=None))]
 pub fn profiled_emission<'py>(
     py: Python<'py>,
     y: PyReadonlyArray2<'py, f64>,
     d: PyReadonlyArray2<'py, f64>,
     noise_var: f64,
     mismatch_var: Option<f64>,
+    span: Option<SpanArg<'py>>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let (t, n) = y.as_array().dim();
     let (m, nd) = d.as_array().dim();
@@ -69,6 +103,7 @@ pub fn profiled_emission<'py>(
     crate::error::ensure_finite("y", &yv)?;
     crate::error::ensure_finite("d", &dv)?;
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 8)?;
+    let span = SpanViews::new(&span)?;
     let (out, mismatch) = py.detach(|| {
         crate::threads::run(|par| {
             let work = t.saturating_mul(m).saturating_mul(n);
@@ -77,6 +112,7 @@ pub fn profiled_emission<'py>(
                 mat_ref(&dv, m, nd),
                 noise_var,
                 mismatch_var,
+                span.as_ref().map(SpanViews::span),
                 crate::threads::par_for_work(work, par),
             )
         })
@@ -90,7 +126,7 @@ pub fn profiled_emission<'py>(
 /// log-emissions (T, M / cell_size), each state's share of its cell (T, M), the mismatch
 /// variance, the amplitude prior (a0, spread) used or None (profiled), n_m (None when
 /// `weight` is given) and the composite-likelihood weight. `span`: (basis (r, n), d in it
-/// (M, r)), the dictionary's row space when r < n (`hmm::cells::Span`), for the projections.
+/// (M, r)), the dictionary's row space when r < n (`hmm::emission::Span`), for the projections.
 #[pyfunction]
 #[pyo3(signature = (y, d, scales, log_weights, cell_size, noise_var, mismatch_var=None, amplitude=None, weight=None, span=None))]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
@@ -105,7 +141,7 @@ pub fn cell_emission<'py>(
     mismatch_var: Option<f64>,
     amplitude: Option<(f64, f64)>,
     weight: Option<f64>,
-    span: Option<(PyReadonlyArray2<'py, f64>, PyReadonlyArray2<'py, f64>)>,
+    span: Option<SpanArg<'py>>,
 ) -> PyResult<(
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
@@ -135,15 +171,7 @@ pub fn cell_emission<'py>(
     }
     let scales = slice1(&scales, "scales")?.to_vec();
     crate::error::ensure_fits("y", crate::error::checked_count("y", &[t, m])?, 16)?;
-    let span = match &span {
-        Some((basis, reduced)) => {
-            let (bv, rv) = (slice2(basis, "span")?, slice2(reduced, "span")?);
-            crate::error::ensure_finite("span", &bv)?;
-            crate::error::ensure_finite("span", &rv)?;
-            Some((bv, basis.as_array().dim(), rv, reduced.as_array().dim()))
-        }
-        None => None,
-    };
+    let span = SpanViews::new(&span)?;
     let em = py.detach(|| {
         crate::threads::run(|par| {
             let work = t.saturating_mul(m).saturating_mul(n);
@@ -156,10 +184,7 @@ pub fn cell_emission<'py>(
                 mismatch_var,
                 amplitude,
                 weight,
-                span.as_ref().map(|(bv, (r, nb), rv, (mr, rr))| Span {
-                    basis: mat_ref(bv, *r, *nb),
-                    reduced: mat_ref(rv, *mr, *rr),
-                }),
+                span.as_ref().map(SpanViews::span),
                 crate::threads::par_for_work(work, par),
             )
         })

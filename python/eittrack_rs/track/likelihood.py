@@ -163,13 +163,15 @@ class LikelihoodEmission:
         """(log-emissions (T, M), noise, mismatch) for frames ``y`` (T, n_meas), C-contiguous:
         the noise fixed at construction, else ``noise`` (the same weighted frames' estimate,
         made once for several state meshes), else from the spectrum; the rest in Rust (one matrix
-        product)."""
+        product, through the dictionary's span)."""
         y = self.weigh(y)
         if self.noise_var is not None:
             noise = self.noise_var
         elif noise is None:
             noise = noise_variance(y)
-        le, mismatch = _core.profiled_emission(y, self.directions_, float(noise), self.mismatch_var)
+        le, mismatch = _core.profiled_emission(
+            y, self.directions_, float(noise), self.mismatch_var, self.span_
+        )
         return le, float(noise), float(mismatch)
 
     def variances(self, y: np.ndarray) -> tuple[float, float]:
