@@ -125,11 +125,12 @@ def test_online_multi_bad_input_and_lag(small_setup):
 
 
 def test_noise_estimate_is_not_biased_by_moving_targets(small_setup):
-    """sigma^2 from the measurements no conductivity change reaches (``noise_complement``)
-    matches the simulated noise of a multi-target sequence to within 4 standard errors of
-    its chi-square sampling, sqrt(2 / (T (n - r))) relative; the spectrum's estimate
-    (``likelihood.noise_variance``) is off by more on the same frames. The complement holds
-    no signal: every target's response is orthogonal to it to rounding."""
+    """sigma^2 from the measurements no conductivity change reaches
+    (``LikelihoodEmission.complement_``) matches the simulated noise of a multi-target
+    sequence to within 4 standard errors of its chi-square sampling, sqrt(2 / (T (n - r)))
+    relative; the spectrum's estimate (``likelihood.noise_variance``) is off by more on the
+    same frames. The complement holds no signal: every target's response is orthogonal to it
+    to rounding."""
     from eittrack_rs.track.likelihood import noise_variance
 
     s, m = small_setup, small_setup.model

@@ -143,14 +143,14 @@ class LikelihoodEmission:
             raise ValueError("state_mesh: an element has no effect on any measurement")
         self.norms_ = norms
         self.directions_ = np.ascontiguousarray(d / norms[:, None])
-        span, _ = row_space(self.directions_)
         # The projections on the dictionary through its span (``_core.cell_emission``),
-        # when the protocol's redundancy makes that smaller than the channels.
-        self.span_ = (
-            None
-            if len(span) == len(self.directions_[0])
-            else (span, np.ascontiguousarray(self.directions_ @ span.T))
-        )
+        # when the protocol's redundancy makes that smaller than the channels. One BLAS
+        # thread: the basis must not depend on how many a process has (a Dask worker has
+        # one), or the emissions would differ in their last bits between processes.
+        with single_threaded():
+            span, self.complement_ = row_space(self.directions_)
+            reduced = np.ascontiguousarray(self.directions_ @ span.T)
+        self.span_ = None if len(span) == len(self.directions_[0]) else (span, reduced)
 
     def weigh(self, y: np.ndarray) -> np.ndarray:
         """Frames (..., n_meas) in the weighted channels the emission models: ``y`` itself

@@ -13,7 +13,7 @@ has a noise part and a model-mismatch part that grows with the signal,
 because the mismatch (state mesh != surface, target != element) is a fraction of each
 target's response: a frame with no target has none, one with three has more. sigma^2 is the
 frames' mean energy outside the span of every noise-free voltage change (which reciprocity
-makes a fixed subspace of the measurements, :func:`noise_complement`); rho^2 the pooled
+makes a fixed subspace of the measurements, ``LikelihoodEmission.complement_``); rho^2 the pooled
 relative residual of the current fit, both from the data only.
 """
 
@@ -24,7 +24,7 @@ from scipy.optimize import nnls
 
 from .. import _core
 from ..model.forward import ForwardModel
-from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance, row_space
+from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
 
 #: The mismatch ratio's grid: the G mid-quantiles (g + 1/2) / G of the frames' relative
 #: residuals, over which each frame's likelihood is averaged (docs/multi-target.md). Eight
@@ -61,7 +61,7 @@ class JointLikelihood:
         self.centroids = self.state_mesh.centroids
         self.n_meas = self.protocol.n_meas
         #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
-        self.noise_basis = noise_complement(self.directions)
+        self.noise_basis = self.emission.complement_
         self.n_states = m
         d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
         #: (M, M) states closer than MIN_SEPARATION: two targets there would be one.
@@ -223,13 +223,6 @@ class JointLikelihood:
 def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """``states`` (T, K) with all but the first ``counts[t]`` of each frame's set absent."""
     return np.where(np.arange(states.shape[1])[None, :] < counts[:, None], states, -1)
-
-
-def noise_complement(directions: np.ndarray) -> np.ndarray:
-    """(n - r, n): an orthonormal basis of the complement of the span of the single-element
-    responses ``directions`` (M, n) (:func:`likelihood.row_space`): a target puts nothing
-    there."""
-    return row_space(directions)[1]
 
 
 def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.ndarray:
