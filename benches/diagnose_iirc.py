@@ -224,11 +224,11 @@ def reference_fit(ref: np.ndarray) -> None:
         describe(f"et.track, width {width}, z {z}", insulating(y, mesh)[1])
 
 
-def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
-    """et.track with each state an insulating disk of radius ``rho`` at its centroid (on a
-    finer mesh, each element's share inside the disk linear over one element size), and the
-    median amplitude fitted to the frames in the disk's units (1: the disk as it is)."""
-    fine = et.disk_mesh(L, h0=0.05, electrode_width=0.1, seed=2)
+def disk_tracker(mesh, rho: float, errors: str, width: float | None = 0.1) -> AutoTracker:
+    """et.track's model with each state an insulating disk of radius ``rho`` at its centroid
+    (on a finer mesh with electrodes of ``width``, None: point electrodes; each element's
+    share inside the disk linear over one element size)."""
+    fine = et.disk_mesh(L, h0=0.05, electrode_width=width, seed=2)
     fwd = et.ForwardModel(fine, PROTOCOL)
     cent, size = fine.centroids, np.sqrt(fine.areas)
     tr = AutoTracker.build(mesh, protocol=PROTOCOL, contrast="insulating", errors=errors)
@@ -242,6 +242,14 @@ def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float
     lik.norms_ = np.linalg.norm(d, axis=1)
     lik.directions_ = np.ascontiguousarray(d / lik.norms_[:, None])
     tr.scales = lik.norms_ / tr.state_mesh.areas
+    return tr
+
+
+def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
+    """et.track with the disk dictionary of :func:`disk_tracker`, and the median amplitude
+    fitted to the frames in the disk's units (1: the disk as it is)."""
+    tr = disk_tracker(mesh, rho, errors)
+    lik = tr.emission
     yw = lik.weigh(np.ascontiguousarray(y))
     proj = yw @ lik.directions_.T
     best = np.argmax(proj, axis=1)

@@ -1,0 +1,213 @@
+"""Why ``et.track``'s posterior is over-confident on the IIRC tank, and what the emission's
+weight, the walk's shape, a dictionary of disks of the size the amplitude prior implies, and
+an error model chosen by the likelihood do to its best-fit circle (docs/real-data.md, "What
+limits the circle", "The posterior" onwards). On both models of the tank (point electrodes,
+the CLI's; CEM electrodes 0.1 rad wide) and both error models:
+
+1. the posterior's spread against the track's own jitter: the position error per frame
+   estimated from second differences, sqrt(mean |p_{t+1} - 2 p_t + p_{t-1}|^2 / 6) (white
+   errors of rms e give 6 e^2; the rod's turning adds (r omega^2)^2 / 6, about 0.006^2);
+2. the composite-likelihood weight w = v / (sigma^2 + tau^2 n / n_m) in the emission against
+   the sandwich (Godambe) weight the best-fit residuals' covariance C gives along each frame's
+   position sensitivities G (the derivative of the unit response u(p), orthogonal to u):
+   w* = 2 v / tr((G^T G)^-1 G^T C G), C pooled over the frames or without the frame's +-2
+   neighbours;
+3. the track with the weight scaled (x1 .. x1/16), and the forward likelihood of the frames
+   as a function of that scale with the Jacobian of a position observation (+ T log scale,
+   the per-frame maximum of the log-emissions removed);
+4. the walk's ring radius q = 0 .. 4 at the fitted step;
+5. a dictionary of insulating disks of radius sqrt(a0 / pi), a0 the amplitude prior's target
+   area, with the weight as fitted and x1/4;
+6. absolute against relative errors by the Gaussian likelihood of each model's best-fit
+   residuals, the weighting's Jacobian T sum_k log W_k included, on IIRC and on the simulated
+   experiment (4 repetitions per SNR).
+
+    cd /tmp && PYTHONPATH=/path/to/eittrack-rs/python python \\
+        /path/to/eittrack-rs/benches/diagnose_iirc_posterior.py
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+
+import numpy as np
+import scipy.io
+from diagnose_iirc import PROTOCOL, SHARED, describe, disk_tracker, kasa
+from scipy.spatial import cKDTree
+
+import eittrack_rs as et
+from eittrack_rs.experiment.config import Config
+from eittrack_rs.experiment.setup import build_setup
+from eittrack_rs.experiment.simulation import noise_seeds, simulate_frames, simulate_paths
+from eittrack_rs.track.auto import AutoTracker, CellEmission, Fit
+
+SCALES = (1.0, 0.5, 0.25, 0.12, 0.06)
+WIDTHS = {"point electrodes": None, "CEM 0.1 rad": 0.1}
+
+
+def position_jitter(c: np.ndarray) -> float:
+    d2 = c[2:] - 2 * c[1:-1] + c[:-2]
+    return float(np.sqrt(np.mean(np.sum(d2**2, axis=1)) / 6))
+
+
+def circle_rms(c: np.ndarray) -> float:
+    cx, cy, r = kasa(c)
+    return float(np.sqrt(np.mean((np.hypot(c[:, 0] - cx, c[:, 1] - cy) - r) ** 2)))
+
+
+@contextmanager
+def weight_scaled(tracker: AutoTracker, scale: float):
+    """The tracker's emission weight times ``scale`` (at most 1) while inside."""
+    original = tracker.cell_emission
+
+    def scaled(y, amplitude=None, weight=None):
+        return original(y, weight=min(1.0, original(y).weight * scale))
+
+    tracker.cell_emission = scaled
+    try:
+        yield tracker
+    finally:
+        del tracker.cell_emission
+
+
+def best_fit(tracker: AutoTracker, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's best state and its residual, in the weighted channels."""
+    lik = tracker.emission
+    yw = lik.weigh(np.ascontiguousarray(y))
+    x = yw @ lik.directions_.T
+    k = np.argmax(x, axis=1)
+    xb = np.maximum(x[np.arange(len(y)), k], 0.0)
+    return k, yw - xb[:, None] * lik.directions_[k]
+
+
+def sensitivities(tracker: AutoTracker) -> np.ndarray:
+    """(M, n, 2): du/dp at each state by least squares over the states within 2.5 element
+    sizes, the component along u removed."""
+    u = tracker.emission.directions_
+    c = tracker.state_mesh.centroids
+    h = np.sqrt(np.mean(tracker.state_mesh.areas))
+    tree = cKDTree(c)
+    g = np.empty((len(c), u.shape[1], 2))
+    for k in range(len(c)):
+        nb = tree.query_ball_point(c[k], 2.5 * h)
+        gk = np.linalg.lstsq(c[nb] - c[k], u[nb] - u[k], rcond=None)[0].T
+        g[k] = gk - np.outer(u[k], u[k] @ gk)
+    return g
+
+
+def sandwich_variance(tracker: AutoTracker, y: np.ndarray, exclude: int | None) -> float:
+    """Mean over frames of tr((G^T G)^-1 G^T C G) / 2: the residual variance along the
+    frame's position sensitivities (C without the frames within ``exclude`` of it)."""
+    g = sensitivities(tracker)
+    k, r = best_fit(tracker, y)
+    t = len(y)
+    out = []
+    for i in range(t):
+        z = r @ g[k[i]]
+        keep = np.ones(t, bool) if exclude is None else np.abs(np.arange(t) - i) > exclude
+        cz = z[keep].T @ z[keep] / keep.sum()
+        out.append(np.trace(np.linalg.solve(g[k[i]].T @ g[k[i]], cz)) / 2)
+    return float(np.mean(out))
+
+
+def scaled_likelihood(tracker: AutoTracker, y: np.ndarray, base, scale: float) -> float:
+    """The forward likelihood at the fitted step and shape with the weight times ``scale``,
+    the per-frame maximum removed, plus T log(scale) (a position observation's Jacobian)."""
+    em = tracker.cell_emission(y, weight=min(1.0, base.info["emission_weight"] * scale))
+    lc = np.ascontiguousarray(em.lc - em.lc.max(axis=1, keepdims=True))
+    em = CellEmission(lc, em.within, em.noise, em.mismatch, em.amplitude, em.mismatch_dof, 1.0)
+    fit = Fit(tracker, base.info["step"], base.info["motion_shape"], 0, None, em, {})
+    return fit.smooth(False)[2] + len(y) * np.log(scale)
+
+
+def honesty(name: str, tracker: AutoTracker, y: np.ndarray) -> None:
+    base = tracker.track(y)
+    i = base.info
+    v = i["noise_var"] + i["mismatch_var"]
+    pooled, local = (v / sandwich_variance(tracker, y, e) for e in (None, 2))
+    print(
+        f"  {name}: n_m {i['mismatch_dof']:.1f} of {y.shape[1]}, w {i['emission_weight']:.4f}; "
+        f"sandwich w* {pooled:.4f} pooled, {local:.4f} without +-2 frames",
+        flush=True,
+    )
+    for scale in SCALES:
+        with weight_scaled(tracker, scale):
+            res = tracker.track(y)
+        ll = scaled_likelihood(tracker, y, base, scale)
+        print(
+            f"    weight x{scale:<5} circle {circle_rms(res.centers):.4f}  spread rms "
+            f"{np.sqrt(np.mean(res.spread**2)):.4f}  position jitter "
+            f"{position_jitter(res.centers):.4f}  step {res.info['step']:.4f}  "
+            f"log-likelihood + T log(scale) {ll:.1f}",
+            flush=True,
+        )
+    rings = []
+    for q in (0.0, 1.5, 2.5, 3.2, 4.0):
+        fit = Fit(tracker, i["step"], q, 0, None, tracker.cell_emission(y), {})
+        mean, _, ll, _ = fit.smooth(False)
+        rings.append(f"q {q}: {circle_rms(mean):.4f} (ll {ll:.1f})")
+    print("    ring radius at the fitted step: " + ", ".join(rings), flush=True)
+
+
+def residual_loglik(tracker: AutoTracker, y: np.ndarray) -> float:
+    """The Gaussian log-likelihood of the raw frames' best-fit residuals, variance profiled,
+    per value: the weighted residuals' plus the weighting's Jacobian."""
+    _, r = best_fit(tracker, y)
+    w = tracker.emission.weights_
+    jac = 0.0 if w is None else np.log(w).sum() / y.shape[1]
+    return float(-0.5 * np.log(np.mean(r**2)) + jac)
+
+
+def error_models(name: str, trackers: dict, seqs) -> str:
+    """(relative - absolute) residual log-likelihood per value for each sequence."""
+    out = []
+    for y in seqs:
+        a, r = (residual_loglik(trackers[e], y) for e in ("absolute", "relative"))
+        out.append(f"{r - a:+.4f}")
+    return f"  {name}: relative - absolute per value " + " ".join(out)
+
+
+def main() -> None:
+    print(f"load average {os.getloadavg()}")
+    data = scipy.io.loadmat(SHARED / "data" / "eidors" / "iirc_data_2006.mat")
+    frames = et.from_eidors_layout(data["v_rotate"])
+    ref = et.from_eidors_layout(data["v_reference"])[0]
+    for model, width in WIDTHS.items():
+        mesh = et.disk_mesh(16, h0=0.1, electrode_width=width)
+        y = np.ascontiguousarray(et.calibrate(frames, ref, et.ForwardModel(mesh, PROTOCOL)))
+        print(model)
+        jac = et.track_jac(y, mesh, protocol=PROTOCOL, contrast="insulating").centers
+        describe("JAC", jac)
+        print(f"  JAC position jitter {position_jitter(jac):.4f}")
+        trackers = {}
+        for errors in ("absolute", "relative"):
+            tr = AutoTracker.build(mesh, protocol=PROTOCOL, contrast="insulating", errors=errors)
+            trackers[errors] = tr
+            print(" 1-4. the posterior")
+            honesty(f"errors={errors}", tr, y)
+            a0 = tr.track(y).info["amplitude"]
+            rho = float(np.sqrt(a0 / np.pi))
+            print(f" 5. disks of the amplitude prior's area: a0 {a0:.4f}, rho {rho:.3f}")
+            disks = disk_tracker(mesh, rho, errors, width)
+            for scale in (1.0, 0.25):
+                with weight_scaled(disks, scale):
+                    res = disks.track(y)
+                describe(
+                    f"disks, weight x{scale}, spread rms {np.sqrt(np.mean(res.spread**2)):.3f}",
+                    res.centers,
+                )
+        print(" 6. the error model by the likelihood")
+        print(error_models("IIRC", trackers, [y]))
+    cfg = Config()
+    setup = build_setup(cfg)
+    trackers = {e: AutoTracker.build(setup.inverse_mesh, errors=e) for e in trackers}
+    paths = simulate_paths(setup, cfg, cfg.seed, 4)
+    for k, snr in enumerate(cfg.snrs):
+        seqs = simulate_frames(setup, paths, snr, noise_seeds(cfg.seed, 4, k))
+        print(error_models(f"simulated, {snr:g} dB", trackers, seqs))
+    print(f"load average {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
