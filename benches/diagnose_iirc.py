@@ -245,16 +245,20 @@ def disk_tracker(mesh, rho: float, errors: str, width: float | None = 0.1) -> Au
     return tr
 
 
-def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
-    """et.track with the disk dictionary of :func:`disk_tracker`, and the median amplitude
-    fitted to the frames in the disk's units (1: the disk as it is)."""
-    tr = disk_tracker(mesh, rho, errors)
+def disk_amplitude(tr: AutoTracker, y) -> float:
+    """The median amplitude fitted to the frames in the units of the tracker's dictionary
+    (for :func:`disk_tracker`'s, 1: the disk as it is)."""
     lik = tr.emission
     yw = lik.weigh(np.ascontiguousarray(y))
     proj = yw @ lik.directions_.T
     best = np.argmax(proj, axis=1)
-    amp = float(np.median(proj[np.arange(len(y)), best] / lik.norms_[best]))
-    return tr.track(np.ascontiguousarray(y)).centers, amp
+    return float(np.median(proj[np.arange(len(y)), best] / lik.norms_[best]))
+
+
+def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
+    """et.track with the disk dictionary of :func:`disk_tracker`, and :func:`disk_amplitude`."""
+    tr = disk_tracker(mesh, rho, errors)
+    return tr.track(np.ascontiguousarray(y)).centers, disk_amplitude(tr, y)
 
 
 def rod_changes(frames: np.ndarray, ref: np.ndarray) -> str:

@@ -20,7 +20,14 @@ the CLI's; CEM electrodes 0.1 rad wide) and both error models:
    area, with the weight as fitted and x1/4;
 6. absolute against relative errors by the Gaussian likelihood of each model's best-fit
    residuals, the weighting's Jacobian T sum_k log W_k included, on IIRC and on the simulated
-   experiment (4 repetitions per SNR).
+   experiment (4 repetitions per SNR), where also the weight's scan of 3. runs on 2
+   sequences at 100, 40 and 20 dB, against the true positions;
+7. other models: the emission whitened by the best-fit residuals' covariance (Ledoit-Wolf
+   shrinkage), a state mesh refined twice (one level), and a constant-velocity
+   Rauch-Tung-Striebel smoother after JAC and after et.track (white-acceleration variance
+   and the measurement variance's scale, the spread's for et.track, by the Kalman
+   likelihood);
+8. a0 on simulated rods of radius 0.1 and 0.2 (a finer CEM mesh, as in diagnose_iirc.py).
 
     cd /tmp && PYTHONPATH=/path/to/eittrack-rs/python python \\
         /path/to/eittrack-rs/benches/diagnose_iirc_posterior.py
@@ -33,8 +40,17 @@ from contextlib import contextmanager
 
 import numpy as np
 import scipy.io
-from diagnose_iirc import PROTOCOL, SHARED, describe, disk_tracker, kasa
+from diagnose_iirc import (
+    PROTOCOL,
+    SHARED,
+    describe,
+    disk_amplitude,
+    disk_tracker,
+    kasa,
+    simulated,
+)
 from scipy.spatial import cKDTree
+from sklearn.covariance import ledoit_wolf
 
 import eittrack_rs as et
 from eittrack_rs.experiment.config import Config
@@ -150,6 +166,22 @@ def honesty(name: str, tracker: AutoTracker, y: np.ndarray) -> None:
     print("    ring radius at the fitted step: " + ", ".join(rings), flush=True)
 
 
+def simulated_honesty(tracker: AutoTracker, y: np.ndarray, truth: np.ndarray) -> str:
+    """The weight's scan (:func:`honesty`) on a simulated sequence: the rms error against
+    the spread, and the likelihood of the scale."""
+    base = tracker.track(y)
+    out = []
+    for scale in SCALES:
+        with weight_scaled(tracker, scale):
+            res = tracker.track(y)
+        err = np.sqrt(np.mean(np.sum((res.centers - truth) ** 2, axis=1)))
+        ll = scaled_likelihood(tracker, y, base, scale)
+        out.append(
+            f"x{scale}: error {err:.4f} spread {np.sqrt(np.mean(res.spread**2)):.4f} ll {ll:.0f}"
+        )
+    return " | ".join(out)
+
+
 def residual_loglik(tracker: AutoTracker, y: np.ndarray) -> float:
     """The Gaussian log-likelihood of the raw frames' best-fit residuals, variance profiled,
     per value: the weighted residuals' plus the weighting's Jacobian."""
@@ -166,6 +198,85 @@ def error_models(name: str, trackers: dict, seqs) -> str:
         a, r = (residual_loglik(trackers[e], y) for e in ("absolute", "relative"))
         out.append(f"{r - a:+.4f}")
     return f"  {name}: relative - absolute per value " + " ".join(out)
+
+
+def whitened(tracker: AutoTracker, y: np.ndarray) -> tuple[AutoTracker, np.ndarray]:
+    """A copy of the tracker whose dictionary, like the frames it returns, is multiplied by
+    C^-1/2 (C the best-fit residuals' covariance, Ledoit-Wolf shrunk, scaled to keep the
+    frames' size): the generalised-least-squares emission. The frames are returned in the
+    tracker's raw channels (its ``weigh`` is applied again inside)."""
+    _, r = best_fit(tracker, y)
+    ev, vec = np.linalg.eigh(ledoit_wolf(r, assume_centered=True)[0])
+    w = (vec / np.sqrt(ev)) @ vec.T * np.sqrt(np.mean(ev))
+    lik = tracker.emission
+    out = AutoTracker.build(
+        tracker.mesh, protocol=lik.protocol, contrast=lik.contrast, errors=lik.errors
+    )
+    d = (lik.directions_ * lik.norms_[:, None]) @ w.T
+    out.emission.norms_ = np.linalg.norm(d, axis=1)
+    out.emission.directions_ = np.ascontiguousarray(d / out.emission.norms_[:, None])
+    out.scales = out.emission.norms_ / out.state_mesh.areas
+    raw = lik.weigh(y) @ w.T
+    return out, np.ascontiguousarray(raw if lik.weights_ is None else raw / lik.weights_)
+
+
+def cv_smooth(z: np.ndarray, r: np.ndarray, q: float) -> tuple[np.ndarray, float]:
+    """Constant-velocity Kalman filter and RTS smoother per axis of the track ``z`` (T, 2),
+    per-frame measurement variance ``r`` (T,), white-acceleration variance ``q``; returns the
+    smoothed positions and the innovations' log-likelihood (from the third frame)."""
+    f = np.array([[1.0, 1.0], [0.0, 1.0]])
+    qm = q * np.array([[1 / 3, 1 / 2], [1 / 2, 1.0]])
+    out, ll = np.empty_like(z), 0.0
+    for ax in range(2):
+        m, p = np.array([z[0, ax], z[1, ax] - z[0, ax]]), np.diag([r[0], 1.0])
+        filt, pred = [], []
+        for t in range(len(z)):
+            if t:
+                m, p = f @ m, f @ p @ f.T + qm
+            pred.append((m, p))
+            s, v = p[0, 0] + r[t], z[t, ax] - m[0]
+            if t > 1:
+                ll -= 0.5 * (np.log(2 * np.pi * s) + v * v / s)
+            k = p[:, 0] / s
+            m, p = m + k * v, p - np.outer(k, p[0])
+            filt.append((m, p))
+        xs = filt[-1][0]
+        out[-1, ax] = xs[0]
+        for t in range(len(z) - 2, -1, -1):
+            (mf, pf), (mp, pp) = filt[t], pred[t + 1]
+            xs = mf + pf @ f.T @ np.linalg.solve(pp, xs - mp)
+            out[t, ax] = xs[0]
+    return out, ll
+
+
+def cv_best(z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """:func:`cv_smooth` at the (q, scale of r) of largest likelihood on a log grid."""
+    grid = [
+        (q, s) for q in 10.0 ** np.arange(-6, -1.9, 0.25) for s in 10.0 ** np.arange(-2, 2.01, 0.25)
+    ]
+    _, q, s = max((cv_smooth(z, r * s, q)[1], q, s) for q, s in grid)
+    return cv_smooth(z, r * s, q)[0], q, s
+
+
+def other_models(tracker: AutoTracker, y: np.ndarray, jac: np.ndarray) -> None:
+    gls, yg = whitened(tracker, y)
+    res = gls.track(yg)
+    describe(f"whitened, spread rms {np.sqrt(np.mean(res.spread**2)):.4f}", res.centers)
+    lik = tracker.emission
+    finer = et.track(
+        y,
+        tracker.mesh,
+        protocol=lik.protocol,
+        contrast=lik.contrast,
+        errors=lik.errors,
+        state_mesh=tracker.mesh.refined(2),
+    )
+    describe(f"state mesh refined(2), {finer.state_mesh.n_elements} states", finer.centers)
+    base = tracker.track(y)
+    smooth, q, s = cv_best(base.centers, base.spread**2 / 2)
+    describe(f"et.track + CV smoother (q {q:.1e}, spread x{np.sqrt(s):.2f})", smooth)
+    smooth, q, s = cv_best(jac, np.full(len(jac), 1e-3))
+    describe(f"JAC + CV smoother (q {q:.1e}, sd {np.sqrt(1e-3 * s):.3f})", smooth)
 
 
 def main() -> None:
@@ -190,6 +301,7 @@ def main() -> None:
             rho = float(np.sqrt(a0 / np.pi))
             print(f" 5. disks of the amplitude prior's area: a0 {a0:.4f}, rho {rho:.3f}")
             disks = disk_tracker(mesh, rho, errors, width)
+            print(f"  the frames' amplitude in the disks' units {disk_amplitude(disks, y):.2f}")
             for scale in (1.0, 0.25):
                 with weight_scaled(disks, scale):
                     res = disks.track(y)
@@ -197,8 +309,18 @@ def main() -> None:
                     f"disks, weight x{scale}, spread rms {np.sqrt(np.mean(res.spread**2)):.3f}",
                     res.centers,
                 )
+            print(" 7. other models")
+            other_models(tr, y, jac)
         print(" 6. the error model by the likelihood")
         print(error_models("IIRC", trackers, [y]))
+    print(" 8. a0 on simulated rods (CEM model)")
+    mesh = et.disk_mesh(16, h0=0.1, electrode_width=0.1)
+    for rod in (0.1, 0.2):
+        f, r = simulated(1.0, False, rod=rod)
+        y = np.ascontiguousarray(et.calibrate(f, r, et.ForwardModel(mesh, PROTOCOL)))
+        a0 = et.track(y, mesh, protocol=PROTOCOL, contrast="insulating").info["amplitude"]
+        area = np.pi * rod**2
+        print(f"  rod radius {rod}: area {area:.4f}, a0 {a0:.4f} (x{a0 / area:.2f})")
     cfg = Config()
     setup = build_setup(cfg)
     trackers = {e: AutoTracker.build(setup.inverse_mesh, errors=e) for e in trackers}
@@ -206,6 +328,13 @@ def main() -> None:
     for k, snr in enumerate(cfg.snrs):
         seqs = simulate_frames(setup, paths, snr, noise_seeds(cfg.seed, 4, k))
         print(error_models(f"simulated, {snr:g} dB", trackers, seqs))
+        if snr in (100.0, 40.0, 20.0):
+            for r in range(2):
+                truth = setup.forward_mesh.centroids[paths[r]]
+                print(
+                    f"    weight scan, {r}: "
+                    + simulated_honesty(trackers["absolute"], seqs[r], truth)
+                )
     print(f"load average {os.getloadavg()}")
 
 
