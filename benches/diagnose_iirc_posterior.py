@@ -15,7 +15,8 @@ the CLI's; CEM electrodes 0.1 rad wide) and both error models:
 3. the track with the weight scaled (x1 .. x1/16), and the forward likelihood of the frames
    as a function of that scale with the Jacobian of a position observation (+ T log scale,
    the per-frame maximum of the log-emissions removed);
-4. the walk's ring radius q = 0 .. 4 at the fitted step;
+4. the walk's ring radius q = 0 .. 4, and the amplitude prior's spread x3 .. x30, at the
+   fitted step;
 5. a dictionary of insulating disks of radius sqrt(a0 / pi), a0 the amplitude prior's target
    area, with the weight as fitted and x1/4;
 6. absolute against relative errors by the Gaussian likelihood of each model's best-fit
@@ -164,6 +165,12 @@ def honesty(name: str, tracker: AutoTracker, y: np.ndarray) -> None:
         mean, _, ll, _ = fit.smooth(False)
         rings.append(f"q {q}: {circle_rms(mean):.4f} (ll {ll:.1f})")
     print("    ring radius at the fitted step: " + ", ".join(rings), flush=True)
+    amps = []
+    for scale in (3.0, 10.0, 30.0):
+        em = tracker.cell_emission(y, amplitude=(i["amplitude"], i["amplitude_spread"] * scale))
+        mean = Fit(tracker, i["step"], i["motion_shape"], 0, None, em, {}).smooth(False)[0]
+        amps.append(f"x{scale:g}: {circle_rms(mean):.4f}")
+    print("    the amplitude prior's spread " + ", ".join(amps), flush=True)
 
 
 def simulated_honesty(tracker: AutoTracker, y: np.ndarray, truth: np.ndarray) -> str:
