@@ -28,7 +28,10 @@ the CLI's; CEM electrodes 0.1 rad wide) and both error models:
    Rauch-Tung-Striebel smoother after JAC and after et.track (white-acceleration variance
    and the measurement variance's scale, the spread's for et.track, by the Kalman
    likelihood);
-8. a0 on simulated rods of radius 0.1 and 0.2 (a finer CEM mesh, as in diagnose_iirc.py).
+8. a0 on simulated rods of radius 0.1 and 0.2 (a finer CEM mesh, as in diagnose_iirc.py);
+9. the frames calibrated by the reference's per-drive and per-measurement gains only
+   (fitted to log(r / v0), diagnose_iirc.GAINS), or by one gain, instead of channel by
+   channel: the model's empty-tank voltages taken as wrong rather than its sensitivities.
 
     cd /tmp && PYTHONPATH=/path/to/eittrack-rs/python python \\
         /path/to/eittrack-rs/benches/diagnose_iirc_posterior.py
@@ -42,6 +45,7 @@ from contextlib import contextmanager
 import numpy as np
 import scipy.io
 from diagnose_iirc import (
+    GAINS,
     PROTOCOL,
     SHARED,
     describe,
@@ -286,6 +290,21 @@ def other_models(tracker: AutoTracker, y: np.ndarray, jac: np.ndarray) -> None:
     describe(f"JAC + CV smoother (q {q:.1e}, sd {np.sqrt(1e-3 * s):.3f})", smooth)
 
 
+def calibrations(mesh, frames: np.ndarray, ref: np.ndarray) -> None:
+    f, r = np.real(frames), np.real(ref)
+    ratio = r / et.ForwardModel(mesh, PROTOCOL).solve(1.0)
+    log_gain = np.log(np.abs(ratio))
+    separable = GAINS @ np.linalg.lstsq(GAINS, log_gain, rcond=None)[0]
+    for name, g in (("separable gains", separable), ("one gain", np.median(log_gain))):
+        y = np.ascontiguousarray((f - r) / (np.sign(ratio) * np.exp(g)))
+        describe(
+            f"{name}: JAC", et.track_jac(y, mesh, protocol=PROTOCOL, contrast="insulating").centers
+        )
+        for errors in ("absolute", "relative"):
+            res = et.track(y, mesh, protocol=PROTOCOL, contrast="insulating", errors=errors)
+            describe(f"{name}: et.track, {errors}", res.centers)
+
+
 def main() -> None:
     print(f"load average {os.getloadavg()}")
     data = scipy.io.loadmat(SHARED / "data" / "eidors" / "iirc_data_2006.mat")
@@ -318,6 +337,8 @@ def main() -> None:
                 )
             print(" 7. other models")
             other_models(tr, y, jac)
+        print(" 9. calibrations")
+        calibrations(mesh, frames, ref)
         print(" 6. the error model by the likelihood")
         print(error_models("IIRC", trackers, [y]))
     print(" 8. a0 on simulated rods (CEM model)")
