@@ -147,9 +147,13 @@ def honesty(name: str, tracker: AutoTracker, y: np.ndarray) -> None:
     i = base.info
     v = i["noise_var"] + i["mismatch_var"]
     pooled, local = (v / sandwich_variance(tracker, y, e) for e in (None, 2))
+    r = best_fit(tracker, y)[1]
+    ev = np.linalg.eigvalsh(r.T @ r / len(y))[::-1]
     print(
-        f"  {name}: n_m {i['mismatch_dof']:.1f} of {y.shape[1]}, w {i['emission_weight']:.4f}; "
-        f"sandwich w* {pooled:.4f} pooled, {local:.4f} without +-2 frames",
+        f"  {name}: n_m {i['mismatch_dof']:.1f} of {y.shape[1]} (residual covariance: top 5 "
+        f"eigenvalues {ev[:5].sum() / ev.sum():.0%} of the trace), w "
+        f"{i['emission_weight']:.4f}; sandwich w* {pooled:.4f} pooled, {local:.4f} without "
+        "+-2 frames",
         flush=True,
     )
     for scale in SCALES:
