@@ -102,9 +102,7 @@ def insulating(y, mesh, weights=None, errors="absolute"):
         return jac, res.centers
     tr = AutoTracker.build(mesh, protocol=PROTOCOL, contrast="insulating")
     lik = tr.emission
-    d = lik.directions_ * lik.norms_[:, None] * weights
-    lik.norms_ = np.linalg.norm(d, axis=1)
-    lik.directions_ = np.ascontiguousarray(d / lik.norms_[:, None])
+    lik.set_dictionary(lik.directions_ * lik.norms_[:, None] * weights)
     tr.scales = lik.norms_ / tr.state_mesh.areas
     return jac, tr.track(np.ascontiguousarray(y * weights)).centers
 
@@ -237,10 +235,8 @@ def disk_tracker(mesh, rho: float, errors: str, width: float | None = 0.1) -> Au
         for p in tr.state_mesh.centroids
     ]
     w = relative_weights(et.ForwardModel(mesh, PROTOCOL).solve(1.0)) if errors == "relative" else 1
-    d = (fwd.solve_many(np.array(sigma)) - fwd.solve(1.0)) * w
     lik = tr.emission
-    lik.norms_ = np.linalg.norm(d, axis=1)
-    lik.directions_ = np.ascontiguousarray(d / lik.norms_[:, None])
+    lik.set_dictionary((fwd.solve_many(np.array(sigma)) - fwd.solve(1.0)) * w)
     tr.scales = lik.norms_ / tr.state_mesh.areas
     return tr
 

@@ -227,9 +227,7 @@ def whitened(tracker: AutoTracker, y: np.ndarray) -> tuple[AutoTracker, np.ndarr
     out = AutoTracker.build(
         tracker.mesh, protocol=lik.protocol, contrast=lik.contrast, errors=lik.errors
     )
-    d = (lik.directions_ * lik.norms_[:, None]) @ w.T
-    out.emission.norms_ = np.linalg.norm(d, axis=1)
-    out.emission.directions_ = np.ascontiguousarray(d / out.emission.norms_[:, None])
+    out.emission.set_dictionary((lik.directions_ * lik.norms_[:, None]) @ w.T)
     out.scales = out.emission.norms_ / out.state_mesh.areas
     raw = lik.weigh(y) @ w.T
     return out, np.ascontiguousarray(raw if lik.weights_ is None else raw / lik.weights_)

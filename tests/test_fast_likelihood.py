@@ -170,6 +170,31 @@ def test_projections_through_the_dictionary_span(sim):
     raises_named(ValueError, "span", _core.cell_emission, *args, span=(basis, reduced[:10]))
 
 
+def test_a_replaced_dictionary_has_its_own_span(sim):
+    """``LikelihoodEmission.set_dictionary`` (another target shape or other channels, as the
+    IIRC diagnostics use) recomputes the span with the directions: with the dictionary and
+    the frames in rotated channels (a random orthogonal Q), the span holds the new directions
+    and the cell emission through it is the original's (projections and residuals are
+    invariant under Q; 1e-12 relative: rounding). A span left from the old dictionary would
+    not hold the rotated directions."""
+    mesh = sim[0]
+    lik = LikelihoodEmission(mesh)
+    y = np.ascontiguousarray(sim[2][40.0][0][0])
+    q = np.linalg.qr(np.random.default_rng(0).standard_normal((y.shape[1],) * 2))[0]
+
+    def emission(lik, y):
+        args = (y, lik.directions_, lik.norms_ / mesh.areas, np.zeros(mesh.n_elements), 1, 1e-6)
+        return _core.cell_emission(*args, span=lik.span_)
+
+    before = emission(lik, y)
+    lik.set_dictionary((lik.directions_ * lik.norms_[:, None]) @ q)
+    basis, reduced = lik.span_
+    assert np.abs(reduced @ basis - lik.directions_).max() < 1e-12
+    after = emission(lik, np.ascontiguousarray(y @ q))
+    assert np.abs(after[0] - before[0]).max() < 1e-12 * np.abs(before[0]).max()
+    assert after[2] == pytest.approx(before[2], rel=1e-10)
+
+
 def online(mesh, lik, lag, variance):
     trans = _core.Transition.gaussian(mesh, 0.12, 3.0)
     lp = np.log(trans.stationary())

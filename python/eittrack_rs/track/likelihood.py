@@ -137,7 +137,12 @@ class LikelihoodEmission:
         ratio = TARGET_CONTRAST if contrast == "conductive" else 1.0 / TARGET_CONTRAST
         v0 = fwd.solve(self.sigma0)
         self.weights_ = None if errors == "absolute" else relative_weights(v0)
-        d = self.weigh(fwd.dictionary(self.sigma0, self.sigma0 * ratio) - v0)
+        self.set_dictionary(self.weigh(fwd.dictionary(self.sigma0, self.sigma0 * ratio) - v0))
+
+    def set_dictionary(self, d: np.ndarray) -> None:
+        """The states' responses ``d`` (M, n_meas), in the weighted channels, as the
+        dictionary: their norms, unit directions and span (another target shape than the
+        single element, or other channels, replace it here)."""
         norms = np.linalg.norm(d, axis=1)
         if (norms == 0).any():
             raise ValueError("state_mesh: an element has no effect on any measurement")
