@@ -102,9 +102,7 @@ def insulating(y, mesh, weights=None, errors="absolute"):
         return jac, res.centers
     tr = AutoTracker.build(mesh, protocol=PROTOCOL, contrast="insulating")
     lik = tr.emission
-    d = lik.directions_ * lik.norms_[:, None] * weights
-    lik.norms_ = np.linalg.norm(d, axis=1)
-    lik.directions_ = np.ascontiguousarray(d / lik.norms_[:, None])
+    lik.set_dictionary(lik.directions_ * lik.norms_[:, None] * weights)
     tr.scales = lik.norms_ / tr.state_mesh.areas
     return jac, tr.track(np.ascontiguousarray(y * weights)).centers
 
@@ -224,11 +222,11 @@ def reference_fit(ref: np.ndarray) -> None:
         describe(f"et.track, width {width}, z {z}", insulating(y, mesh)[1])
 
 
-def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
-    """et.track with each state an insulating disk of radius ``rho`` at its centroid (on a
-    finer mesh, each element's share inside the disk linear over one element size), and the
-    median amplitude fitted to the frames in the disk's units (1: the disk as it is)."""
-    fine = et.disk_mesh(L, h0=0.05, electrode_width=0.1, seed=2)
+def disk_tracker(mesh, rho: float, errors: str, width: float | None = 0.1) -> AutoTracker:
+    """et.track's model with each state an insulating disk of radius ``rho`` at its centroid
+    (on a finer mesh with electrodes of ``width``, None: point electrodes; each element's
+    share inside the disk linear over one element size)."""
+    fine = et.disk_mesh(L, h0=0.05, electrode_width=width, seed=2)
     fwd = et.ForwardModel(fine, PROTOCOL)
     cent, size = fine.centroids, np.sqrt(fine.areas)
     tr = AutoTracker.build(mesh, protocol=PROTOCOL, contrast="insulating", errors=errors)
@@ -237,16 +235,26 @@ def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float
         for p in tr.state_mesh.centroids
     ]
     w = relative_weights(et.ForwardModel(mesh, PROTOCOL).solve(1.0)) if errors == "relative" else 1
-    d = (fwd.solve_many(np.array(sigma)) - fwd.solve(1.0)) * w
     lik = tr.emission
-    lik.norms_ = np.linalg.norm(d, axis=1)
-    lik.directions_ = np.ascontiguousarray(d / lik.norms_[:, None])
+    lik.set_dictionary((fwd.solve_many(np.array(sigma)) - fwd.solve(1.0)) * w)
     tr.scales = lik.norms_ / tr.state_mesh.areas
+    return tr
+
+
+def disk_amplitude(tr: AutoTracker, y) -> float:
+    """The median amplitude fitted to the frames in the units of the tracker's dictionary
+    (for :func:`disk_tracker`'s, 1: the disk as it is)."""
+    lik = tr.emission
     yw = lik.weigh(np.ascontiguousarray(y))
     proj = yw @ lik.directions_.T
     best = np.argmax(proj, axis=1)
-    amp = float(np.median(proj[np.arange(len(y)), best] / lik.norms_[best]))
-    return tr.track(np.ascontiguousarray(y)).centers, amp
+    return float(np.median(proj[np.arange(len(y)), best] / lik.norms_[best]))
+
+
+def disk_dictionary(y, mesh, rho: float, errors: str) -> tuple[np.ndarray, float]:
+    """et.track with the disk dictionary of :func:`disk_tracker`, and :func:`disk_amplitude`."""
+    tr = disk_tracker(mesh, rho, errors)
+    return tr.track(np.ascontiguousarray(y)).centers, disk_amplitude(tr, y)
 
 
 def rod_changes(frames: np.ndarray, ref: np.ndarray) -> str:
