@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from checks import raises_named
+from scipy.special import logsumexp
 
 import eittrack_rs as et
 from eittrack_rs.experiment.config import Config
@@ -257,3 +258,67 @@ def test_no_spare_targets_at_high_snr(small_setup, seed):
     r = et.track_multi(y, None, model=s.model)
     over = np.mean([len(c) > len(p) for c, p in zip(r.centers, pos)])
     assert over < 0.03
+
+
+def dense_smoother(le: np.ndarray, p: np.ndarray, log_prior: np.ndarray) -> np.ndarray:
+    """Smoothed marginals (T, S) by log-space forward-backward over a dense transition
+    ``p[to, from]``: the textbook recursions, none of the package's scaling or sparsity."""
+    with np.errstate(divide="ignore"):
+        logp = np.log(p)
+    t = len(le)
+    alpha, beta = np.empty_like(le), np.zeros_like(le)
+    alpha[0] = log_prior + le[0]
+    for ti in range(1, t):
+        alpha[ti] = le[ti] + logsumexp(logp + alpha[ti - 1][None, :], axis=1)
+    for ti in range(t - 2, -1, -1):
+        beta[ti] = logsumexp(logp + (le[ti + 1] + beta[ti + 1])[:, None], axis=0)
+    g = alpha + beta
+    return np.exp(g - logsumexp(g, axis=1, keepdims=True))
+
+
+def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup):
+    """``track_multi``'s positions against a dense log-space forward-backward over each slot's
+    M + 1 states (the same emissions, given the other slots' paths): the mean and spread of the
+    centroids under the marginals conditioned on presence. 1e-9: the package's scaled linear
+    recursions against log space differ by rounding only."""
+    from scipy.sparse import csc_matrix
+
+    from eittrack_rs import _core
+    from eittrack_rs.track.multi import (
+        BIRTH,
+        CUTOFF,
+        DEATH,
+        SlotEmissions,
+        birth_death_transition,
+        decode,
+    )
+
+    s = small_setup
+    _, y = sequence(s, 3, 0, 0)
+    y = y[:40]
+    m = s.model
+    states, sigma2, rho2, dof, step, means, spreads = decode(y, m, 0.1, 3)
+    assert (states >= 0).sum() > 40  # the case has targets to locate
+    trans, log_prior = birth_death_transition(
+        _core.Transition.gaussian(m.state_mesh, step, CUTOFF), BIRTH, DEATH
+    )
+    ptr, idx, data = trans.csc()
+    p = csc_matrix((data, idx, ptr), shape=(trans.n_states,) * 2).toarray()
+    emissions = SlotEmissions(y, m, sigma2, rho2, dof)
+    c = m.centroids
+    for j in range(3):
+        on = states[j] >= 0
+        gamma = dense_smoother(emissions(j, np.delete(states, j, axis=0).T), p, log_prior)
+        w = gamma[on, 1:] / gamma[on, 1:].sum(axis=1, keepdims=True)
+        mean = w @ c
+        var = w @ (c**2).sum(axis=1) - (mean**2).sum(axis=1)
+        np.testing.assert_allclose(means[j, on], mean, atol=1e-9)
+        np.testing.assert_allclose(spreads[j, on], np.sqrt(var), atol=1e-9)
+        assert (means[j, ~on] == 0).all()
+    # The result reports them per frame (the same decode; its rounding may differ by the
+    # order in which the cached emissions were filled).
+    r = et.track_multi(y, None, model=m, step=0.1)
+    on = states >= 0
+    for ti in range(len(y)):
+        np.testing.assert_allclose(r.centers[ti], means[on[:, ti], ti], atol=1e-12)
+        np.testing.assert_allclose(r.spreads[ti], spreads[on[:, ti], ti], atol=1e-12)

@@ -58,10 +58,14 @@ class MultiTrackResult:
     """Tracks of an unknown, changing number of targets.
 
     counts : (T,) int, the number of targets per frame (0 allowed).
-    centers : list of T arrays (k_t, 2), their positions.
+    centers : list of T arrays (k_t, 2), their positions: each target's posterior mean given
+        the other tracks' paths (:func:`slot_posteriors`).
     labels : list of T int arrays (k_t,), a track identity that stays with a target.
     tracks : {identity: (frames (n,) int, positions (n, 2))}.
-    states : (K, T) int, each track slot's state-mesh element per frame, -1 when absent.
+    states : (K, T) int, each track slot's state-mesh element per frame (its Viterbi path),
+        -1 when absent.
+    spreads : list of T arrays (k_t,), the posterior standard deviation of each position
+        (root of the covariance's trace).
     step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, the
     grid (G,) of rho^2 the likelihood averages over, n_m.
     """
@@ -71,6 +75,7 @@ class MultiTrackResult:
     labels: list
     tracks: dict
     states: np.ndarray
+    spreads: list = field(default_factory=list)
     step: float = 0.0
     noise_var: float = 0.0
     mismatch_ratio: np.ndarray = field(default_factory=lambda: np.zeros(1))
@@ -235,9 +240,9 @@ def decode(
         trans, log_prior = birth_death_transition(
             _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
         )
-        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior
+        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior, trans
 
-    trans, p, log_prior = chain(step)
+    trans, p, log_prior, plain = chain(step)
     sigma2 = model.noise(y)
     # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
     # every target there is but fits some mismatch with its spare ones: the grid reads low
@@ -270,10 +275,41 @@ def decode(
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                trans, p, log_prior = chain(step)
+                trans, p, log_prior, plain = chain(step)
         if not changed:
             break
-    return states, sigma2, rho2, dof, step
+    means, spreads = slot_posteriors(emissions, states, plain, log_prior, model)
+    return states, sigma2, rho2, dof, step, means, spreads
+
+
+def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model):
+    """(K, T, 2) posterior means and (K, T) spreads of each slot's target position on the
+    frames its path says present (zero elsewhere): the slot's smoothed marginals given the
+    other slots' paths (forward-backward on its M + 1 states with the emissions of its last
+    Viterbi, ``emissions`` a :class:`SlotEmissions`), conditioned on presence (the absent
+    state left out and the rest renormalised). The spread is the root of the trace of that
+    conditional covariance. The Viterbi path stays the slot's state: the count and the
+    identities are the decoded ones, the mean refines the position within them."""
+    k, t = states.shape
+    means, spreads = np.zeros((k, t, 2)), np.zeros((k, t))
+    c = model.centroids
+    for j in range(k):
+        on = np.flatnonzero(states[j] >= 0)
+        if on.size == 0:
+            continue
+        le = emissions(j, np.delete(states, j, axis=0).T)
+        gamma, _ = _core.forward_backward(le, transition, log_prior, smooth=True)
+        w = gamma[on, 1:]
+        total = w.sum(axis=1)
+        # Where the smoother gives presence no mass (it disagrees with the path in a frame
+        # whose odds are extreme), the path's state stands for the posterior.
+        empty = total <= 0
+        w[empty, states[j, on[empty]]] = 1.0
+        w /= np.where(empty, 1.0, total)[:, None]
+        m = w @ c
+        means[j, on] = m
+        spreads[j, on] = np.sqrt(np.maximum(w @ (c**2).sum(axis=1) - (m**2).sum(axis=1), 0.0))
+    return means, spreads
 
 
 def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.ndarray:
@@ -314,25 +350,33 @@ def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.nd
 
 
 def result_from_states(
-    states: np.ndarray, centroids: np.ndarray, step: float, **info
+    states: np.ndarray,
+    centroids: np.ndarray,
+    step: float,
+    means: np.ndarray,
+    spreads: np.ndarray,
+    **info,
 ) -> MultiTrackResult:
-    """Counts, positions and identities (:func:`identities`) from track slots' states (K, T)."""
+    """Counts, positions, spreads and identities (:func:`identities`) from track slots' states
+    (K, T) and their positions ``means`` (K, T, 2) and ``spreads`` (K, T)
+    (:func:`slot_posteriors`)."""
     t = states.shape[1]
     ident = identities(states, centroids, CUTOFF * step)
     on = states >= 0
-    centers = [centroids[states[on[:, ti], ti]] for ti in range(t)]
+    centers = [means[on[:, ti], ti] for ti in range(t)]
     labels = [ident[on[:, ti], ti] for ti in range(t)]
     tracks = {}
     for lab in np.unique(ident[ident >= 0]):
         j, fr = np.nonzero(ident == lab)
         order = np.argsort(fr)
-        tracks[int(lab)] = (fr[order], centroids[states[j[order], fr[order]]])
+        tracks[int(lab)] = (fr[order], means[j[order], fr[order]])
     return MultiTrackResult(
         counts=on.sum(axis=0),
         centers=centers,
         labels=labels,
         tracks=tracks,
         states=states,
+        spreads=[spreads[on[:, ti], ti] for ti in range(t)],
         step=step,
         **info,
     )
@@ -380,9 +424,16 @@ def track_multi(
     with single_threaded():
         if refine:
             s = auto_step(yv, model)
-        states, sigma2, rho2, dof, s = decode(
+        states, sigma2, rho2, dof, s, means, spreads = decode(
             yv, model, s, k, birth=birth, death=death, refine_step=refine
         )
     return result_from_states(
-        states, model.centroids, s, noise_var=sigma2, mismatch_ratio=rho2, mismatch_dof=dof
+        states,
+        model.centroids,
+        s,
+        means,
+        spreads,
+        noise_var=sigma2,
+        mismatch_ratio=rho2,
+        mismatch_dof=dof,
     )
