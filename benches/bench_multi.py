@@ -38,6 +38,7 @@ def main() -> None:
     print(f"ratio (CPU): {cm / cs:.1f}x")
     ot = et.OnlineMultiTracker(None, model=s.model, lag=5)
     ot.noise_var, ot.mismatch_ratio, ot.mismatch_dof = r.noise_var, r.mismatch_ratio, r.mismatch_dof
+    ot.amplitude_prior = r.amplitude_prior
     ot.set_step(r.step)
     _, wo, co = timed(lambda: [ot.update(f) for f in y])
     print(f"OnlineMultiTracker: {len(y) / wo:.0f} frames/s wall, {len(y) / co:.0f} frames/s CPU")

@@ -9,11 +9,26 @@ from checks import raises_named, rel
 import eittrack_rs as et
 from eittrack_rs import _core
 from eittrack_rs.experiment.metrics import gospa, sequence_metrics
+from eittrack_rs.track.multi_model import JointLikelihood
 
 
 @pytest.fixture(scope="module")
 def fwd():
     return et.ForwardModel(et.disk_mesh(16, h0=0.15, seed=0))
+
+
+@pytest.fixture(scope="module")
+def small_model_and_frames():
+    """A coarse state mesh's JointLikelihood and a frame of one forward-mesh element (not a
+    state element) with a little noise."""
+    from eittrack_rs.experiment.multi_scenario import noisy_frames
+
+    fm = et.disk_mesh(16, h0=0.15, seed=0)
+    f = et.ForwardModel(fm)
+    joint = _core.JointModel(f, np.ones(fm.n_elements))
+    rng = np.random.default_rng(4)
+    y = noisy_frames(joint, f.solve(1.0), 1000.0, np.array([[40]]), 60.0, rng)
+    return JointLikelihood(et.disk_mesh(16, h0=0.2, seed=1)), y
 
 
 @pytest.mark.parametrize("target", [1000.0, 1e-3, 7.5])
@@ -178,3 +193,37 @@ def test_joint_likelihood_comparison_does_not_depend_on_units():
         if c2 == 1.0:
             ref = ll - ll[0]
         np.testing.assert_allclose(ll - ll[0], ref, rtol=1e-9)
+
+
+def test_amplitude_cost_is_the_marginal_over_the_prior(small_model_and_frames):
+    """One more target's emission with its amplitude integrated over the prior, present -
+    amplitude_cost, against quadrature of the Gaussian likelihood ratio of the frame with and
+    without the target, exp(-(|r - b u_i|^2 - |r|^2) / (2 sigma^2)), times N(b; a0 n_i,
+    (s n_i)^2) over b. Without mismatch (rho^2 = 0) the scan's profiled likelihood is exact
+    for one target, so the two agree to the quadrature's accuracy (1e-7) on every state
+    with a positive projection."""
+    from scipy.integrate import quad
+
+    model, y = small_model_and_frames
+    sigma2 = 1e-6 * float(np.mean(y**2))
+    signal, basis = np.zeros_like(y[:1]), np.zeros((1, 0, y.shape[1]))
+    present, absent = model.one_more(y[:1], signal, basis, sigma2, 0.0, float(model.n_meas))
+    x = y[0] @ model.directions.T
+    a0 = float(np.median(x[x > 0] / model.scales[x > 0]))
+    prior = (a0, 0.3 * a0)
+    cost = model.amplitude_cost(y[:1], signal, prior, sigma2, 0.0, float(model.n_meas))
+    got = (present - cost - absent[:, None])[0]
+    for i in np.flatnonzero(x > 0)[:: max(1, int((x > 0).sum()) // 12)]:
+        mu, sd = a0 * model.scales[i], 0.3 * a0 * model.scales[i]
+        half = 12 * max(sd, np.sqrt(sigma2))
+
+        def f(b, i=i, mu=mu, sd=sd):
+            ll = (2 * b * x[i] - b * b) / (2 * sigma2)
+            return np.exp(ll - x[i] ** 2 / (2 * sigma2) - (b - mu) ** 2 / (2 * sd**2)) / (
+                np.sqrt(2 * np.pi) * sd
+            )
+
+        lo, hi = min(mu, x[i]) - half, max(mu, x[i]) + half
+        val, _ = quad(f, lo, hi, points=sorted({x[i], mu}), limit=400, epsabs=0, epsrel=1e-11)
+        want = x[i] ** 2 / (2 * sigma2) + np.log(val)
+        assert abs(got[i] - want) < 1e-7 * max(1.0, abs(want)), (i, got[i], want)

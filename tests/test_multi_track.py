@@ -75,6 +75,7 @@ def test_track_multi_bad_input_is_named(mesh):
         raises_named(ValueError, "max_targets", et.track_multi, y, mesh, max_targets=bad)
     raises_named(ValueError, "y", et.track_multi, np.zeros((10, 191)), mesh)
     raises_named(ValueError, "step", et.track_multi, y + 1e-6, mesh, step=-1.0)
+    raises_named(ValueError, "target_cost", et.track_multi, y, mesh, target_cost="aic")
 
 
 @pytest.fixture(scope="module")
@@ -297,14 +298,14 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup):
     _, y = sequence(s, 3, 0, 0)
     y = y[:40]
     m = s.model
-    states, sigma2, rho2, dof, step, means, spreads = decode(y, m, 0.1, 3)
+    states, sigma2, rho2, dof, step, means, spreads, prior = decode(y, m, 0.1, 3)
     assert (states >= 0).sum() > 40  # the case has targets to locate
     trans, log_prior = birth_death_transition(
         _core.Transition.gaussian(m.state_mesh, step, CUTOFF), BIRTH, DEATH
     )
     ptr, idx, data = trans.csc()
     p = csc_matrix((data, idx, ptr), shape=(trans.n_states,) * 2).toarray()
-    emissions = SlotEmissions(y, m, sigma2, rho2, dof)
+    emissions = SlotEmissions(y, m, sigma2, rho2, dof, prior)
     c = m.centroids
     for j in range(3):
         on = states[j] >= 0

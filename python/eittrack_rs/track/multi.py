@@ -8,13 +8,14 @@ state element i, whose birth/death prior is the chain
     P(i -> absent) = d,       P(i -> i') = (1 - d) P_step(i' | i).
 
 Its emission at frame t is the joint log-likelihood of the frame with the other tracks at
-their current states, plus this one (at i, amplitude profiled, minus a BIC-type penalty of
-(1/2) log n for that amplitude) or not (absent). Block coordinate ascent: each track's Viterbi
-path in turn, given the others', until no path changes: every step raises the joint
-posterior, each costs one HMM on M + 1 states, never (M + 1)^K. After each sweep the
-frames' sets of states are handed to the slots in the labelling the prior likes best
-(:func:`relabel`), which the coordinate ascent cannot reach itself (slots that exchanged
-targets at a crossing).
+their current states, plus this one (at i, amplitude profiled, less a BIC penalty, or
+integrated over an empirical-Bayes prior with ``target_cost="marginal"``) or not
+(absent). Block coordinate ascent: each track's Viterbi path in turn, given the others',
+until no path changes: every step raises the joint posterior, each costs one HMM on M + 1
+states, never (M + 1)^K. After each sweep the frames' sets of states are handed to the
+slots in the labelling the prior likes best (:func:`relabel`), which the coordinate ascent
+cannot reach itself (slots that exchanged targets at a crossing). The positions reported
+are each slot's posterior mean given presence (:func:`slot_posteriors`).
 """
 
 from __future__ import annotations
@@ -43,8 +44,12 @@ CUTOFF = 4.0
 #: The longest gap (frames) over which a track's identity is carried on.
 STITCH_GAP = 10
 #: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
-#: (the walk is fast enough that the position is re-estimated every frame).
+#: (with ``target_cost="marginal"`` in the first sweep only, before an amplitude prior can be
+#: measured on its tracks).
 PENALTY = 1.5
+#: What a present target costs (``track_multi(target_cost=)``): the BIC penalty, or its
+#: amplitude integrated over an empirical-Bayes prior (docs/multi-target.md).
+TARGET_COSTS = ("bic", "marginal")
 #: Side (disk radii) of the square cells that group the states for Viterbi's branch and
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
 #: predecessors lie in cells whose best message cannot win.
@@ -67,7 +72,8 @@ class MultiTrackResult:
     spreads : list of T arrays (k_t,), the posterior standard deviation of each position
         (root of the covariance's trace).
     step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, the
-    grid (G,) of rho^2 the likelihood averages over, n_m.
+    grid (G,) of rho^2 the likelihood averages over, n_m; amplitude_prior: (a0, s) of a
+    target's amplitude in units of area (``JointLikelihood.amplitude_prior``), or None.
     """
 
     counts: np.ndarray
@@ -80,6 +86,7 @@ class MultiTrackResult:
     noise_var: float = 0.0
     mismatch_ratio: np.ndarray = field(default_factory=lambda: np.zeros(1))
     mismatch_dof: float = 0.0
+    amplitude_prior: tuple | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -179,15 +186,20 @@ def viterbi_blocks(transition, centroids: np.ndarray):
     return _core.BlockedTransition(transition, blocks)
 
 
-def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: float):
+def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: float, prior=None):
     """(T, M + 1) log-emissions of one slot given the other slots' states ``others``
-    (T, K - 1): column 0 absent, 1 + i a target at i less the penalty, -inf where closed
-    (within MIN_SEPARATION of another slot's target)."""
+    (T, K - 1): column 0 absent, 1 + i a target at i less its cost, -inf where closed
+    (within MIN_SEPARATION of another slot's target). The cost: with an amplitude prior
+    ``prior`` = (a0, s), the amplitude integrated over it (``JointLikelihood.amplitude_cost``);
+    without, the BIC penalty."""
     signal, basis = model.fit(y, others)
     present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
     le = np.empty((y.shape[0], model.n_states + 1))
     le[:, 0] = absent
-    le[:, 1:] = present - PENALTY * np.log(model.n_meas)
+    if prior is None:
+        le[:, 1:] = present - PENALTY * np.log(model.n_meas)
+    else:
+        le[:, 1:] = present - model.amplitude_cost(y, signal, prior, sigma2, rho2, dof)
     le[:, 1:][model.blocked(others)] = -np.inf
     return le
 
@@ -199,8 +211,8 @@ class SlotEmissions:
     others in a few frames only, and :func:`relabel` exchanges targets between slots, which
     gives one slot the set another had."""
 
-    def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float):
-        self.y, self.model, self.args = y, model, (sigma2, rho2, dof)
+    def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None):
+        self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior)
         self._last: dict = {}  # slot -> (sorted others (T, K - 1), emissions (T, M + 1))
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
@@ -229,11 +241,15 @@ def decode(
     birth: float = BIRTH,
     death: float = DEATH,
     refine_step: bool = False,
+    target_cost: str = "bic",
 ):
-    """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m and the step, by block
+    """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
+    and spreads (:func:`slot_posteriors`) and the amplitude prior (a0, s) or None, by block
     coordinate ascent over the tracks (module docstring), each sweep followed by the best
     labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
-    from the tracks after each sweep (:func:`path_step`)."""
+    from the tracks after each sweep (:func:`path_step`). ``target_cost``: what a present
+    target costs against its profiled likelihood, "bic" (PENALTY log n) or "marginal" (its
+    amplitude integrated over the prior measured after the first sweep)."""
     t = y.shape[0]
 
     def chain(s):
@@ -255,6 +271,7 @@ def decode(
     greedy = model.greedy_states(y, max_targets)
     rho2, dof = model.mismatch(y, model.fit(y, greedy), sigma2)
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+    prior = None
     states = np.full((max_targets, t), -1, dtype=np.int64)
     for sweep in range(MAX_SWEEPS):
         changed = False
@@ -268,8 +285,13 @@ def decode(
         states = relabel(states, p)
         if sweep == 0:
             counts = (states >= 0).sum(axis=0)
-            rho2, dof = model.mismatch(y, model.fit(y, first_states(greedy, counts)), sigma2)
-            emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+            tracked = first_states(greedy, counts)
+            rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
+            if target_cost == "marginal":
+                # The amplitude prior, from the same fit: until it exists (the first sweep)
+                # a target costs the BIC penalty.
+                prior = model.amplitude_prior(y, tracked, sigma2, rho2, dof)
+            emissions = SlotEmissions(y, model, sigma2, rho2, dof, prior)
             changed = True
         if refine_step:
             new_step = path_step(states, model.centroids, step)
@@ -279,7 +301,7 @@ def decode(
         if not changed:
             break
     means, spreads = slot_posteriors(emissions, states, plain, log_prior, model)
-    return states, sigma2, rho2, dof, step, means, spreads
+    return states, sigma2, rho2, dof, step, means, spreads, prior
 
 
 def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model):
@@ -393,15 +415,19 @@ def track_multi(
     step="auto",
     birth: float = BIRTH,
     death: float = DEATH,
+    target_cost: str = "bic",
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
     (T, n_meas). ``state_mesh``: "auto" (``auto_state_mesh(mesh)``) or a mesh; ``step``:
     "auto" (maximum likelihood) or the motion model's per-axis step in disk radii.
     ``model``: a prebuilt :class:`JointLikelihood` (reused across calls; its state mesh,
-    protocol and contrast then apply)."""
+    protocol and contrast then apply). ``target_cost``: "bic" (a present target costs
+    (3/2) log n) or "marginal" (its amplitude integrated over an empirical-Bayes prior;
+    docs/multi-target.md, "The cost of a target")."""
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))
+    choice("target_cost", target_cost, TARGET_COSTS)
     if model is None:
         sm = (
             auto_state_mesh(mesh)
@@ -424,8 +450,15 @@ def track_multi(
     with single_threaded():
         if refine:
             s = auto_step(yv, model)
-        states, sigma2, rho2, dof, s, means, spreads = decode(
-            yv, model, s, k, birth=birth, death=death, refine_step=refine
+        states, sigma2, rho2, dof, s, means, spreads, prior = decode(
+            yv,
+            model,
+            s,
+            k,
+            birth=birth,
+            death=death,
+            refine_step=refine,
+            target_cost=target_cost,
         )
     return result_from_states(
         states,
@@ -436,4 +469,5 @@ def track_multi(
         noise_var=sigma2,
         mismatch_ratio=rho2,
         mismatch_dof=dof,
+        amplitude_prior=prior,
     )

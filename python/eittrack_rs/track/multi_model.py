@@ -37,6 +37,11 @@ MIN_SEPARATION = 0.25
 #: leading ``correction_dim`` directions, off its own, of the states within
 #: CORRECTION_RADIUS (disk radii) of its state: its sub-element position and shape.
 CORRECTION_RADIUS = 0.15
+#: As ``et.track``'s amplitude prior (rust/hmm/amplitude.rs): the least spread relative to
+#: a0 (a deconvolved spread of 0 would pin every frame's amplitude at a0), and 1.4826 MAD,
+#: a normal sample's standard deviation.
+MIN_RELATIVE_SPREAD = 0.05
+MAD_TO_SD = 1.482602218505602
 
 
 class JointLikelihood:
@@ -59,6 +64,10 @@ class JointLikelihood:
         ratio = TARGET_CONTRAST if contrast == "conductive" else 1.0 / TARGET_CONTRAST
         self.target = float(sigma0) * ratio
         self.centroids = self.state_mesh.centroids
+        #: (M,) each state's response per unit of its area, |d_i| / area_i: a target's
+        #: amplitude in these units (its area times the contrast's) does not depend on where
+        #: it is, so one prior holds for every state (as ``et.track``'s, rust/hmm/amplitude.rs).
+        self.scales = self.emission.norms_ / self.state_mesh.areas
         self.n_meas = self.protocol.n_meas
         #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
         self.noise_basis = noise_complement(self.directions)
@@ -74,12 +83,13 @@ class JointLikelihood:
             self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
         )
 
-    def fit(self, y: np.ndarray, states: np.ndarray):
+    def fit(self, y: np.ndarray, states: np.ndarray, amplitudes: np.ndarray | None = None):
         """The joint model of ``states`` (T, K), -1 = no target, fitted to frames ``y``
         (T, n): non-negative amplitudes (NNLS) of the targets' contributions, then each
         target's local correction (least squares, off the contributions' span). Returns
         (signal (T, n), basis (T, K (1 + correction_dim), n)): the fitted voltages and an
-        orthonormal basis of everything fitted."""
+        orthonormal basis of everything fitted. ``amplitudes`` (T, K), if given, receives
+        the NNLS amplitudes (of the contributions, as ``JointModel`` scales them)."""
         t, k = states.shape
         n = y.shape[1]
         width = k * (1 + self.correction.shape[1])
@@ -95,6 +105,8 @@ class JointLikelihood:
             if live.size == 0:
                 continue
             a, _ = nnls(c[ti, live].T, y[ti])
+            if amplitudes is not None:
+                amplitudes[ti, live] = a
             rows = np.concatenate([c[ti, live], *self.correction[states[ti, live]]])
             q = _core.orthonormal_rows(rows)
             q_corr = q[live.size :]
@@ -203,6 +215,57 @@ class JointLikelihood:
             float(dof),
         )
         return out.reshape(r.shape)
+
+    def amplitude_variance(self, signal2, sigma2: float, rho2, dof: float):
+        """The variance v / w of one more target's amplitude estimate on its unit direction in
+        frames whose fitted signal energy is ``signal2``: the Gaussian likelihood's variance v
+        at the grid's mean mismatch ratio, over the composite weight w (the tempered
+        likelihood's curvature is w / v)."""
+        mu = float(np.mean(rho2)) * np.asarray(signal2) / self.n_meas
+        return sigma2 + mu * self.n_meas / dof
+
+    def amplitude_prior(self, y, states, sigma2: float, rho2, dof: float):
+        """The empirical-Bayes prior N(a0, s^2) of a target's amplitude in units of area
+        (:attr:`scales`) from the targets of ``states`` (T, K) fitted to ``y``: a0 the median
+        of their amplitudes, s^2 their robust variance (1.4826 MAD) less the part the noise
+        explains (the mean of v / (w n_i^2)), at least (MIN_RELATIVE_SPREAD a0)^2: as
+        ``et.track``'s (``cells::amplitude_prior``). None without a target."""
+        amp = np.zeros(states.shape)
+        signal, _ = self.fit(y, states, amp)
+        on = states >= 0
+        if not on.any():
+            return None
+        n_i = self.scales[states[on]]
+        # The contributions are the states' responses at the dictionary's contrast: the
+        # amplitude of contribution c_k = d_i is a |d_i| on the unit direction, a area_i in
+        # units of area.
+        alpha = amp[on] * self.emission.norms_[states[on]] / n_i
+        a0 = float(np.median(alpha))
+        if a0 <= 0:
+            return None
+        sd = MAD_TO_SD * float(np.median(np.abs(alpha - a0)))
+        s2 = np.einsum("ij,ij->i", signal, signal)
+        var = self.amplitude_variance(np.broadcast_to(s2[:, None], on.shape)[on], sigma2, rho2, dof)
+        noise = float(np.mean(var / n_i**2))
+        return a0, float(np.sqrt(max(sd**2 - noise, (MIN_RELATIVE_SPREAD * a0) ** 2)))
+
+    def amplitude_cost(self, y, signal, prior, sigma2: float, rho2, dof: float):
+        """(T, M) what integrating one more target's amplitude over its prior ``prior`` =
+        (a0, s) costs against profiling it, per frame and state (docs/multi-target.md,
+        "The cost of a target"): with x = u_i . r_t (r_t the residual of the others' fit),
+        n_i its scale and V = v / w (:meth:`amplitude_variance`),
+
+            1/2 log(1 + s^2 n_i^2 / V) + (x - a0 n_i)^2 / (2 (V + s^2 n_i^2)).
+
+        The exact log-ratio of the marginal to the profiled likelihood of a Gaussian
+        likelihood in the amplitude (first order in the target's interaction with the
+        others, as the scan)."""
+        a0, s = prior
+        x = (y - signal) @ self.directions.T
+        s2 = np.einsum("ij,ij->i", signal, signal)
+        var = self.amplitude_variance(s2, sigma2, rho2, dof)[:, None]
+        spread2 = (s * self.scales) ** 2
+        return 0.5 * np.log1p(spread2 / var) + (x - a0 * self.scales) ** 2 / (2 * (var + spread2))
 
     def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,

@@ -36,7 +36,8 @@ from .multi_model import JointLikelihood
 class OnlineMultiTracker:
     """``update(y_t)`` returns None for the first ``lag`` frames, then
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
-    fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof`` (and ``step``), or
+    fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``, ``amplitude_prior``
+    (and ``step``), or
     call :meth:`calibrate` on recorded frames (it runs :func:`track_multi` on them). Each
     estimate's states are handed to the identities of the last one in the order the prior
     likes best (:func:`relabel`'s step for one pair of frames), so a crossing or a hand-over
@@ -57,6 +58,7 @@ class OnlineMultiTracker:
         noise_var: float | None = None,
         mismatch_ratio=0.0,
         mismatch_dof: float | None = None,
+        amplitude_prior: tuple | None = None,
         model: JointLikelihood | None = None,
     ):
         self.max_targets = check_max_targets(max_targets)
@@ -73,6 +75,9 @@ class OnlineMultiTracker:
         #: rho^2: one value or the grid of ``MultiTrackResult.mismatch_ratio``.
         self.mismatch_ratio = np.atleast_1d(np.asarray(mismatch_ratio, dtype=float))
         self.mismatch_dof = float(mismatch_dof or model.n_meas)
+        #: (a0, s) of a target's amplitude (``MultiTrackResult.amplitude_prior``); None: a
+        #: target costs the BIC penalty.
+        self.amplitude_prior = amplitude_prior
         self.set_step(step)
         self.reset()
 
@@ -95,6 +100,7 @@ class OnlineMultiTracker:
         r = track_multi(y, None, max_targets=self.max_targets, model=self.model)
         self.noise_var, self.mismatch_ratio = r.noise_var, r.mismatch_ratio
         self.mismatch_dof = r.mismatch_dof
+        self.amplitude_prior = r.amplitude_prior
         self.set_step(r.step)
 
     def reset(self) -> None:
@@ -129,7 +135,13 @@ class OnlineMultiTracker:
         for j in range(self.max_targets):
             others = np.delete(self._state, j)[None, :]
             emis[j] = slot_emissions(
-                m, y, others, self.noise_var, self.mismatch_ratio, self.mismatch_dof
+                m,
+                y,
+                others,
+                self.noise_var,
+                self.mismatch_ratio,
+                self.mismatch_dof,
+                self.amplitude_prior,
             )[0]
             alpha = priors[j] + emis[j]
             alpha -= alpha.max()
