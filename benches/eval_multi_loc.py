@@ -3,7 +3,9 @@
 count right, frames over / under), two single-target sequences of the single-target
 experiment (seed 9, reps 0-1) at 40 and 20 dB (the error where one target is reported alone,
 the share of frames said 1, and ``et.track``'s error on the same frames) and 500 frames of
-pure noise at 40 dB (the share said 0). Prints the load average before and after.
+pure noise at 40 dB (the share said 0). Prints the load average before and after. Parts
+on the command line (scenario, single, noise; all by default), and "marginal" for
+``target_cost="marginal"``.
 
     cd /tmp && PYTHONPATH=/work/wt/multiloc/python python \
         /work/wt/multiloc/benches/eval_multi_loc.py
@@ -28,6 +30,8 @@ from eittrack_rs.experiment.simulation import noise_seeds, simulate_frames, simu
 from eittrack_rs.track.multi import track_multi  # noqa: E402
 
 SINGLE_SEED = 9
+#: ``track_multi(target_cost=)``: "marginal" when given on the command line.
+COST = ["bic"]
 
 
 def scenario(setup, snr_indices) -> None:
@@ -37,7 +41,7 @@ def scenario(setup, snr_indices) -> None:
         for rep in range(3):
             sc, y = sequence(setup, cfg.seed, rep, si)
             pos, ids = sc.truth(setup.forward_mesh.centroids)
-            r = track_multi(y, None, max_targets=3, model=setup.model)
+            r = track_multi(y, None, max_targets=3, model=setup.model, target_cost=COST[0])
             m = sequence_metrics(pos, ids, r.centers, r.labels)
             over = sum(len(c) > len(p) for c, p in zip(r.centers, pos))
             under = sum(len(c) < len(p) for c, p in zip(r.centers, pos))
@@ -61,7 +65,7 @@ def single(msetup) -> None:
         ys = simulate_frames(s, paths, cfg.snrs[si], noise_seeds(cfg.seed, cfg.reps, si))
         for rep in range(cfg.reps):
             truth = s.forward_mesh.centroids[paths[rep]]
-            r = track_multi(ys[rep], None, max_targets=3, model=msetup.model)
+            r = track_multi(ys[rep], None, max_targets=3, model=msetup.model, target_cost=COST[0])
             one = r.counts == 1
             est = np.array([c[0] for c, k in zip(r.centers, r.counts) if k == 1])
             err = np.linalg.norm(est - truth[one], axis=1).mean()
@@ -80,13 +84,18 @@ def noise(msetup) -> None:
     empty = np.full((500, 1), -1, dtype=np.int64)
     rng = np.random.default_rng([SINGLE_SEED, 0, 99])
     y = noisy_frames(msetup.joint, msetup.v0, cfg.target, empty, 40.0, rng)
-    r = track_multi(y, None, max_targets=3, model=msetup.model)
+    r = track_multi(y, None, max_targets=3, model=msetup.model, target_cost=COST[0])
     print(f"pure noise 40 dB: says 0 in {(r.counts == 0).mean():.3f}", flush=True)
 
 
 def main() -> None:
     print(f"load {os.getloadavg()}", flush=True)
-    parts = sys.argv[1:] or ["scenario", "single", "noise"]
+    args = sys.argv[1:]
+    if "marginal" in args:
+        COST[0] = "marginal"
+        args.remove("marginal")
+    parts = args or ["scenario", "single", "noise"]
+    print(f"target_cost {COST[0]}", flush=True)
     msetup = build_multi_setup(Config(reps=3))
     if "scenario" in parts:
         scenario(msetup, (0, 3, 4))

@@ -277,45 +277,64 @@ def dense_smoother(le: np.ndarray, p: np.ndarray, log_prior: np.ndarray) -> np.n
     return np.exp(g - logsumexp(g, axis=1, keepdims=True))
 
 
-def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup):
+def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, monkeypatch):
     """``track_multi``'s positions against a dense log-space forward-backward over each slot's
-    M + 1 states (the same emissions, given the other slots' paths): the mean and spread of the
-    centroids under the marginals conditioned on presence. 1e-9: the package's scaled linear
-    recursions against log space differ by rounding only."""
+    M + 1 states (the same emissions, given the other slots' paths), conditioned on presence,
+    and within each state its children's shares from the Rust scan over every child of the
+    refined state mesh (area share times the child's likelihood as one more target beside
+    the others): the mean and spread of the children's centroids. 1e-9 with every state
+    split (FINE_TAIL = 0): the scaled linear recursions against log space, and the scan
+    against the numpy one, differ by rounding only. With the default tail the mean moves
+    by at most FINE_TAIL times the largest distance between two children of a state (the
+    tail's mass is placed by the area prior instead of the frame, both within the
+    children's hull)."""
     from scipy.sparse import csc_matrix
 
     from eittrack_rs import _core
-    from eittrack_rs.track.multi import (
-        BIRTH,
-        CUTOFF,
-        DEATH,
-        SlotEmissions,
-        birth_death_transition,
-        decode,
-    )
+    from eittrack_rs.track import multi
+    from eittrack_rs.track.likelihood import LikelihoodEmission
 
     s = small_setup
     _, y = sequence(s, 3, 0, 0)
     y = y[:40]
     m = s.model
-    states, sigma2, rho2, dof, step, means, spreads, prior = decode(y, m, 0.1, 3)
+    states, sigma2, rho2, dof, step, means, spreads, prior = multi.decode(y, m, 0.1, 3)
     assert (states >= 0).sum() > 40  # the case has targets to locate
-    trans, log_prior = birth_death_transition(
-        _core.Transition.gaussian(m.state_mesh, step, CUTOFF), BIRTH, DEATH
+    trans, log_prior = multi.birth_death_transition(
+        _core.Transition.gaussian(m.state_mesh, step, multi.CUTOFF), multi.BIRTH, multi.DEATH
     )
     ptr, idx, data = trans.csc()
     p = csc_matrix((data, idx, ptr), shape=(trans.n_states,) * 2).toarray()
-    emissions = SlotEmissions(y, m, sigma2, rho2, dof, prior)
-    c = m.centroids
+    fine = m.state_mesh.refined(1)
+    scan = _core.TargetScan(LikelihoodEmission(fine, protocol=m.protocol).directions_)
+    areas = fine.areas.reshape(-1, 4)
+    log_share = np.log(areas / areas.sum(axis=1, keepdims=True)).ravel()
+    c = fine.centroids
+    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior)
+    want_mean, want_spread = np.zeros_like(means), np.zeros_like(spreads)
     for j in range(3):
         on = states[j] >= 0
-        gamma = dense_smoother(emissions(j, np.delete(states, j, axis=0).T), p, log_prior)
+        others = np.delete(states, j, axis=0).T
+        gamma = dense_smoother(emissions(j, others), p, log_prior)
         w = gamma[on, 1:] / gamma[on, 1:].sum(axis=1, keepdims=True)
-        mean = w @ c
-        var = w @ (c**2).sum(axis=1) - (mean**2).sum(axis=1)
-        np.testing.assert_allclose(means[j, on], mean, atol=1e-9)
-        np.testing.assert_allclose(spreads[j, on], np.sqrt(var), atol=1e-9)
+        signal, basis = m.fit(y[on], others[on])
+        lf, _ = scan.scan(y[on], signal, basis, sigma2, np.atleast_1d(rho2), dof)
+        lf = (lf + log_share).reshape(on.sum(), -1, 4)
+        share = np.exp(lf - lf.max(axis=2, keepdims=True))
+        wf = (w[:, :, None] * share / share.sum(axis=2, keepdims=True)).reshape(on.sum(), -1)
+        want_mean[j, on] = wf @ c
+        var = wf @ (c**2).sum(axis=1) - (want_mean[j, on] ** 2).sum(axis=1)
+        want_spread[j, on] = np.sqrt(var)
         assert (means[j, ~on] == 0).all()
+    cf = c.reshape(-1, 4, 2)
+    reach = np.sqrt(((cf[:, :, None] - cf[:, None]) ** 2).sum(-1)).max()
+    assert np.abs(means - want_mean).max() <= multi.FINE_TAIL * reach + 1e-12
+    monkeypatch.setattr(multi, "FINE_TAIL", 0.0)
+    states0, *_, means0, spreads0, _ = multi.decode(y, m, 0.1, 3)
+    np.testing.assert_array_equal(states0, states)
+    np.testing.assert_allclose(means0, want_mean, atol=1e-9)
+    np.testing.assert_allclose(spreads0, want_spread, atol=1e-9)
+    monkeypatch.undo()
     # The result reports them per frame (the same decode; its rounding may differ by the
     # order in which the cached emissions were filled).
     r = et.track_multi(y, None, model=m, step=0.1)

@@ -56,6 +56,11 @@ TARGET_COSTS = ("bic", "marginal")
 VITERBI_CELL = 0.3
 #: Log-probability standing for an impossible move in :func:`relabel`'s matching.
 IMPOSSIBLE = -1e6
+#: The share of a frame's posterior mass left at its states' area prior in
+#: :func:`slot_posteriors` (the least probable states, whose children's likelihood is not
+#: computed): it moves a mean by at most this times an element's diameter (1e-5 of the
+#: disk radius on the 862-state mesh).
+FINE_TAIL = 1e-4
 
 
 @dataclass
@@ -309,17 +314,29 @@ def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model)
     frames its path says present (zero elsewhere): the slot's smoothed marginals given the
     other slots' paths (forward-backward on its M + 1 states with the emissions of its last
     Viterbi, ``emissions`` a :class:`SlotEmissions`), conditioned on presence (the absent
-    state left out and the rest renormalised). The spread is the root of the trace of that
-    conditional covariance. The Viterbi path stays the slot's state: the count and the
-    identities are the decoded ones, the mean refines the position within them."""
+    state left out and the rest renormalised), and within each state over its four children
+    of the state mesh refined once (``JointLikelihood.children``): the target sits in a
+    child with the child's share of the area a priori and, given the frame, in proportion
+    to that times the child's likelihood as the target (as ``et.track``'s two levels, the
+    chain on the states; the children only place the target within its state). The spread
+    is the root of the trace of that conditional covariance. The Viterbi path stays the
+    slot's state: the count and the identities are the decoded ones, the mean refines the
+    position within them."""
     k, t = states.shape
     means, spreads = np.zeros((k, t, 2)), np.zeros((k, t))
-    c = model.centroids
+    ch = model.children
+    prior_share = np.exp(ch.log_share)  # (M, 4)
+    # Each state's mean and second moment of position under its children's area prior.
+    c = np.einsum("mc,mcd->md", prior_share, ch.centroids)
+    c2 = np.einsum("mc,mc->m", prior_share, (ch.centroids**2).sum(axis=2))
+    y = emissions.y
+    sigma2, rho2, dof, _ = emissions.args
     for j in range(k):
         on = np.flatnonzero(states[j] >= 0)
         if on.size == 0:
             continue
-        le = emissions(j, np.delete(states, j, axis=0).T)
+        others = np.delete(states, j, axis=0).T
+        le = emissions(j, others)
         gamma, _ = _core.forward_backward(le, transition, log_prior, smooth=True)
         w = gamma[on, 1:]
         total = w.sum(axis=1)
@@ -328,9 +345,23 @@ def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model)
         empty = total <= 0
         w[empty, states[j, on[empty]]] = 1.0
         w /= np.where(empty, 1.0, total)[:, None]
-        m = w @ c
+        m, m2 = w @ c, w @ c2
+        # Where in its state element: the most probable states, 1 - FINE_TAIL of the
+        # frame's mass, are split among their children by the frame (their shares replace
+        # the area prior's); the rest keep the prior's.
+        order = np.argsort(-w, axis=1)
+        mass = np.take_along_axis(w, order, axis=1)
+        keep = np.cumsum(mass, axis=1) - mass < 1.0 - FINE_TAIL
+        fr, rank = np.nonzero(keep)
+        st = order[fr, rank]
+        signal, basis = model.fit(y[on], others[on])
+        share = ch.shares(model, y[on], signal, basis, fr, st, sigma2, rho2, dof)
+        d = share - prior_share[st]
+        wp = w[fr, st]
+        np.add.at(m, fr, wp[:, None] * np.einsum("pc,pcd->pd", d, ch.centroids[st]))
+        np.add.at(m2, fr, wp * np.einsum("pc,pc->p", d, (ch.centroids[st] ** 2).sum(axis=2)))
         means[j, on] = m
-        spreads[j, on] = np.sqrt(np.maximum(w @ (c**2).sum(axis=1) - (m**2).sum(axis=1), 0.0))
+        spreads[j, on] = np.sqrt(np.maximum(m2 - (m**2).sum(axis=1), 0.0))
     return means, spreads
 
 

@@ -19,6 +19,9 @@ relative residual of the current fit, both from the data only.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import cached_property
+
 import numpy as np
 from scipy.optimize import nnls
 
@@ -41,6 +44,8 @@ CORRECTION_RADIUS = 0.15
 #: a0 (a deconvolved spread of 0 would pin every frame's amplitude at a0), and 1.4826 MAD,
 #: a normal sample's standard deviation.
 MIN_RELATIVE_SPREAD = 0.05
+#: The scan's floor on the part of a direction off the others' span (rust/hmm/one_more.rs).
+MIN_RESIDUAL_NORM2 = 1e-6
 MAD_TO_SD = 1.482602218505602
 
 
@@ -82,6 +87,11 @@ class JointLikelihood:
         self.correction = local_corrections(
             self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
         )
+
+    @cached_property
+    def children(self) -> Children:
+        """The state mesh refined once (:class:`Children`), built on first use."""
+        return Children.of(self)
 
     def fit(self, y: np.ndarray, states: np.ndarray, amplitudes: np.ndarray | None = None):
         """The joint model of ``states`` (T, K), -1 = no target, fitted to frames ``y``
@@ -314,3 +324,53 @@ def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.
         keep = min(dim, int((sv > 1e-9 * max(sv[0], 1e-300)).sum()))
         out[i, :keep] = vt[:keep]
     return out
+
+
+@dataclass
+class Children:
+    """The state mesh refined once, whose children come in fours, consecutive per state
+    (``Mesh.refined``): where in its state element a target is. ``directions`` (M, 4, n)
+    are the children's unit single-element responses, ``log_share`` (M, 4) their prior
+    share of their state, log(area_f / area_i), and ``centroids`` (M, 4, 2)."""
+
+    directions: np.ndarray
+    log_share: np.ndarray
+    centroids: np.ndarray
+
+    @classmethod
+    def of(cls, model: JointLikelihood) -> Children:
+        fine = model.state_mesh.refined(1)
+        em = LikelihoodEmission(
+            fine,
+            protocol=model.protocol,
+            contrast=model.emission.contrast,
+            sigma0=model.emission.sigma0,
+        )
+        m, n = model.n_states, model.n_meas
+        areas = fine.areas.reshape(m, 4)
+        return cls(
+            em.directions_.reshape(m, 4, n),
+            np.log(areas / areas.sum(axis=1, keepdims=True)),
+            fine.centroids.reshape(m, 4, 2),
+        )
+
+    def shares(self, model, y, signal, basis, frames, states, sigma2: float, rho2, dof: float):
+        """(P, 4) the posterior shares of state ``states[p]``'s children in frame
+        ``frames[p]`` (indices into ``y``, ``signal``, ``basis``: frames and the others'
+        :meth:`JointLikelihood.fit`), given that one more target is in that state: each
+        child's prior share times its likelihood as that target, scored as the scan scores
+        a state (amplitude profiled off the others' span, rust/hmm/one_more.rs; what a
+        target costs is the same for the four)."""
+        u = self.directions[states]  # (P, 4, n)
+        r = y[frames] - signal[frames]
+        q = basis[frames]  # (P, width, n); rows of zeros where a frame fits fewer
+        qu = np.einsum("pkn,pcn->pck", q, u)
+        qr = np.einsum("pkn,pn->pk", q, r)
+        proj = np.einsum("pcn,pn->pc", u, r) - np.einsum("pck,pk->pc", qu, qr)
+        r2 = np.einsum("pn,pn->p", r, r)[:, None]
+        s2 = np.einsum("pn,pn->p", signal[frames], signal[frames])[:, None]
+        denom = np.maximum(1.0 - (qu**2).sum(axis=2), MIN_RESIDUAL_NORM2)
+        gain = np.minimum(np.maximum(proj, 0.0) ** 2 / denom, r2)
+        lw = model.log_lik(r2 - gain, s2 + gain, sigma2, rho2, dof) + self.log_share[states]
+        w = np.exp(lw - lw.max(axis=1, keepdims=True))
+        return w / w.sum(axis=1, keepdims=True)
