@@ -8,14 +8,14 @@ state element i, whose birth/death prior is the chain
     P(i -> absent) = d,       P(i -> i') = (1 - d) P_step(i' | i).
 
 Its emission at frame t is the joint log-likelihood of the frame with the other tracks at
-their current states, plus this one (at i, amplitude profiled, less a BIC penalty, or
-integrated over an empirical-Bayes prior with ``target_cost="marginal"``) or not
-(absent). Block coordinate ascent: each track's Viterbi path in turn, given the others',
-until no path changes: every step raises the joint posterior, each costs one HMM on M + 1
-states, never (M + 1)^K. After each sweep the frames' sets of states are handed to the
-slots in the labelling the prior likes best (:func:`relabel`), which the coordinate ascent
-cannot reach itself (slots that exchanged targets at a crossing). The positions reported
-are each slot's posterior mean given presence (:func:`slot_posteriors`).
+their current states, plus this one (at i, its amplitude integrated over an empirical-Bayes
+prior, or profiled less a BIC penalty with ``target_cost="bic"``) or not (absent). Block
+coordinate ascent: each track's Viterbi path in turn, given the others', until no path
+changes: every step raises the joint posterior, each costs one HMM on M + 1 states, never
+(M + 1)^K. After each sweep the frames' sets of states are handed to the slots in the
+labelling the prior likes best (:func:`relabel`), which the coordinate ascent cannot reach
+itself (slots that exchanged targets at a crossing). The positions reported are each
+slot's posterior mean given presence (:func:`slot_posteriors`).
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ CUTOFF = 4.0
 #: The longest gap (frames) over which a track's identity is carried on.
 STITCH_GAP = 10
 #: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
-#: (with ``target_cost="marginal"`` in the first sweep only, before an amplitude prior can be
-#: measured on its tracks).
+#: (``target_cost="bic"``; with "marginal", the default, in the first sweep only, before an
+#: amplitude prior can be measured).
 PENALTY = 1.5
 #: What a present target costs (``track_multi(target_cost=)``): the BIC penalty, or its
 #: amplitude integrated over an empirical-Bayes prior (docs/multi-target.md).
@@ -246,7 +246,7 @@ def decode(
     birth: float = BIRTH,
     death: float = DEATH,
     refine_step: bool = False,
-    target_cost: str = "bic",
+    target_cost: str = "marginal",
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
     and spreads (:func:`slot_posteriors`) and the amplitude prior (a0, s) or None, by block
@@ -293,9 +293,15 @@ def decode(
             tracked = first_states(greedy, counts)
             rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
             if target_cost == "marginal":
-                # The amplitude prior, from the same fit: until it exists (the first sweep)
-                # a target costs the BIC penalty.
-                prior = model.amplitude_prior(y, tracked, sigma2, rho2, dof)
+                # The amplitude prior, from each frame's strongest target where the tracks
+                # see any (the greedy fit's first): a spurious target is never a frame's
+                # strongest, and the strongest is picked by where a target is (the boundary
+                # responds most), not by its amplitude in units of area. On the tracks' own
+                # targets the first sweep's spurious ones (small amplitudes) widened the
+                # prior at 100 dB and made more of them cheap (over-count 57 -> 146 frames
+                # of 1500). Until it exists (the first sweep) a target costs the BIC penalty.
+                strongest = first_states(greedy, np.minimum(counts, 1))
+                prior = model.amplitude_prior(y, strongest, sigma2, rho2, dof)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof, prior)
             changed = True
         if refine_step:
@@ -446,16 +452,16 @@ def track_multi(
     step="auto",
     birth: float = BIRTH,
     death: float = DEATH,
-    target_cost: str = "bic",
+    target_cost: str = "marginal",
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
     (T, n_meas). ``state_mesh``: "auto" (``auto_state_mesh(mesh)``) or a mesh; ``step``:
     "auto" (maximum likelihood) or the motion model's per-axis step in disk radii.
     ``model``: a prebuilt :class:`JointLikelihood` (reused across calls; its state mesh,
-    protocol and contrast then apply). ``target_cost``: "bic" (a present target costs
-    (3/2) log n) or "marginal" (its amplitude integrated over an empirical-Bayes prior;
-    docs/multi-target.md, "The cost of a target")."""
+    protocol and contrast then apply). ``target_cost``: "marginal" (a present target's
+    amplitude integrated over an empirical-Bayes prior; docs/multi-target.md, "The cost of
+    a target") or "bic" (profiled, less (3/2) log n)."""
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))
     choice("target_cost", target_cost, TARGET_COSTS)

@@ -20,7 +20,6 @@ relative residual of the current fit, both from the data only.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from scipy.optimize import nnls
@@ -87,11 +86,9 @@ class JointLikelihood:
         self.correction = local_corrections(
             self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
         )
-
-    @cached_property
-    def children(self) -> Children:
-        """The state mesh refined once (:class:`Children`), built on first use."""
-        return Children.of(self)
+        #: The state mesh refined once: where in its state element a target is (the
+        #: positions reported, ``track.multi.slot_posteriors``).
+        self.children = Children.of(self)
 
     def fit(self, y: np.ndarray, states: np.ndarray, amplitudes: np.ndarray | None = None):
         """The joint model of ``states`` (T, K), -1 = no target, fitted to frames ``y``
@@ -231,8 +228,7 @@ class JointLikelihood:
         frames whose fitted signal energy is ``signal2``: the Gaussian likelihood's variance v
         at the grid's mean mismatch ratio, over the composite weight w (the tempered
         likelihood's curvature is w / v)."""
-        mu = float(np.mean(rho2)) * np.asarray(signal2) / self.n_meas
-        return sigma2 + mu * self.n_meas / dof
+        return sigma2 + float(np.mean(rho2)) / dof * np.asarray(signal2)
 
     def amplitude_prior(self, y, states, sigma2: float, rho2, dof: float):
         """The empirical-Bayes prior N(a0, s^2) of a target's amplitude in units of area
@@ -272,10 +268,15 @@ class JointLikelihood:
         others, as the scan)."""
         a0, s = prior
         x = (y - signal) @ self.directions.T
-        s2 = np.einsum("ij,ij->i", signal, signal)
-        var = self.amplitude_variance(s2, sigma2, rho2, dof)[:, None]
-        spread2 = (s * self.scales) ** 2
-        return 0.5 * np.log1p(spread2 / var) + (x - a0 * self.scales) ** 2 / (2 * (var + spread2))
+        var = self.amplitude_variance(np.einsum("ij,ij->i", signal, signal), sigma2, rho2, dof)
+        total = (s * self.scales) ** 2 + var[:, None]
+        # In place: online, with one frame, the temporaries cost more than the arithmetic.
+        x -= a0 * self.scales
+        x *= x
+        x /= 2.0 * total
+        total /= var[:, None]
+        x += 0.5 * np.log(total)
+        return x
 
     def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,
