@@ -251,14 +251,12 @@ def test_no_spare_targets_at_high_snr(small_setup, seed):
     """At 100 dB the model mismatch dominates the noise; a mismatch measured on a fit with
     spare targets (max_targets in every frame) reads low and spurious targets fit the rest
     (over-count in 7-15 % of these sequences' frames). Measured again on each frame's count,
-    the tracks over-count in almost none. With the BIC cost of a target, held fixed so that
-    the mismatch's measurement is what is tested (with the default marginal cost seed 3
-    over-counts in 0.04 of its frames and under-counts in 0.06, against 0 and 0.10)."""
+    the tracks over-count in almost none."""
     s = small_setup
     cfg = dataclasses.replace(s.cfg, snrs=(100.0,))
     sc, y = sequence(dataclasses.replace(s, cfg=cfg), seed, 0, 0)
     pos, _ = sc.truth(s.forward_mesh.centroids)
-    r = et.track_multi(y, None, model=s.model, target_cost="bic")
+    r = et.track_multi(y, None, model=s.model)
     over = np.mean([len(c) > len(p) for c, p in zip(r.centers, pos)])
     assert over < 0.03
 

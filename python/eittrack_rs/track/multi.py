@@ -44,8 +44,8 @@ CUTOFF = 4.0
 #: The longest gap (frames) over which a track's identity is carried on.
 STITCH_GAP = 10
 #: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
-#: (``target_cost="bic"``; with "marginal", the default, in the first sweep only, before an
-#: amplitude prior can be measured).
+#: (``target_cost="bic"``; with "marginal", the default, in the first two sweeps only,
+#: before an amplitude prior is measured).
 PENALTY = 1.5
 #: What a present target costs (``track_multi(target_cost=)``): the BIC penalty, or its
 #: amplitude integrated over an empirical-Bayes prior (docs/multi-target.md).
@@ -292,16 +292,17 @@ def decode(
             counts = (states >= 0).sum(axis=0)
             tracked = first_states(greedy, counts)
             rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
-            if target_cost == "marginal":
-                # The amplitude prior, from each frame's strongest target where the tracks
-                # see any (the greedy fit's first): a spurious target is never a frame's
-                # strongest, and the strongest is picked by where a target is (the boundary
-                # responds most), not by its amplitude in units of area. On the tracks' own
-                # targets the first sweep's spurious ones (small amplitudes) widened the
-                # prior at 100 dB and made more of them cheap (over-count 57 -> 146 frames
-                # of 1500). Until it exists (the first sweep) a target costs the BIC penalty.
-                strongest = first_states(greedy, np.minimum(counts, 1))
-                prior = model.amplitude_prior(y, strongest, sigma2, rho2, dof)
+            emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+            changed = True
+        elif sweep == 1 and target_cost == "marginal":
+            # The amplitude prior, from the tracks' own targets once the mismatch has been
+            # measured again (until then a target costs the BIC penalty): after the first
+            # sweep they include its spurious targets at 100 dB (small amplitudes, which
+            # widened the prior and made more of them cheap: over-count 146 frames of 1500
+            # against 31), and the greedy fit's strongest target of a frame is biased high
+            # where two targets are close (one state between them explains both: a0 0.017
+            # on the d = 0.4 pair against 0.011).
+            prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof, prior)
             changed = True
         if refine_step:

@@ -232,9 +232,9 @@ class JointLikelihood:
 
     def amplitude_prior(self, y, states, sigma2: float, rho2, dof: float):
         """The empirical-Bayes prior N(a0, s^2) of a target's amplitude in units of area
-        (:attr:`scales`) from the targets of ``states`` (T, K) fitted to ``y``: a0 the median
-        of their amplitudes, s^2 their robust variance (1.4826 MAD) less the part the noise
-        explains (the mean of v / (w n_i^2)), at least (MIN_RELATIVE_SPREAD a0)^2: as
+        (:attr:`scales`) from the targets of ``states`` (T, K) fitted to ``y`` (jointly): a0
+        the median of their amplitudes, s^2 their robust variance (1.4826 MAD) less the part the
+        noise explains (the mean of v / (w n_i^2)), at least (MIN_RELATIVE_SPREAD a0)^2: as
         ``et.track``'s (``cells::amplitude_prior``). None without a target."""
         amp = np.zeros(states.shape)
         signal, _ = self.fit(y, states, amp)
