@@ -197,14 +197,23 @@ def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: 
     (within MIN_SEPARATION of another slot's target). The cost: with an amplitude prior
     ``prior`` = (a0, s), the amplitude integrated over it (``JointLikelihood.amplitude_cost``);
     without, the BIC penalty."""
-    signal, basis = model.fit(y, others)
+    return fitted_emissions(model, y, others, model.fit(y, others), sigma2, rho2, dof, prior)
+
+
+def target_cost(model: JointLikelihood, y, signal, sigma2: float, rho2, dof: float, prior):
+    """(T, M) or a scalar: what a present target costs (:func:`slot_emissions`)."""
+    if prior is None:
+        return PENALTY * np.log(model.n_meas)
+    return model.amplitude_cost(y, signal, prior, sigma2, rho2, dof)
+
+
+def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, prior):
+    """:func:`slot_emissions` given the others' :meth:`JointLikelihood.fit` ``fit``."""
+    signal, basis = fit
     present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
     le = np.empty((y.shape[0], model.n_states + 1))
     le[:, 0] = absent
-    if prior is None:
-        le[:, 1:] = present - PENALTY * np.log(model.n_meas)
-    else:
-        le[:, 1:] = present - model.amplitude_cost(y, signal, prior, sigma2, rho2, dof)
+    le[:, 1:] = present - target_cost(model, y, signal, sigma2, rho2, dof, prior)
     le[:, 1:][model.blocked(others)] = -np.inf
     return le
 
@@ -214,27 +223,44 @@ class SlotEmissions:
     targets no slot's last call had: the emission of a frame depends on that set alone (not
     on the slot, nor on the order of the others), a sweep of the coordinate ascent moves the
     others in a few frames only, and :func:`relabel` exchanges targets between slots, which
-    gives one slot the set another had."""
+    gives one slot the set another had. :meth:`reprice` changes the cost of a target without
+    fitting or scanning again."""
 
     def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None):
         self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior)
-        self._last: dict = {}  # slot -> (sorted others (T, K - 1), emissions (T, M + 1))
+        # slot -> (sorted others (T, K - 1), emissions (T, M + 1), the others' signal (T, n))
+        self._last: dict = {}
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
         key = np.sort(others, axis=1)
         le = np.empty((self.y.shape[0], self.model.n_states + 1))
+        signal = np.empty_like(self.y)
         todo = np.ones(self.y.shape[0], dtype=bool)
         # The slot's own last call first: it matches in most frames.
         for i in sorted(self._last, key=lambda i: i != j):
-            old, cached = self._last[i]
+            old, cached, sig = self._last[i]
             same = todo & (old == key).all(axis=1)
-            le[same] = cached[same]
+            le[same], signal[same] = cached[same], sig[same]
             todo &= ~same
         rows = np.flatnonzero(todo)
         if rows.size:
-            le[rows] = slot_emissions(self.model, self.y[rows], key[rows], *self.args)
-        self._last[j] = (key, le)
+            fit = self.model.fit(self.y[rows], key[rows])
+            signal[rows] = fit[0]
+            le[rows] = fitted_emissions(self.model, self.y[rows], key[rows], fit, *self.args)
+        self._last[j] = (key, le, signal)
         return le
+
+    def reprice(self, prior) -> None:
+        """The cached emissions with a target's cost under amplitude prior ``prior`` instead
+        of the current one (the scan's likelihoods and the fits are the same)."""
+        sigma2, rho2, dof, old = self.args
+        for _, le, signal in self._last.values():
+            present = le[:, 1:]
+            live = np.isfinite(present)
+            change = target_cost(self.model, self.y, signal, sigma2, rho2, dof, old)
+            change = change - target_cost(self.model, self.y, signal, sigma2, rho2, dof, prior)
+            present[live] += np.broadcast_to(change, present.shape)[live]
+        self.args = (sigma2, rho2, dof, prior)
 
 
 def decode(
@@ -303,7 +329,7 @@ def decode(
             # where two targets are close (one state between them explains both: a0 0.017
             # on the d = 0.4 pair against 0.011).
             prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
-            emissions = SlotEmissions(y, model, sigma2, rho2, dof, prior)
+            emissions.reprice(prior)
             changed = True
         if refine_step:
             new_step = path_step(states, model.centroids, step)
