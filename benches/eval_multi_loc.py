@@ -4,8 +4,8 @@ count right, frames over / under), two single-target sequences of the single-tar
 experiment (seed 9, reps 0-1) at 40 and 20 dB (the error where one target is reported alone,
 the share of frames said 1, and ``et.track``'s error on the same frames) and 500 frames of
 pure noise at 40 dB (the share said 0). Prints the load average before and after. Parts
-on the command line (scenario, single, noise; all by default), and "marginal" for
-``target_cost="marginal"``.
+on the command line (scenario, single, noise; all by default), and "bic" for
+``target_cost="bic"``.
 
     cd /tmp && PYTHONPATH=/work/wt/multiloc/python python \
         /work/wt/multiloc/benches/eval_multi_loc.py
@@ -30,8 +30,9 @@ from eittrack_rs.experiment.simulation import noise_seeds, simulate_frames, simu
 from eittrack_rs.track.multi import track_multi  # noqa: E402
 
 SINGLE_SEED = 9
-#: ``track_multi(target_cost=)``: "marginal" when given on the command line.
-COST = ["bic"]
+#: ``track_multi(target_cost=)``: the default, "marginal", or "bic" when given on the command
+#: line.
+COST = ["marginal"]
 
 
 def scenario(setup, snr_indices) -> None:
@@ -91,9 +92,9 @@ def noise(msetup) -> None:
 def main() -> None:
     print(f"load {os.getloadavg()}", flush=True)
     args = sys.argv[1:]
-    if "marginal" in args:
-        COST[0] = "marginal"
-        args.remove("marginal")
+    if "bic" in args:
+        COST[0] = "bic"
+        args.remove("bic")
     parts = args or ["scenario", "single", "noise"]
     print(f"target_cost {COST[0]}", flush=True)
     msetup = build_multi_setup(Config(reps=3))
