@@ -114,6 +114,10 @@ def test_online_multi_bad_input_and_lag(small_setup):
     m = small_setup.model
     raises_named(ValueError, "lag", et.OnlineMultiTracker, None, model=m, lag=-1)
     raises_named(ValueError, "max_targets", et.OnlineMultiTracker, None, model=m, max_targets=0)
+    for bad in ((0.0, 1.0), (1.0, -1.0), (1.0, np.nan), (1.0,), "ab"):
+        raises_named(
+            ValueError, "amplitude_prior", et.OnlineMultiTracker, None, model=m, amplitude_prior=bad
+        )
     ot = et.OnlineMultiTracker(None, model=m, lag=2)
     raises_named(ValueError, "noise_var", ot.update, np.zeros(192))
     ot.noise_var = 1e-10

@@ -36,9 +36,9 @@ from .multi_model import JointLikelihood
 class OnlineMultiTracker:
     """``update(y_t)`` returns None for the first ``lag`` frames, then
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
-    fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``, ``amplitude_prior``
-    (and ``step``), or
-    call :meth:`calibrate` on recorded frames (it runs :func:`track_multi` on them). Each
+    fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``,
+    ``amplitude_prior`` (and ``step``), or call :meth:`calibrate` on recorded frames (it
+    runs :func:`track_multi` on them). Each
     estimate's states are handed to the identities of the last one in the order the prior
     likes best (:func:`relabel`'s step for one pair of frames), so a crossing or a hand-over
     between slots keeps each target's identity; a stretch of presence is one identity."""
@@ -77,7 +77,7 @@ class OnlineMultiTracker:
         self.mismatch_dof = float(mismatch_dof or model.n_meas)
         #: (a0, s) of a target's amplitude (``MultiTrackResult.amplitude_prior``); None: a
         #: target costs the BIC penalty.
-        self.amplitude_prior = amplitude_prior
+        self.amplitude_prior = checked_amplitude_prior(amplitude_prior)
         self.set_step(step)
         self.reset()
 
@@ -171,3 +171,16 @@ class OnlineMultiTracker:
         self._last = states
         on = states >= 0
         return frame, self.model.centroids[states[on]], self._ident[on].copy()
+
+
+def checked_amplitude_prior(prior):
+    """``prior`` = (a0, s), both positive and finite, as floats; or None."""
+    if prior is None:
+        return None
+    try:
+        a0, s = (float(v) for v in prior)
+    except (TypeError, ValueError):
+        raise ValueError(f"amplitude_prior: expected (a0, s) or None, got {prior!r}") from None
+    if not (np.isfinite(a0) and np.isfinite(s) and a0 > 0 and s > 0):
+        raise ValueError(f"amplitude_prior: expected positive finite (a0, s), got {prior!r}")
+    return a0, s
