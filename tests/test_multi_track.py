@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from checks import raises_named
+from scipy.special import logsumexp
 
 import eittrack_rs as et
 from eittrack_rs.experiment.config import Config
@@ -74,6 +75,7 @@ def test_track_multi_bad_input_is_named(mesh):
         raises_named(ValueError, "max_targets", et.track_multi, y, mesh, max_targets=bad)
     raises_named(ValueError, "y", et.track_multi, np.zeros((10, 191)), mesh)
     raises_named(ValueError, "step", et.track_multi, y + 1e-6, mesh, step=-1.0)
+    raises_named(ValueError, "target_cost", et.track_multi, y, mesh, target_cost="aic")
 
 
 @pytest.fixture(scope="module")
@@ -112,6 +114,10 @@ def test_online_multi_bad_input_and_lag(small_setup):
     m = small_setup.model
     raises_named(ValueError, "lag", et.OnlineMultiTracker, None, model=m, lag=-1)
     raises_named(ValueError, "max_targets", et.OnlineMultiTracker, None, model=m, max_targets=0)
+    for bad in ((0.0, 1.0), (1.0, -1.0), (1.0, np.nan), (1.0,), "ab"):
+        raises_named(
+            ValueError, "amplitude_prior", et.OnlineMultiTracker, None, model=m, amplitude_prior=bad
+        )
     ot = et.OnlineMultiTracker(None, model=m, lag=2)
     raises_named(ValueError, "noise_var", ot.update, np.zeros(192))
     ot.noise_var = 1e-10
@@ -258,3 +264,86 @@ def test_no_spare_targets_at_high_snr(small_setup, seed):
     r = et.track_multi(y, None, model=s.model)
     over = np.mean([len(c) > len(p) for c, p in zip(r.centers, pos)])
     assert over < 0.03
+
+
+def dense_smoother(le: np.ndarray, p: np.ndarray, log_prior: np.ndarray) -> np.ndarray:
+    """Smoothed marginals (T, S) by log-space forward-backward over a dense transition
+    ``p[to, from]``: the textbook recursions, none of the package's scaling or sparsity."""
+    with np.errstate(divide="ignore"):
+        logp = np.log(p)
+    t = len(le)
+    alpha, beta = np.empty_like(le), np.zeros_like(le)
+    alpha[0] = log_prior + le[0]
+    for ti in range(1, t):
+        alpha[ti] = le[ti] + logsumexp(logp + alpha[ti - 1][None, :], axis=1)
+    for ti in range(t - 2, -1, -1):
+        beta[ti] = logsumexp(logp + (le[ti + 1] + beta[ti + 1])[:, None], axis=0)
+    g = alpha + beta
+    return np.exp(g - logsumexp(g, axis=1, keepdims=True))
+
+
+def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, monkeypatch):
+    """``track_multi``'s positions against a dense log-space forward-backward over each slot's
+    M + 1 states (the same emissions, given the other slots' paths), conditioned on presence,
+    and within each state its children's shares from the Rust scan over every child of the
+    refined state mesh (area share times the child's likelihood as one more target beside
+    the others): the mean and spread of the children's centroids. 1e-9 with every state
+    split (FINE_TAIL = 0): the scaled linear recursions against log space, and the scan
+    against the numpy one, differ by rounding only. With the default tail the mean moves
+    by at most FINE_TAIL times the largest distance between two children of a state (the
+    tail's mass is placed by the area prior instead of the frame, both within the
+    children's hull)."""
+    from scipy.sparse import csc_matrix
+
+    from eittrack_rs import _core
+    from eittrack_rs.track import multi
+    from eittrack_rs.track.likelihood import LikelihoodEmission
+
+    s = small_setup
+    _, y = sequence(s, 3, 0, 0)
+    y = y[:40]
+    m = s.model
+    states, sigma2, rho2, dof, step, means, spreads, prior = multi.decode(y, m, 0.1, 3)
+    assert (states >= 0).sum() > 40  # the case has targets to locate
+    trans, log_prior = multi.birth_death_transition(
+        _core.Transition.gaussian(m.state_mesh, step, multi.CUTOFF), multi.BIRTH, multi.DEATH
+    )
+    ptr, idx, data = trans.csc()
+    p = csc_matrix((data, idx, ptr), shape=(trans.n_states,) * 2).toarray()
+    fine = m.state_mesh.refined(1)
+    scan = _core.TargetScan(LikelihoodEmission(fine, protocol=m.protocol).directions_)
+    areas = fine.areas.reshape(-1, 4)
+    log_share = np.log(areas / areas.sum(axis=1, keepdims=True)).ravel()
+    c = fine.centroids
+    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior)
+    want_mean, want_spread = np.zeros_like(means), np.zeros_like(spreads)
+    for j in range(3):
+        on = states[j] >= 0
+        others = np.delete(states, j, axis=0).T
+        gamma = dense_smoother(emissions(j, others), p, log_prior)
+        w = gamma[on, 1:] / gamma[on, 1:].sum(axis=1, keepdims=True)
+        signal, basis = m.fit(y[on], others[on])
+        lf, _ = scan.scan(y[on], signal, basis, sigma2, np.atleast_1d(rho2), dof)
+        lf = (lf + log_share).reshape(on.sum(), -1, 4)
+        share = np.exp(lf - lf.max(axis=2, keepdims=True))
+        wf = (w[:, :, None] * share / share.sum(axis=2, keepdims=True)).reshape(on.sum(), -1)
+        want_mean[j, on] = wf @ c
+        var = wf @ (c**2).sum(axis=1) - (want_mean[j, on] ** 2).sum(axis=1)
+        want_spread[j, on] = np.sqrt(var)
+        assert (means[j, ~on] == 0).all()
+    cf = c.reshape(-1, 4, 2)
+    reach = np.sqrt(((cf[:, :, None] - cf[:, None]) ** 2).sum(-1)).max()
+    assert np.abs(means - want_mean).max() <= multi.FINE_TAIL * reach + 1e-12
+    monkeypatch.setattr(multi, "FINE_TAIL", 0.0)
+    states0, *_, means0, spreads0, _ = multi.decode(y, m, 0.1, 3)
+    np.testing.assert_array_equal(states0, states)
+    np.testing.assert_allclose(means0, want_mean, atol=1e-9)
+    np.testing.assert_allclose(spreads0, want_spread, atol=1e-9)
+    monkeypatch.undo()
+    # The result reports them per frame (the same decode; its rounding may differ by the
+    # order in which the cached emissions were filled).
+    r = et.track_multi(y, None, model=m, step=0.1)
+    on = states >= 0
+    for ti in range(len(y)):
+        np.testing.assert_allclose(r.centers[ti], means[on[:, ti], ti], atol=1e-12)
+        np.testing.assert_allclose(r.spreads[ti], spreads[on[:, ti], ti], atol=1e-12)

@@ -8,13 +8,14 @@ state element i, whose birth/death prior is the chain
     P(i -> absent) = d,       P(i -> i') = (1 - d) P_step(i' | i).
 
 Its emission at frame t is the joint log-likelihood of the frame with the other tracks at
-their current states, plus this one (at i, amplitude profiled, minus a BIC-type penalty of
-(1/2) log n for that amplitude) or not (absent). Block coordinate ascent: each track's Viterbi
-path in turn, given the others', until no path changes: every step raises the joint
-posterior, each costs one HMM on M + 1 states, never (M + 1)^K. After each sweep the
-frames' sets of states are handed to the slots in the labelling the prior likes best
-(:func:`relabel`), which the coordinate ascent cannot reach itself (slots that exchanged
-targets at a crossing).
+their current states, plus this one (at i, its amplitude integrated over an empirical-Bayes
+prior, or profiled less a BIC penalty with ``target_cost="bic"``) or not (absent). Block
+coordinate ascent: each track's Viterbi path in turn, given the others', until no path
+changes: every step raises the joint posterior, each costs one HMM on M + 1 states, never
+(M + 1)^K. After each sweep the frames' sets of states are handed to the slots in the
+labelling the prior likes best (:func:`relabel`), which the coordinate ascent cannot reach
+itself (slots that exchanged targets at a crossing). The positions reported are each
+slot's posterior mean given presence (:func:`slot_posteriors`).
 """
 
 from __future__ import annotations
@@ -43,14 +44,23 @@ CUTOFF = 4.0
 #: The longest gap (frames) over which a track's identity is carried on.
 STITCH_GAP = 10
 #: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
-#: (the walk is fast enough that the position is re-estimated every frame).
+#: (``target_cost="bic"``; with "marginal", the default, in the first two sweeps only,
+#: before an amplitude prior is measured).
 PENALTY = 1.5
+#: What a present target costs (``track_multi(target_cost=)``): the BIC penalty, or its
+#: amplitude integrated over an empirical-Bayes prior (docs/multi-target.md).
+TARGET_COSTS = ("bic", "marginal")
 #: Side (disk radii) of the square cells that group the states for Viterbi's branch and
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
 #: predecessors lie in cells whose best message cannot win.
 VITERBI_CELL = 0.3
 #: Log-probability standing for an impossible move in :func:`relabel`'s matching.
 IMPOSSIBLE = -1e6
+#: The share of a frame's posterior mass left at its states' area prior in
+#: :func:`slot_posteriors` (the least probable states, whose children's likelihood is not
+#: computed): it moves a mean by at most this times an element's diameter (1e-5 of the
+#: disk radius on the 862-state mesh).
+FINE_TAIL = 1e-4
 
 
 @dataclass
@@ -58,12 +68,17 @@ class MultiTrackResult:
     """Tracks of an unknown, changing number of targets.
 
     counts : (T,) int, the number of targets per frame (0 allowed).
-    centers : list of T arrays (k_t, 2), their positions.
+    centers : list of T arrays (k_t, 2), their positions: each target's posterior mean given
+        the other tracks' paths (:func:`slot_posteriors`).
     labels : list of T int arrays (k_t,), a track identity that stays with a target.
     tracks : {identity: (frames (n,) int, positions (n, 2))}.
-    states : (K, T) int, each track slot's state-mesh element per frame, -1 when absent.
+    states : (K, T) int, each track slot's state-mesh element per frame (its Viterbi path),
+        -1 when absent.
+    spreads : list of T arrays (k_t,), the posterior standard deviation of each position
+        (root of the covariance's trace).
     step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, the
-    grid (G,) of rho^2 the likelihood averages over, n_m.
+    grid (G,) of rho^2 the likelihood averages over, n_m; amplitude_prior: (a0, s) of a
+    target's amplitude in units of area (``JointLikelihood.amplitude_prior``), or None.
     """
 
     counts: np.ndarray
@@ -71,10 +86,12 @@ class MultiTrackResult:
     labels: list
     tracks: dict
     states: np.ndarray
+    spreads: list = field(default_factory=list)
     step: float = 0.0
     noise_var: float = 0.0
     mismatch_ratio: np.ndarray = field(default_factory=lambda: np.zeros(1))
     mismatch_dof: float = 0.0
+    amplitude_prior: tuple | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -174,15 +191,29 @@ def viterbi_blocks(transition, centroids: np.ndarray):
     return _core.BlockedTransition(transition, blocks)
 
 
-def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: float):
+def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: float, prior=None):
     """(T, M + 1) log-emissions of one slot given the other slots' states ``others``
-    (T, K - 1): column 0 absent, 1 + i a target at i less the penalty, -inf where closed
-    (within MIN_SEPARATION of another slot's target)."""
-    signal, basis = model.fit(y, others)
+    (T, K - 1): column 0 absent, 1 + i a target at i less its cost, -inf where closed
+    (within MIN_SEPARATION of another slot's target). The cost: with an amplitude prior
+    ``prior`` = (a0, s), the amplitude integrated over it (``JointLikelihood.amplitude_cost``);
+    without, the BIC penalty."""
+    return fitted_emissions(model, y, others, model.fit(y, others), sigma2, rho2, dof, prior)
+
+
+def target_cost(model: JointLikelihood, y, signal, sigma2: float, rho2, dof: float, prior):
+    """(T, M) or a scalar: what a present target costs (:func:`slot_emissions`)."""
+    if prior is None:
+        return PENALTY * np.log(model.n_meas)
+    return model.amplitude_cost(y, signal, prior, sigma2, rho2, dof)
+
+
+def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, prior):
+    """:func:`slot_emissions` given the others' :meth:`JointLikelihood.fit` ``fit``."""
+    signal, basis = fit
     present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
     le = np.empty((y.shape[0], model.n_states + 1))
     le[:, 0] = absent
-    le[:, 1:] = present - PENALTY * np.log(model.n_meas)
+    le[:, 1:] = present - target_cost(model, y, signal, sigma2, rho2, dof, prior)
     le[:, 1:][model.blocked(others)] = -np.inf
     return le
 
@@ -192,27 +223,44 @@ class SlotEmissions:
     targets no slot's last call had: the emission of a frame depends on that set alone (not
     on the slot, nor on the order of the others), a sweep of the coordinate ascent moves the
     others in a few frames only, and :func:`relabel` exchanges targets between slots, which
-    gives one slot the set another had."""
+    gives one slot the set another had. :meth:`reprice` changes the cost of a target without
+    fitting or scanning again."""
 
-    def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float):
-        self.y, self.model, self.args = y, model, (sigma2, rho2, dof)
-        self._last: dict = {}  # slot -> (sorted others (T, K - 1), emissions (T, M + 1))
+    def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None):
+        self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior)
+        # slot -> (sorted others (T, K - 1), emissions (T, M + 1), the others' signal (T, n))
+        self._last: dict = {}
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
         key = np.sort(others, axis=1)
         le = np.empty((self.y.shape[0], self.model.n_states + 1))
+        signal = np.empty_like(self.y)
         todo = np.ones(self.y.shape[0], dtype=bool)
         # The slot's own last call first: it matches in most frames.
         for i in sorted(self._last, key=lambda i: i != j):
-            old, cached = self._last[i]
+            old, cached, sig = self._last[i]
             same = todo & (old == key).all(axis=1)
-            le[same] = cached[same]
+            le[same], signal[same] = cached[same], sig[same]
             todo &= ~same
         rows = np.flatnonzero(todo)
         if rows.size:
-            le[rows] = slot_emissions(self.model, self.y[rows], key[rows], *self.args)
-        self._last[j] = (key, le)
+            fit = self.model.fit(self.y[rows], key[rows])
+            signal[rows] = fit[0]
+            le[rows] = fitted_emissions(self.model, self.y[rows], key[rows], fit, *self.args)
+        self._last[j] = (key, le, signal)
         return le
+
+    def reprice(self, prior) -> None:
+        """The cached emissions with a target's cost under amplitude prior ``prior`` instead
+        of the current one (the scan's likelihoods and the fits are the same)."""
+        sigma2, rho2, dof, old = self.args
+        for _, le, signal in self._last.values():
+            present = le[:, 1:]
+            live = np.isfinite(present)
+            change = target_cost(self.model, self.y, signal, sigma2, rho2, dof, old)
+            change = change - target_cost(self.model, self.y, signal, sigma2, rho2, dof, prior)
+            present[live] += np.broadcast_to(change, present.shape)[live]
+        self.args = (sigma2, rho2, dof, prior)
 
 
 def decode(
@@ -224,20 +272,24 @@ def decode(
     birth: float = BIRTH,
     death: float = DEATH,
     refine_step: bool = False,
+    target_cost: str = "marginal",
 ):
-    """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m and the step, by block
+    """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
+    and spreads (:func:`slot_posteriors`) and the amplitude prior (a0, s) or None, by block
     coordinate ascent over the tracks (module docstring), each sweep followed by the best
     labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
-    from the tracks after each sweep (:func:`path_step`)."""
+    from the tracks after each sweep (:func:`path_step`). ``target_cost``: what a present
+    target costs against its profiled likelihood, "bic" (PENALTY log n) or "marginal" (its
+    amplitude integrated over the prior measured after the first sweep)."""
     t = y.shape[0]
 
     def chain(s):
         trans, log_prior = birth_death_transition(
             _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
         )
-        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior
+        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior, trans
 
-    trans, p, log_prior = chain(step)
+    trans, p, log_prior, plain = chain(step)
     sigma2 = model.noise(y)
     # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
     # every target there is but fits some mismatch with its spare ones: the grid reads low
@@ -250,6 +302,7 @@ def decode(
     greedy = model.greedy_states(y, max_targets)
     rho2, dof = model.mismatch(y, model.fit(y, greedy), sigma2)
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+    prior = None
     states = np.full((max_targets, t), -1, dtype=np.int64)
     for sweep in range(MAX_SWEEPS):
         changed = False
@@ -263,17 +316,86 @@ def decode(
         states = relabel(states, p)
         if sweep == 0:
             counts = (states >= 0).sum(axis=0)
-            rho2, dof = model.mismatch(y, model.fit(y, first_states(greedy, counts)), sigma2)
+            tracked = first_states(greedy, counts)
+            rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+            changed = True
+        elif sweep == 1 and target_cost == "marginal":
+            # The amplitude prior, from the tracks' own targets once the mismatch has been
+            # measured again (until then a target costs the BIC penalty): after the first
+            # sweep they include its spurious targets at 100 dB (small amplitudes, which
+            # widened the prior and made more of them cheap: over-count 146 frames of 1500
+            # against 31), and the greedy fit's strongest target of a frame is biased high
+            # where two targets are close (one state between them explains both: a0 0.017
+            # on the d = 0.4 pair against 0.011).
+            prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
+            emissions.reprice(prior)
             changed = True
         if refine_step:
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                trans, p, log_prior = chain(step)
+                trans, p, log_prior, plain = chain(step)
         if not changed:
             break
-    return states, sigma2, rho2, dof, step
+    means, spreads = slot_posteriors(emissions, states, plain, log_prior, model)
+    return states, sigma2, rho2, dof, step, means, spreads, prior
+
+
+def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model):
+    """(K, T, 2) posterior means and (K, T) spreads of each slot's target position on the
+    frames its path says present (zero elsewhere): the slot's smoothed marginals given the
+    other slots' paths (forward-backward on its M + 1 states with the emissions of its last
+    Viterbi, ``emissions`` a :class:`SlotEmissions`), conditioned on presence (the absent
+    state left out and the rest renormalised), and within each state over its four children
+    of the state mesh refined once (``JointLikelihood.children``): the target sits in a
+    child with the child's share of the area a priori and, given the frame, in proportion
+    to that times the child's likelihood as the target (as ``et.track``'s two levels, the
+    chain on the states; the children only place the target within its state). The spread
+    is the root of the trace of that conditional covariance. The Viterbi path stays the
+    slot's state: the count and the identities are the decoded ones, the mean refines the
+    position within them."""
+    k, t = states.shape
+    means, spreads = np.zeros((k, t, 2)), np.zeros((k, t))
+    ch = model.children
+    prior_share = np.exp(ch.log_share)  # (M, 4)
+    # Each state's mean and second moment of position under its children's area prior.
+    c = np.einsum("mc,mcd->md", prior_share, ch.centroids)
+    c2 = np.einsum("mc,mc->m", prior_share, (ch.centroids**2).sum(axis=2))
+    y = emissions.y
+    sigma2, rho2, dof, _ = emissions.args
+    for j in range(k):
+        on = np.flatnonzero(states[j] >= 0)
+        if on.size == 0:
+            continue
+        others = np.delete(states, j, axis=0).T
+        le = emissions(j, others)
+        gamma, _ = _core.forward_backward(le, transition, log_prior, smooth=True)
+        w = gamma[on, 1:]
+        total = w.sum(axis=1)
+        # Where the smoother gives presence no mass (it disagrees with the path in a frame
+        # whose odds are extreme), the path's state stands for the posterior.
+        empty = total <= 0
+        w[empty, states[j, on[empty]]] = 1.0
+        w /= np.where(empty, 1.0, total)[:, None]
+        m, m2 = w @ c, w @ c2
+        # Where in its state element: the most probable states, 1 - FINE_TAIL of the
+        # frame's mass, are split among their children by the frame (their shares replace
+        # the area prior's); the rest keep the prior's.
+        order = np.argsort(-w, axis=1)
+        mass = np.take_along_axis(w, order, axis=1)
+        keep = np.cumsum(mass, axis=1) - mass < 1.0 - FINE_TAIL
+        fr, rank = np.nonzero(keep)
+        st = order[fr, rank]
+        signal, basis = model.fit(y[on], others[on])
+        share = ch.shares(model, y[on], signal, basis, fr, st, sigma2, rho2, dof)
+        d = share - prior_share[st]
+        wp = w[fr, st]
+        np.add.at(m, fr, wp[:, None] * np.einsum("pc,pcd->pd", d, ch.centroids[st]))
+        np.add.at(m2, fr, wp * np.einsum("pc,pc->p", d, (ch.centroids[st] ** 2).sum(axis=2)))
+        means[j, on] = m
+        spreads[j, on] = np.sqrt(np.maximum(m2 - (m**2).sum(axis=1), 0.0))
+    return means, spreads
 
 
 def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.ndarray:
@@ -314,25 +436,33 @@ def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.nd
 
 
 def result_from_states(
-    states: np.ndarray, centroids: np.ndarray, step: float, **info
+    states: np.ndarray,
+    centroids: np.ndarray,
+    step: float,
+    means: np.ndarray,
+    spreads: np.ndarray,
+    **info,
 ) -> MultiTrackResult:
-    """Counts, positions and identities (:func:`identities`) from track slots' states (K, T)."""
+    """Counts, positions, spreads and identities (:func:`identities`) from track slots' states
+    (K, T) and their positions ``means`` (K, T, 2) and ``spreads`` (K, T)
+    (:func:`slot_posteriors`)."""
     t = states.shape[1]
     ident = identities(states, centroids, CUTOFF * step)
     on = states >= 0
-    centers = [centroids[states[on[:, ti], ti]] for ti in range(t)]
+    centers = [means[on[:, ti], ti] for ti in range(t)]
     labels = [ident[on[:, ti], ti] for ti in range(t)]
     tracks = {}
     for lab in np.unique(ident[ident >= 0]):
         j, fr = np.nonzero(ident == lab)
         order = np.argsort(fr)
-        tracks[int(lab)] = (fr[order], centroids[states[j[order], fr[order]]])
+        tracks[int(lab)] = (fr[order], means[j[order], fr[order]])
     return MultiTrackResult(
         counts=on.sum(axis=0),
         centers=centers,
         labels=labels,
         tracks=tracks,
         states=states,
+        spreads=[spreads[on[:, ti], ti] for ti in range(t)],
         step=step,
         **info,
     )
@@ -349,15 +479,19 @@ def track_multi(
     step="auto",
     birth: float = BIRTH,
     death: float = DEATH,
+    target_cost: str = "marginal",
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
     (T, n_meas). ``state_mesh``: "auto" (``auto_state_mesh(mesh)``) or a mesh; ``step``:
     "auto" (maximum likelihood) or the motion model's per-axis step in disk radii.
     ``model``: a prebuilt :class:`JointLikelihood` (reused across calls; its state mesh,
-    protocol and contrast then apply)."""
+    protocol and contrast then apply). ``target_cost``: "marginal" (a present target's
+    amplitude integrated over an empirical-Bayes prior; docs/multi-target.md, "The cost of
+    a target") or "bic" (profiled, less (3/2) log n)."""
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))
+    choice("target_cost", target_cost, TARGET_COSTS)
     if model is None:
         sm = (
             auto_state_mesh(mesh)
@@ -380,9 +514,24 @@ def track_multi(
     with single_threaded():
         if refine:
             s = auto_step(yv, model)
-        states, sigma2, rho2, dof, s = decode(
-            yv, model, s, k, birth=birth, death=death, refine_step=refine
+        states, sigma2, rho2, dof, s, means, spreads, prior = decode(
+            yv,
+            model,
+            s,
+            k,
+            birth=birth,
+            death=death,
+            refine_step=refine,
+            target_cost=target_cost,
         )
     return result_from_states(
-        states, model.centroids, s, noise_var=sigma2, mismatch_ratio=rho2, mismatch_dof=dof
+        states,
+        model.centroids,
+        s,
+        means,
+        spreads,
+        noise_var=sigma2,
+        mismatch_ratio=rho2,
+        mismatch_dof=dof,
+        amplitude_prior=prior,
     )

@@ -19,6 +19,8 @@ relative residual of the current fit, both from the data only.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.optimize import nnls
 
@@ -37,6 +39,13 @@ MIN_SEPARATION = 0.25
 #: leading ``correction_dim`` directions, off its own, of the states within
 #: CORRECTION_RADIUS (disk radii) of its state: its sub-element position and shape.
 CORRECTION_RADIUS = 0.15
+#: As ``et.track``'s amplitude prior (rust/hmm/amplitude.rs): the least spread relative to
+#: a0 (a deconvolved spread of 0 would pin every frame's amplitude at a0), and 1.4826 MAD,
+#: a normal sample's standard deviation.
+MIN_RELATIVE_SPREAD = 0.05
+#: The scan's floor on the part of a direction off the others' span (rust/hmm/one_more.rs).
+MIN_RESIDUAL_NORM2 = 1e-6
+MAD_TO_SD = 1.482602218505602
 
 
 class JointLikelihood:
@@ -59,6 +68,10 @@ class JointLikelihood:
         ratio = TARGET_CONTRAST if contrast == "conductive" else 1.0 / TARGET_CONTRAST
         self.target = float(sigma0) * ratio
         self.centroids = self.state_mesh.centroids
+        #: (M,) each state's response per unit of its area, |d_i| / area_i: a target's
+        #: amplitude in these units (its area times the contrast's) does not depend on where
+        #: it is, so one prior holds for every state (as ``et.track``'s, rust/hmm/amplitude.rs).
+        self.scales = self.emission.norms_ / self.state_mesh.areas
         self.n_meas = self.protocol.n_meas
         #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
         self.noise_basis = self.emission.complement_
@@ -73,13 +86,17 @@ class JointLikelihood:
         self.correction = local_corrections(
             self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
         )
+        #: The state mesh refined once: where in its state element a target is (the
+        #: positions reported, ``track.multi.slot_posteriors``).
+        self.children = Children.of(self)
 
-    def fit(self, y: np.ndarray, states: np.ndarray):
+    def fit(self, y: np.ndarray, states: np.ndarray, amplitudes: np.ndarray | None = None):
         """The joint model of ``states`` (T, K), -1 = no target, fitted to frames ``y``
         (T, n): non-negative amplitudes (NNLS) of the targets' contributions, then each
         target's local correction (least squares, off the contributions' span). Returns
         (signal (T, n), basis (T, K (1 + correction_dim), n)): the fitted voltages and an
-        orthonormal basis of everything fitted."""
+        orthonormal basis of everything fitted. ``amplitudes`` (T, K), if given, receives
+        the NNLS amplitudes (of the contributions, as ``JointModel`` scales them)."""
         t, k = states.shape
         n = y.shape[1]
         width = k * (1 + self.correction.shape[1])
@@ -95,6 +112,8 @@ class JointLikelihood:
             if live.size == 0:
                 continue
             a, _ = nnls(c[ti, live].T, y[ti])
+            if amplitudes is not None:
+                amplitudes[ti, live] = a
             rows = np.concatenate([c[ti, live], *self.correction[states[ti, live]]])
             q = _core.orthonormal_rows(rows)
             q_corr = q[live.size :]
@@ -204,6 +223,61 @@ class JointLikelihood:
         )
         return out.reshape(r.shape)
 
+    def amplitude_variance(self, signal2, sigma2: float, rho2, dof: float):
+        """The variance v / w of one more target's amplitude estimate on its unit direction in
+        frames whose fitted signal energy is ``signal2``: the Gaussian likelihood's variance v
+        at the grid's mean mismatch ratio, over the composite weight w (the tempered
+        likelihood's curvature is w / v)."""
+        return sigma2 + float(np.mean(rho2)) / dof * np.asarray(signal2)
+
+    def amplitude_prior(self, y, states, sigma2: float, rho2, dof: float):
+        """The empirical-Bayes prior N(a0, s^2) of a target's amplitude in units of area
+        (:attr:`scales`) from the targets of ``states`` (T, K) fitted to ``y`` (jointly): a0
+        the median of their amplitudes, s^2 their robust variance (1.4826 MAD) less the part the
+        noise explains (the mean of v / (w n_i^2)), at least (MIN_RELATIVE_SPREAD a0)^2: as
+        ``et.track``'s (``cells::amplitude_prior``). None without a target."""
+        amp = np.zeros(states.shape)
+        signal, _ = self.fit(y, states, amp)
+        on = states >= 0
+        if not on.any():
+            return None
+        n_i = self.scales[states[on]]
+        # The contributions are the states' responses at the dictionary's contrast: the
+        # amplitude of contribution c_k = d_i is a |d_i| on the unit direction, a area_i in
+        # units of area.
+        alpha = amp[on] * self.emission.norms_[states[on]] / n_i
+        a0 = float(np.median(alpha))
+        if a0 <= 0:
+            return None
+        sd = MAD_TO_SD * float(np.median(np.abs(alpha - a0)))
+        s2 = np.einsum("ij,ij->i", signal, signal)
+        var = self.amplitude_variance(np.broadcast_to(s2[:, None], on.shape)[on], sigma2, rho2, dof)
+        noise = float(np.mean(var / n_i**2))
+        return a0, float(np.sqrt(max(sd**2 - noise, (MIN_RELATIVE_SPREAD * a0) ** 2)))
+
+    def amplitude_cost(self, y, signal, prior, sigma2: float, rho2, dof: float):
+        """(T, M) what integrating one more target's amplitude over its prior ``prior`` =
+        (a0, s) costs against profiling it, per frame and state (docs/multi-target.md,
+        "The cost of a target"): with x = u_i . r_t (r_t the residual of the others' fit),
+        n_i its scale and V = v / w (:meth:`amplitude_variance`),
+
+            1/2 log(1 + s^2 n_i^2 / V) + (x - a0 n_i)^2 / (2 (V + s^2 n_i^2)).
+
+        The exact log-ratio of the marginal to the profiled likelihood of a Gaussian
+        likelihood in the amplitude (first order in the target's interaction with the
+        others, as the scan)."""
+        a0, s = prior
+        x = (y - signal) @ self.directions.T
+        var = self.amplitude_variance(np.einsum("ij,ij->i", signal, signal), sigma2, rho2, dof)
+        total = (s * self.scales) ** 2 + var[:, None]
+        # In place: online, with one frame, the temporaries cost more than the arithmetic.
+        x -= a0 * self.scales
+        x *= x
+        x /= 2.0 * total
+        total /= var[:, None]
+        x += 0.5 * np.log(total)
+        return x
+
     def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,
         and (T,) that of the others alone (``_core.TargetScan``, rust/hmm/one_more.rs). The
@@ -239,3 +313,53 @@ def local_corrections(directions: np.ndarray, near: np.ndarray, dim: int) -> np.
         keep = min(dim, int((sv > 1e-9 * max(sv[0], 1e-300)).sum()))
         out[i, :keep] = vt[:keep]
     return out
+
+
+@dataclass
+class Children:
+    """The state mesh refined once, whose children come in fours, consecutive per state
+    (``Mesh.refined``): where in its state element a target is. ``directions`` (M, 4, n)
+    are the children's unit single-element responses, ``log_share`` (M, 4) their prior
+    share of their state, log(area_f / area_i), and ``centroids`` (M, 4, 2)."""
+
+    directions: np.ndarray
+    log_share: np.ndarray
+    centroids: np.ndarray
+
+    @classmethod
+    def of(cls, model: JointLikelihood) -> Children:
+        fine = model.state_mesh.refined(1)
+        em = LikelihoodEmission(
+            fine,
+            protocol=model.protocol,
+            contrast=model.emission.contrast,
+            sigma0=model.emission.sigma0,
+        )
+        m, n = model.n_states, model.n_meas
+        areas = fine.areas.reshape(m, 4)
+        return cls(
+            em.directions_.reshape(m, 4, n),
+            np.log(areas / areas.sum(axis=1, keepdims=True)),
+            fine.centroids.reshape(m, 4, 2),
+        )
+
+    def shares(self, model, y, signal, basis, frames, states, sigma2: float, rho2, dof: float):
+        """(P, 4) the posterior shares of state ``states[p]``'s children in frame
+        ``frames[p]`` (indices into ``y``, ``signal``, ``basis``: frames and the others'
+        :meth:`JointLikelihood.fit`), given that one more target is in that state: each
+        child's prior share times its likelihood as that target, scored as the scan scores
+        a state (amplitude profiled off the others' span, rust/hmm/one_more.rs; what a
+        target costs is the same for the four)."""
+        u = self.directions[states]  # (P, 4, n)
+        r = y[frames] - signal[frames]
+        q = basis[frames]  # (P, width, n); rows of zeros where a frame fits fewer
+        qu = np.einsum("pkn,pcn->pck", q, u)
+        qr = np.einsum("pkn,pn->pk", q, r)
+        proj = np.einsum("pcn,pn->pc", u, r) - np.einsum("pck,pk->pc", qu, qr)
+        r2 = np.einsum("pn,pn->p", r, r)[:, None]
+        s2 = np.einsum("pn,pn->p", signal[frames], signal[frames])[:, None]
+        denom = np.maximum(1.0 - (qu**2).sum(axis=2), MIN_RESIDUAL_NORM2)
+        gain = np.minimum(np.maximum(proj, 0.0) ** 2 / denom, r2)
+        lw = model.log_lik(r2 - gain, s2 + gain, sigma2, rho2, dof) + self.log_share[states]
+        w = np.exp(lw - lw.max(axis=1, keepdims=True))
+        return w / w.sum(axis=1, keepdims=True)
