@@ -168,6 +168,7 @@ def test_projections_through_the_dictionary_span(sim):
     assert spanned[2] == pytest.approx(full[2], rel=1e-12)
     raises_named(ValueError, "span", _core.cell_emission, *args, span=(basis[:, :100], reduced))
     raises_named(ValueError, "span", _core.cell_emission, *args, span=(basis, reduced[:10]))
+    np.testing.assert_allclose(lik.project(y), y @ d.T, rtol=0, atol=1e-12 * np.abs(y).max())
     # The profiled emission (track_hmm's likelihood emission) takes the same route.
     le, mismatch = _core.profiled_emission(y, d, 1e-6)
     le_s, mismatch_s = _core.profiled_emission(y, d, 1e-6, span=lik.span_)

@@ -284,8 +284,9 @@ def dense_smoother(le: np.ndarray, p: np.ndarray, log_prior: np.ndarray) -> np.n
 
 def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, monkeypatch):
     """``track_multi``'s positions against a dense log-space forward-backward over each slot's
-    M + 1 states (the same emissions, given the other slots' paths), conditioned on presence,
-    and within each state its children's shares from the Rust scan over every child of the
+    M + 1 states (the same emissions, given the other slots' paths), conditioned on the
+    slot's presence in every frame (each frame's absent state closed: -inf), and within each
+    state its children's shares from the Rust scan over every child of the
     refined state mesh (area share times the child's likelihood as one more target beside
     the others): the mean and spread of the children's centroids. 1e-9 with every state
     split (FINE_TAIL = 0): the scaled linear recursions against log space, and the scan
@@ -320,7 +321,11 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     for j in range(3):
         on = states[j] >= 0
         others = np.delete(states, j, axis=0).T
-        gamma = dense_smoother(emissions(j, others), p, log_prior)
+        le = emissions(j, others).copy()
+        # The slot's presence path as evidence: present where it says so, absent elsewhere.
+        le[on, 0] = -np.inf
+        le[~on, 1:] = -np.inf
+        gamma = dense_smoother(le, p, log_prior)
         w = gamma[on, 1:] / gamma[on, 1:].sum(axis=1, keepdims=True)
         signal, basis = m.fit(y[on], others[on])
         lf, _ = scan.scan(y[on], signal, basis, sigma2, np.atleast_1d(rho2), dof)

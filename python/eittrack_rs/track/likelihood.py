@@ -157,6 +157,14 @@ class LikelihoodEmission:
             reduced = np.ascontiguousarray(self.directions_ @ span.T)
         self.span_ = None if len(span) == len(self.directions_[0]) else (span, reduced)
 
+    def project(self, y: np.ndarray) -> np.ndarray:
+        """(..., M): the projections u_i . y of frames ``y`` (..., n_meas), in the weighted
+        channels, on the unit directions, through their span when it is smaller."""
+        if self.span_ is None:
+            return y @ self.directions_.T
+        basis, reduced = self.span_
+        return (y @ basis.T) @ reduced.T
+
     def weigh(self, y: np.ndarray) -> np.ndarray:
         """Frames (..., n_meas) in the weighted channels the emission models: ``y`` itself
         for ``errors="absolute"``, else ``y`` times :func:`relative_weights` (C-contiguous)."""

@@ -284,12 +284,11 @@ def decode(
     t = y.shape[0]
 
     def chain(s):
-        trans, log_prior = birth_death_transition(
-            _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF), birth, death
-        )
-        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior, trans
+        walk = _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF)
+        trans, log_prior = birth_death_transition(walk, birth, death)
+        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior, walk
 
-    trans, p, log_prior, plain = chain(step)
+    trans, p, log_prior, walk = chain(step)
     sigma2 = model.noise(y)
     # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
     # every target there is but fits some mismatch with its spare ones: the grid reads low
@@ -335,21 +334,26 @@ def decode(
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                trans, p, log_prior, plain = chain(step)
+                trans, p, log_prior, walk = chain(step)
         if not changed:
             break
-    means, spreads = slot_posteriors(emissions, states, plain, log_prior, model)
+    means, spreads = slot_posteriors(emissions, states, walk, model)
     return states, sigma2, rho2, dof, step, means, spreads, prior
 
 
-def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model):
+def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
     """(K, T, 2) posterior means and (K, T) spreads of each slot's target position on the
     frames its path says present (zero elsewhere): the slot's smoothed marginals given the
-    other slots' paths (forward-backward on its M + 1 states with the emissions of its last
-    Viterbi, ``emissions`` a :class:`SlotEmissions`), conditioned on presence (the absent
-    state left out and the rest renormalised), and within each state over its four children
-    of the state mesh refined once (``JointLikelihood.children``): the target sits in a
-    child with the child's share of the area a priori and, given the frame, in proportion
+    other slots' paths and its own presence (the emissions of its last Viterbi,
+    ``emissions`` a :class:`SlotEmissions`). Given when the target is present, each stretch
+    of presence is a chain of its own on the M states: the walk ``step_transition`` (the
+    factor 1 - d of staying is the same for every state), started from the walk's
+    stationary distribution (a birth's, and the first frame's given presence), and a
+    death's probability d does not depend on where; so one forward-backward per stretch, on
+    M states, whose recursions keep to the states that carry mass. Within each state, over
+    its four children of the state mesh refined once (``JointLikelihood.children``): the
+    target sits in a child with the child's share of the area a priori and, given the
+    frame, in proportion
     to that times the child's likelihood as the target (as ``et.track``'s two levels, the
     chain on the states; the children only place the target within its state). The spread
     is the root of the trace of that conditional covariance. The Viterbi path stays the
@@ -364,20 +368,21 @@ def slot_posteriors(emissions, states: np.ndarray, transition, log_prior, model)
     c2 = np.einsum("mc,mc->m", prior_share, (ch.centroids**2).sum(axis=2))
     y = emissions.y
     sigma2, rho2, dof, _ = emissions.args
+    log_pi = np.log(step_transition.stationary())
     for j in range(k):
         on = np.flatnonzero(states[j] >= 0)
         if on.size == 0:
             continue
         others = np.delete(states, j, axis=0).T
-        le = emissions(j, others)
-        gamma, _ = _core.forward_backward(le, transition, log_prior, smooth=True)
-        w = gamma[on, 1:]
-        total = w.sum(axis=1)
-        # Where the smoother gives presence no mass (it disagrees with the path in a frame
-        # whose odds are extreme), the path's state stands for the posterior.
-        empty = total <= 0
-        w[empty, states[j, on[empty]]] = 1.0
-        w /= np.where(empty, 1.0, total)[:, None]
+        le = emissions(j, others)[:, 1:]
+        w = np.empty((on.size, model.n_states))
+        # The stretches of presence: runs of consecutive frames in ``on``.
+        cuts = np.flatnonzero(np.diff(on) > 1) + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, on.size]):
+            frames = np.ascontiguousarray(le[on[a] : on[b - 1] + 1])
+            w[a:b] = _core.posterior_batch(
+                frames[None], step_transition, log_pi, model.centroids, marginals=True
+            )[3][0]
         m, m2 = w @ c, w @ c2
         # Where in its state element: the most probable states, 1 - FINE_TAIL of the
         # frame's mass, are split among their children by the frame (their shares replace

@@ -267,7 +267,7 @@ class JointLikelihood:
         likelihood in the amplitude (first order in the target's interaction with the
         others, as the scan)."""
         a0, s = prior
-        x = (y - signal) @ self.directions.T
+        x = self.emission.project(y - signal)
         var = self.amplitude_variance(np.einsum("ij,ij->i", signal, signal), sigma2, rho2, dof)
         total = (s * self.scales) ** 2 + var[:, None]
         # In place: online, with one frame, the temporaries cost more than the arithmetic.
