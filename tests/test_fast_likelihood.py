@@ -127,6 +127,37 @@ def test_gaussian_kernel_serves_every_step_up_to_its_radius(sim):
     raises_named(ValueError, "radius", _core.GaussianKernel, mesh, float("nan"))
 
 
+def test_fused_probes_equal_separate_passes(sim):
+    """Reference: ``log_likelihood_batch`` on each walk alone (the step search's separate
+    probes), Gaussian and annular, with the stationary or a given prior, on the real
+    emissions and on a tempered copy (a tenth of the log-emission: broad enough that the
+    active-state recursion refuses it and the fused pass runs). Tolerance 1e-12 relative:
+    the fused sums run in another order (rounding, 1e-16 per step over 200 frames)."""
+    mesh, _, out = sim
+    kernel = _core.GaussianKernel(mesh, 0.6)
+    steps = [0.2 * np.exp(-0.2 * k) for k in range(3)]
+    for snr in (40.0, 100.0):
+        le = out[snr][1][0]
+        for em, shape in [(le, 0.0), (le, 1.5), (0.1 * le, 0.0), (0.1 * le, 1.5)]:
+            em = np.ascontiguousarray(em)
+            for prior in (None, np.full(mesh.n_elements, -np.log(mesh.n_elements))):
+                got = kernel.log_likelihoods(em, steps, shape, 3.0, prior)
+                for s, g in zip(steps, got):
+                    t = kernel.ring(s, shape)
+                    lp = np.log(t.stationary()) if prior is None else prior
+                    want = _core.log_likelihood_batch(em[None], t, lp)[0]
+                    assert abs(g - want) <= 1e-12 * abs(want)
+    le = np.ascontiguousarray(out[40.0][1][0])
+    raises_named(ValueError, "step", kernel.log_likelihoods, le, [0.1, 0.25])
+    raises_named(ValueError, "step", kernel.log_likelihoods, le, [float("nan")])
+    raises_named(ValueError, "steps", kernel.log_likelihoods, le, [])
+    raises_named(ValueError, "log_emission", kernel.log_likelihoods, le[:, 1:], [0.1])
+    bad = le.copy()
+    bad[3, 5] = np.nan
+    raises_named(ValueError, "log_emission", kernel.log_likelihoods, bad, [0.1])
+    raises_named(ValueError, "log_prior", kernel.log_likelihoods, le, [0.1], 0.0, 3.0, le[0])
+
+
 def test_profiled_emission_is_the_documented_formula(sim):
     """Reference: docs/likelihood.md in numpy: ((u_i . y_t)_+)^2 / (2 v) with
     v = noise + mismatch and mismatch = max(mean_t (|y_t|^2 - max_i ((u_i . y_t)_+)^2) / n

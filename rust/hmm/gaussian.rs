@@ -133,6 +133,37 @@ impl GaussianKernel {
         })
     }
 
+    /// The forward log-likelihood of one sequence (T x M log-emissions) under
+    /// [`Self::ring`]`(step, shape, cutoff)` for each of `steps`, in fused passes
+    /// ([`crate::hmm::fused`]); the first state's log prior is `log_prior`, or with None
+    /// each walk's stationary distribution.
+    pub fn log_likelihoods(
+        &self,
+        log_emission: &[f64],
+        steps: &[f64],
+        shape: f64,
+        cutoff: f64,
+        log_prior: Option<&[f64]>,
+    ) -> Result<Vec<f64>> {
+        let walks = steps
+            .iter()
+            .map(|&s| self.ring(s, shape, cutoff))
+            .collect::<Result<Vec<_>>>()?;
+        let stationary = match log_prior {
+            Some(_) => Vec::new(),
+            None => walks
+                .iter()
+                .map(|t| Ok(t.stationary()?.iter().map(|p| p.ln()).collect()))
+                .collect::<Result<Vec<Vec<f64>>>>()?,
+        };
+        let priors: Vec<&[f64]> = match log_prior {
+            Some(lp) => vec![lp; walks.len()],
+            None => stationary.iter().map(Vec::as_slice).collect(),
+        };
+        let refs: Vec<&Transition> = walks.iter().collect();
+        crate::hmm::fused::log_likelihoods(log_emission, &refs, &priors)
+    }
+
     /// The transition whose column j holds `weigh`'s values of the squared distances up to
     /// `r2`, normalised (symmetric weights: the stationary distribution in closed form).
     fn weighted(&self, r2: f64, weigh: impl Fn(&mut [f64])) -> Result<Transition> {

@@ -7,6 +7,7 @@ pub mod amplitude;
 pub mod cells;
 pub mod emission;
 pub mod forward_backward;
+pub mod fused;
 pub mod gaussian;
 pub mod one_more;
 pub mod online;

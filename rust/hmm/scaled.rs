@@ -36,9 +36,9 @@ pub(crate) const PRUNE_TOL: f64 = 1e-13;
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Tier {
     /// Entries below this times the largest are left out of the products.
-    negligible: f64,
+    pub(crate) negligible: f64,
     /// A step's scaled mass (or the forward-backward overlap) below this fails the check.
-    tiny: f64,
+    pub(crate) tiny: f64,
     /// The largest log-distance between a frame's best emission and the mass kept.
     max_shift: f64,
 }
@@ -307,6 +307,16 @@ pub fn log_likelihood(log_emission: &[f64], trans: &Transition, log_prior: &[f64
     if let Some(ll) = sparse::log_likelihood(log_emission, trans, log_prior)? {
         return Ok(ll);
     }
+    dense_log_likelihood(log_emission, trans, log_prior)
+}
+
+/// [`log_likelihood`] without the active-state recursion (where it has already failed),
+/// on checked inputs.
+pub(crate) fn dense_log_likelihood(
+    log_emission: &[f64],
+    trans: &Transition,
+    log_prior: &[f64],
+) -> Result<f64> {
     let mut alpha = vec![0.0; trans.n_states()];
     for tier in [FAST, FULL] {
         if let Some(ll) = scaled_forward(tier, log_emission, trans, log_prior, &mut alpha, false)? {

@@ -178,6 +178,35 @@ impl PyGaussianKernel {
             inner: py.detach(|| self.inner.ring(step, shape, cutoff))?,
         })
     }
+
+    /// The forward log-likelihood of one sequence `log_emission` (T, M) under
+    /// `ring(step, shape, cutoff)` for each of `steps` -> (len(steps),), in fused passes (the
+    /// step search's first probes); `log_prior` (M,): the first state's, None: each walk's
+    /// stationary distribution.
+    #[pyo3(signature = (log_emission, steps, shape=0.0, cutoff=3.0, log_prior=None))]
+    fn log_likelihoods<'py>(
+        &self,
+        py: Python<'py>,
+        log_emission: PyReadonlyArray2<'py, f64>,
+        steps: Vec<f64>,
+        shape: f64,
+        cutoff: f64,
+        log_prior: Option<PyReadonlyArray1<'py, f64>>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        check_states(
+            "log_emission",
+            log_emission.shape()[1],
+            self.inner.n_states(),
+        )?;
+        let le = slice2(&log_emission, "log_emission")?;
+        let lp = log_prior
+            .as_ref()
+            .map(|a| slice1(a, "log_prior"))
+            .transpose()?;
+        let k = &self.inner;
+        let lls = py.detach(|| k.log_likelihoods(&le, &steps, shape, cutoff, lp.as_deref()))?;
+        Ok(PyArray1::from_vec(py, lls))
+    }
 }
 
 /// The paper's closed-form stationary distribution of the neighbour rule.
