@@ -184,6 +184,14 @@ class GaussianKernel:
     def radius(self) -> float: ...
     def transition(self, step: float, cutoff: float = 3.0) -> Transition: ...
     def ring(self, step: float, shape: float, cutoff: float = 3.0) -> Transition: ...
+    def log_likelihoods(
+        self,
+        log_emission: _F64,
+        steps: list[float],
+        shape: float = 0.0,
+        cutoff: float = 3.0,
+        log_prior: _F64 | None = None,
+    ) -> _F64: ...
 
 @final
 class BlockedTransition:
