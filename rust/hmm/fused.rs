@@ -1,11 +1,12 @@
 //! The forward log-likelihood of one sequence under several walks at once (the step
-//! search's first probes: one walk at three steps). The walks' matrices are stored on the
-//! union of their sparsity patterns with their values interleaved (entry k's values for
-//! walks 0..LANES at `val[k]`, zero where a walk has no such entry), and so are the forward
-//! messages (`alpha[j]` holds state j's probability under each walk): per entry the product
-//! loads one index, one vector of values and one adjacent vector of messages, where separate
-//! passes load an index, a value and a message per walk. The frame's scaled emission is
-//! shared too.
+//! search's first probes: one walk at three steps). The walks are stored on the union of
+//! their entries with their values interleaved (entry k's values for walks 0..LANES side
+//! by side), and so are the forward messages (state j's probability under each walk side
+//! by side): per entry the product loads one index, one vector of values and one adjacent
+//! vector of messages, where separate passes load an index, a value and a message per
+//! walk. The frame's scaled emission is shared too. Measured on the step search's three
+//! probes at 20 dB (612 states, 500 frames): 0.69-0.74 of the time of three separate
+//! passes (docs/likelihood.md).
 //!
 //! Each walk's recursion is `scaled`'s `FAST` tier step for step: the same products (the
 //! entries of a message below its tier's floor left out when few remain, redone in full when
@@ -51,30 +52,96 @@ const ZERO: Lanes = Lanes([0.0; LANES]);
 /// a reversible walk (detailed balance), so one array serves both products. Column j's
 /// entries are row j's: P alpha = A x with x_j = alpha_j / pi_j, by rows (gathers) or, from
 /// the few states that carry mass, by columns (scatters). Half the memory of rows and
-/// columns kept apart: both then stay in a core's cache.
+/// columns kept apart.
+///
+/// Each entry is stored only as wide as its last nonzero lane: with the walks by falling
+/// reach (lane 0 the longest), the entries beyond the second walk's reach hold one value,
+/// those beyond the third's two (at 20 dB, 48% of the union's entries: a third fewer bytes
+/// read).
 struct Union {
-    ptr: Vec<usize>,
-    idx: Vec<u32>,
-    val: Vec<Lanes>,
+    wide: Band<Lanes>,
+    pair: Band<Pair>,
+    single: Band<Single>,
     /// 1 / pi_j per lane (1 in the lanes past the walks).
     inv_pi: Vec<Lanes>,
 }
 
+/// Two values, aligned so that no load straddles a cache line.
+#[derive(Clone, Copy, Debug)]
+#[repr(align(16))]
+struct Pair([f64; 2]);
+
+/// One value.
+#[derive(Clone, Copy, Debug)]
+struct Single([f64; 1]);
+
+/// Values for the first `N` lanes.
+trait Width<const N: usize>: Copy {
+    fn values(&self) -> &[f64; N];
+}
+
+impl Width<LANES> for Lanes {
+    #[inline(always)]
+    fn values(&self) -> &[f64; LANES] {
+        &self.0
+    }
+}
+
+impl Width<2> for Pair {
+    #[inline(always)]
+    fn values(&self) -> &[f64; 2] {
+        &self.0
+    }
+}
+
+impl Width<1> for Single {
+    #[inline(always)]
+    fn values(&self) -> &[f64; 1] {
+        &self.0
+    }
+}
+
+/// The entries of one width, by columns (= rows).
+struct Band<V> {
+    ptr: Vec<usize>,
+    idx: Vec<u32>,
+    val: Vec<V>,
+}
+
+impl<V> Band<V> {
+    fn new() -> Self {
+        Band {
+            ptr: vec![0],
+            idx: Vec::new(),
+            val: Vec::new(),
+        }
+    }
+
+    fn close_column(&mut self) {
+        self.ptr.push(self.idx.len());
+    }
+
+    fn column(&self, j: usize) -> (&[u32], &[V]) {
+        let r = self.ptr[j]..self.ptr[j + 1];
+        (&self.idx[r.clone()], &self.val[r])
+    }
+}
+
 impl Union {
     /// From 1..=LANES reversible transitions over the same states with their stationary
-    /// distributions (`pis`).
+    /// distributions (`pis`), longest reach first.
     fn new(walks: &[&Transition], pis: &[&[f64]]) -> Self {
         let n = walks[0].n_states();
-        let (mut ptr, mut idx, mut val) = (vec![0], Vec::new(), Vec::new());
-        let (mut merged, mut tmp) = (Vec::new(), Vec::new());
+        let (mut wide, mut pair, mut single) = (Band::new(), Band::new(), Band::new());
+        let (mut merged, mut tmp, mut val) = (Vec::new(), Vec::new(), Vec::new());
         for j in 0..n {
             merged.clear();
             for t in walks {
                 merge_into(&merged, t.outgoing(j).0, &mut tmp);
                 std::mem::swap(&mut merged, &mut tmp);
             }
-            let start = val.len();
-            val.resize(start + merged.len(), ZERO);
+            val.clear();
+            val.resize(merged.len(), ZERO);
             for (w, (t, pi)) in walks.iter().zip(pis).enumerate() {
                 // Both lists ascend: one merge per walk.
                 let (to, p) = t.outgoing(j);
@@ -83,12 +150,32 @@ impl Union {
                     while merged[k] != i {
                         k += 1;
                     }
-                    val[start + k][w] = v * pi[j];
+                    val[k][w] = v * pi[j];
                 }
             }
-            // n fits u32: checked by the caller.
-            idx.extend(merged.iter().map(|&i| i as u32));
-            ptr.push(idx.len());
+            for (&i, v) in merged.iter().zip(&val) {
+                // n fits u32: checked by the caller.
+                let i = i as u32;
+                match (0..LANES).rev().find(|&l| v[l] != 0.0) {
+                    Some(0) => {
+                        single.idx.push(i);
+                        single.val.push(Single([v[0]]));
+                    }
+                    Some(1) => {
+                        pair.idx.push(i);
+                        pair.val.push(Pair([v[0], v[1]]));
+                    }
+                    Some(_) => {
+                        wide.idx.push(i);
+                        wide.val.push(*v);
+                    }
+                    // A zero in every walk (an underflowed weight) adds nothing.
+                    None => {}
+                }
+            }
+            wide.close_column();
+            pair.close_column();
+            single.close_column();
         }
         let mut inv_pi = vec![Lanes([1.0; LANES]); n];
         for (w, pi) in pis.iter().enumerate() {
@@ -97,9 +184,9 @@ impl Union {
             }
         }
         Union {
-            ptr,
-            idx,
-            val,
+            wide,
+            pair,
+            single,
             inv_pi,
         }
     }
@@ -121,61 +208,124 @@ fn merge_into(a: &[usize], b: &[usize], out: &mut Vec<usize>) {
 
 crate::simd::multiversion! {
     /// out_i = sum_j A_ij x_j per lane, by rows.
-    fn gather_rows(ptr: &[usize], idx: &[u32], val: &[Lanes], x: &[Lanes], out: &mut [Lanes])
-        => gather_rows_kernel
+    fn gather_rows(u: &Union, x: &[Lanes], out: &mut [Lanes]) => gather_rows_kernel
 }
 
 #[inline(always)]
-fn gather_rows_kernel(ptr: &[usize], idx: &[u32], val: &[Lanes], x: &[Lanes], out: &mut [Lanes]) {
+fn gather_rows_kernel(u: &Union, x: &[Lanes], out: &mut [Lanes]) {
+    #[cfg(target_arch = "x86_64")]
+    let avx = std::arch::is_x86_feature_detected!("avx");
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx = false;
     for (i, o) in out.iter_mut().enumerate() {
-        let r = ptr[i]..ptr[i + 1];
-        let (idx, val) = (&idx[r.clone()], &val[r]);
-        // Four sums per lane: the adds of one entry need not wait for the last one's.
-        let mut acc = [ZERO; 4];
-        let (ic, vc) = (idx.chunks_exact(4), val.chunks_exact(4));
-        let (ir, vr) = (ic.remainder(), vc.remainder());
-        for (i4, v4) in ic.zip(vc) {
-            for k in 0..4 {
-                let xj = &x[i4[k] as usize];
-                for w in 0..LANES {
-                    acc[k][w] += v4[k][w] * xj[w];
-                }
-            }
+        *o = ZERO;
+        add_wide_row(&u.wide, i, x, o, avx);
+        add_row(&u.pair, i, x, o);
+        add_row(&u.single, i, x, o);
+    }
+}
+
+/// [`add_row`] for the wide band: LLVM splits its lanes into two halves (measured), so with
+/// AVX it is written as whole-register operations (multiplications and additions in the
+/// same order, so the same bits either way).
+#[inline(always)]
+fn add_wide_row(band: &Band<Lanes>, i: usize, x: &[Lanes], o: &mut Lanes, avx: bool) {
+    let (idx, val) = band.column(i);
+    #[cfg(target_arch = "x86_64")]
+    if avx {
+        // SAFETY: AVX support was checked at run time by the caller.
+        let s = unsafe { wide_dot_avx(idx, val, x) };
+        for (t, v) in o.0.iter_mut().zip(s) {
+            *t += v;
         }
-        for (&j, v) in ir.iter().zip(vr) {
-            let xj = &x[j as usize];
-            for w in 0..LANES {
-                acc[0][w] += v[w] * xj[w];
-            }
-        }
-        for w in 0..LANES {
-            o[w] = (acc[0][w] + acc[1][w]) + (acc[2][w] + acc[3][w]);
+        return;
+    }
+    let _ = avx;
+    add_row(band, i, x, o);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn wide_dot_avx(idx: &[u32], val: &[Lanes], x: &[Lanes]) -> [f64; LANES] {
+    use std::arch::x86_64::{_mm256_add_pd, _mm256_load_pd, _mm256_mul_pd, _mm256_setzero_pd};
+    // SAFETY (the loads): `Lanes` is four doubles aligned to 32 bytes.
+    let term = |v: &Lanes, xj: &Lanes| unsafe {
+        _mm256_mul_pd(_mm256_load_pd(v.0.as_ptr()), _mm256_load_pd(xj.0.as_ptr()))
+    };
+    let mut acc = [_mm256_setzero_pd(); 4];
+    let (ic, vc) = (idx.chunks_exact(4), val.chunks_exact(4));
+    let (ir, vr) = (ic.remainder(), vc.remainder());
+    for (i4, v4) in ic.zip(vc) {
+        for k in 0..4 {
+            acc[k] = _mm256_add_pd(acc[k], term(&v4[k], &x[i4[k] as usize]));
         }
     }
+    for (&j, v) in ir.iter().zip(vr) {
+        acc[0] = _mm256_add_pd(acc[0], term(v, &x[j as usize]));
+    }
+    let s = _mm256_add_pd(_mm256_add_pd(acc[0], acc[1]), _mm256_add_pd(acc[2], acc[3]));
+    let mut out = Lanes([0.0; LANES]);
+    // SAFETY: as the loads.
+    unsafe { std::arch::x86_64::_mm256_store_pd(out.0.as_mut_ptr(), s) };
+    out.0
+}
+
+/// o += row i of `band` times x, in its lanes.
+#[inline(always)]
+fn add_row<const N: usize, V: Width<N>>(band: &Band<V>, i: usize, x: &[Lanes], o: &mut Lanes) {
+    let (idx, val) = band.column(i);
+    // Four sums per lane: the adds of one entry need not wait for the last one's.
+    let mut acc = [[0.0; N]; 4];
+    let (ic, vc) = (idx.chunks_exact(4), val.chunks_exact(4));
+    let (ir, vr) = (ic.remainder(), vc.remainder());
+    for (i4, v4) in ic.zip(vc) {
+        for k in 0..4 {
+            acc[k] = madd(acc[k], v4[k].values(), &x[i4[k] as usize].0);
+        }
+    }
+    for (&j, v) in ir.iter().zip(vr) {
+        acc[0] = madd(acc[0], v.values(), &x[j as usize].0);
+    }
+    for (l, t) in o.0.iter_mut().take(N).enumerate() {
+        *t += (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+    }
+}
+
+/// a + v x, with x's first N lanes.
+#[inline(always)]
+fn madd<const N: usize>(a: [f64; N], v: &[f64; N], x: &[f64; LANES]) -> [f64; N] {
+    std::array::from_fn(|l| a[l] + v[l] * x[l])
 }
 
 crate::simd::multiversion! {
     /// out += the columns j of `active` times x_j, per lane (x_j zero in the lanes that
     /// leave state j out).
-    fn scatter_columns(ptr: &[usize], idx: &[u32], val: &[Lanes], active: &[(usize, Lanes)],
-        out: &mut [Lanes]) => scatter_columns_kernel
+    fn scatter_columns(u: &Union, active: &[(usize, Lanes)], out: &mut [Lanes])
+        => scatter_columns_kernel
 }
 
 #[inline(always)]
-fn scatter_columns_kernel(
-    ptr: &[usize],
-    idx: &[u32],
-    val: &[Lanes],
-    active: &[(usize, Lanes)],
+fn scatter_columns_kernel(u: &Union, active: &[(usize, Lanes)], out: &mut [Lanes]) {
+    for &(j, xj) in active {
+        add_column(&u.wide, j, &xj, out);
+        add_column(&u.pair, j, &xj, out);
+        add_column(&u.single, j, &xj, out);
+    }
+}
+
+/// out += column j of `band` times xj, in its lanes.
+#[inline(always)]
+fn add_column<const N: usize, V: Width<N>>(
+    band: &Band<V>,
+    j: usize,
+    xj: &Lanes,
     out: &mut [Lanes],
 ) {
-    for &(j, xj) in active {
-        let r = ptr[j]..ptr[j + 1];
-        for (&i, v) in idx[r.clone()].iter().zip(&val[r]) {
-            let o = &mut out[i as usize];
-            for w in 0..LANES {
-                o[w] += v[w] * xj[w];
-            }
+    let (idx, val) = band.column(j);
+    for (&i, v) in idx.iter().zip(val) {
+        let (v, o) = (v.values(), &mut out[i as usize].0);
+        for l in 0..N {
+            o[l] += v[l] * xj.0[l];
         }
     }
 }
@@ -227,10 +377,10 @@ impl Union {
         }
         if 3 * w.active.len() < w.alpha.len() {
             w.pred.fill(ZERO);
-            scatter_columns(&self.ptr, &self.idx, &self.val, &w.active, &mut w.pred);
+            scatter_columns(self, &w.active, &mut w.pred);
             dropped
         } else {
-            gather_rows(&self.ptr, &self.idx, &self.val, &w.x, &mut w.pred);
+            gather_rows(self, &w.x, &mut w.pred);
             ZERO
         }
     }
@@ -359,7 +509,9 @@ pub(crate) fn log_likelihoods(
             (None, None) => {}
         }
     }
-    // One walk alone gains nothing from the fused layout.
+    // One walk alone gains nothing from the fused layout. Longest reach first: the lanes
+    // of an entry beyond a walk's reach are zero from that walk's lane on.
+    dense.sort_by_key(|&(k, _)| std::cmp::Reverse(walks[k].nnz()));
     if dense.len() > 1 {
         for group in dense.chunks(LANES) {
             let ws: Vec<&Transition> = group.iter().map(|&(k, _)| walks[k]).collect();
@@ -383,119 +535,4 @@ pub(crate) fn log_likelihoods(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::hmm::gaussian::GaussianKernel;
-    use crate::mesh::ring_disk;
-
-    /// Emissions of sharpness `sharp` around a point moving on a circle, which jumps to the
-    /// opposite side at frame 30 when `jump`.
-    fn emissions(c: &[[f64; 2]], sharp: f64, jump: bool) -> Vec<f64> {
-        let mut le = Vec::new();
-        for t in 0..60 {
-            let a = 0.05 * t as f64;
-            let r = if jump && t >= 30 { -0.5 } else { 0.5 };
-            let target = [r * a.cos(), r * a.sin()];
-            le.extend(
-                c.iter()
-                    .map(|p| -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))),
-            );
-        }
-        le
-    }
-
-    /// Each walk's fused log-likelihood against `scaled::log_likelihood` alone (the
-    /// separate probes), to 1e-12 relative: the sums run in another order, and each of
-    /// the 60 steps may differ by rounding (1e-16) or by what a pruned product left out
-    /// (under PRUNE_TOL = 1e-13 of the step). Returns the first fused pass's own results.
-    fn assert_as_separate(
-        k: &GaussianKernel,
-        le: &[f64],
-        steps: &[f64],
-        shape: f64,
-    ) -> Vec<Option<f64>> {
-        let got = k.log_likelihoods(le, steps, shape, 3.0, None).unwrap();
-        let walks: Vec<Transition> = steps
-            .iter()
-            .map(|&s| k.ring(s, shape, 3.0).unwrap())
-            .collect();
-        let lps: Vec<Vec<f64>> = walks
-            .iter()
-            .map(|t| t.stationary().unwrap().iter().map(|p| p.ln()).collect())
-            .collect();
-        for ((t, lp), g) in walks.iter().zip(&lps).zip(&got) {
-            let want = scaled::log_likelihood(le, t, lp).unwrap();
-            assert!((g - want).abs() <= 1e-12 * want.abs(), "{g} vs {want}");
-        }
-        // The first fused group's own results.
-        let walks = &walks[..walks.len().min(LANES)];
-        let refs: Vec<&Transition> = walks.iter().collect();
-        let pis: Vec<&[f64]> = walks.iter().map(|t| t.closed_form().unwrap()).collect();
-        let pr: Vec<&[f64]> = lps[..walks.len()].iter().map(Vec::as_slice).collect();
-        fused_forward(le, &refs, &pis, &pr)
-    }
-
-    /// Broad emissions (every state active: the active-state recursion refuses them, so
-    /// the fused pass runs) under Gaussian and annular walks, three and five at once (two
-    /// groups).
-    #[test]
-    fn fused_pass_equals_separate_passes() {
-        let mesh = ring_disk(6, 16).unwrap();
-        let c = mesh.centroids();
-        let k = GaussianKernel::new(&mesh, 0.6).unwrap();
-        let le = emissions(&c, 5.0, false);
-        for shape in [0.0, 1.5] {
-            let fused = assert_as_separate(&k, &le, &[0.2, 0.15, 0.1], shape);
-            assert!(fused.iter().all(Option::is_some), "{fused:?}");
-        }
-        assert_as_separate(&k, &le, &[0.2, 0.17, 0.15, 0.12, 0.1], 0.0);
-    }
-
-    /// A jump that a short walk cannot follow in linear space: its lane leaves the fused
-    /// pass (the separate pass goes to log space), the longer walk's stays.
-    #[test]
-    fn a_walk_that_underflows_is_run_alone() {
-        let mesh = ring_disk(6, 16).unwrap();
-        let c = mesh.centroids();
-        let k = GaussianKernel::new(&mesh, 0.6).unwrap();
-        let le = emissions(&c, 300.0, true);
-        let fused = assert_as_separate(&k, &le, &[0.2, 0.03], 0.0);
-        assert!(fused[0].is_some() && fused[1].is_none(), "{fused:?}");
-    }
-
-    #[test]
-    fn bad_input_is_refused_by_name() {
-        let mesh = ring_disk(4, 16).unwrap();
-        let k = GaussianKernel::new(&mesh, 0.3).unwrap();
-        let m = k.n_states();
-        let le = emissions(&mesh.centroids(), 5.0, false);
-        let arg = |r: Result<Vec<f64>>| match r.unwrap_err() {
-            Error::InvalidArgument { arg, .. } => arg,
-            e => panic!("{e}"),
-        };
-        assert_eq!(
-            arg(k.log_likelihoods(&le, &[0.05, 0.2], 0.0, 3.0, None)),
-            "step"
-        );
-        assert_eq!(
-            arg(k.log_likelihoods(&le, &[f64::NAN], 0.0, 3.0, None)),
-            "step"
-        );
-        assert_eq!(arg(k.log_likelihoods(&le, &[], 0.0, 3.0, None)), "steps");
-        assert_eq!(
-            arg(k.log_likelihoods(&le[1..], &[0.05], 0.0, 3.0, None)),
-            "log_emission"
-        );
-        let mut nan = le.clone();
-        nan[7] = f64::NAN;
-        assert_eq!(
-            arg(k.log_likelihoods(&nan, &[0.05], 0.0, 3.0, None)),
-            "log_emission"
-        );
-        let short = vec![0.0; m - 1];
-        assert_eq!(
-            arg(k.log_likelihoods(&le, &[0.05], 0.0, 3.0, Some(&short))),
-            "log_prior"
-        );
-    }
-}
+mod tests;

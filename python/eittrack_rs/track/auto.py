@@ -240,8 +240,8 @@ class AutoTracker:
 
     def fit(self, y: np.ndarray, *, step="auto", prior=None, keep=False, workers=1) -> Fit:
         """The choices for one sequence (T, n_meas), already validated, and the final pass's
-        posterior. ``workers``: threads for the step search's first probes
-        (:func:`estimate_step_ml`)."""
+        posterior. ``workers`` > 1: the final pass at the guessed step runs beside the step
+        search's first probes (:func:`step_search`)."""
         times = {"state mesh and dictionary": self.build_seconds}
         t0 = time.perf_counter()
         p0 = first_state_prior(prior, self.state_mesh.n_elements)

@@ -103,10 +103,10 @@ def estimate_step_ml(
     guess, or, when the frames are too noisy for one, Brent's bounded search over the
     whole range. ``bounds``: (lo, hi), default :func:`step_bounds`; ``prior``: the first
     state's distribution (None: stationary); ``kernel``: :func:`step_kernel` of these
-    bounds, if already built. ``workers`` > 1: the search's first three probes (the guess
-    and its neighbours, which it needs unless the optimum lies far below) run side by side
-    on that many threads; the result is the same. Returns (step, its log-likelihood,
-    number of likelihood evaluations)."""
+    bounds, if already built. The search's first three probes (the guess and its
+    neighbours, which it needs unless the optimum lies far below) run as one fused pass;
+    ``workers`` > 1: :func:`step_search`'s speculation beside it. Returns (step, its
+    log-likelihood, number of likelihood evaluations)."""
     return step_search(
         log_emission, state_mesh, bounds=bounds, prior=prior, kernel=kernel, workers=workers
     )[:3]
@@ -149,21 +149,31 @@ def step_search(
         start = np.log(max(guess, lo))
         clip = lambda x: float(min(max(x, log_bounds[0]), log_bounds[1]))  # noqa: E731
         first = [clip(x) for x in (start, start - STEP_LOG_TOL, start + STEP_LOG_TOL)]
-        if workers > 1:
-            pool = ThreadPoolExecutor(max_workers=min(workers, len(first)))
+
+        def probe_first():
+            # The three walks in one fused pass (`GaussianKernel.log_likelihoods`): about
+            # 0.7 of the time of three separate passes at 20 dB (docs/likelihood.md).
+            xs = sorted(set(first))
+            lls = kernel.log_likelihoods(
+                np.ascontiguousarray(log_emission, dtype=np.float64),
+                [float(np.exp(x)) for x in xs],
+                0.0,
+                CUTOFF,
+                None if prior is None else log_first(prior, None),
+            )
+            cache.update((x, -float(ll)) for x, ll in zip(xs, lls))
+
+        if workers > 1 and speculate is not None:
+            pool = ThreadPoolExecutor(max_workers=1)
             try:
-                # Longest first, so that the two threads finish together: the speculation
-                # (a forward-backward pass), then the probes by falling step (a pass costs
-                # as the kernel's reach squared: the longest step's 1.5x the guess's).
-                if speculate is not None:
-                    ahead = pool.submit(speculate, float(np.exp(first[0])))
-                probes = [pool.submit(negll, x) for x in sorted(first, reverse=True)]
-                for f in probes:
-                    f.result()
+                ahead = pool.submit(speculate, float(np.exp(first[0])))
+                probe_first()
             finally:
                 # The speculation goes on beside the rest of the search; it is waited for
                 # only if the search ends at the guess.
                 pool.shutdown(wait=False)
+        else:
+            probe_first()
         best = bracket_search(negll, start, log_bounds, STEP_LOG_TOL)[0]
         if ahead is not None and best == first[0]:
             spec = (float(np.exp(best)), ahead.result())
