@@ -496,6 +496,23 @@ pub(crate) fn assert_same_posterior(
     }
 }
 
+/// 60 frames of emissions of sharpness `sharp` around a point moving on a circle, which
+/// jumps to the opposite side at frame 30 when `jump` (over states at centroids `c`).
+#[cfg(test)]
+pub(crate) fn moving_point_emissions(c: &[[f64; 2]], sharp: f64, jump: bool) -> Vec<f64> {
+    let mut le = Vec::new();
+    for t in 0..60 {
+        let a = 0.05 * t as f64;
+        let r = if jump && t >= 30 { -0.5 } else { 0.5 };
+        let target = [r * a.cos(), r * a.sin()];
+        le.extend(
+            c.iter()
+                .map(|p| -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))),
+        );
+    }
+    le
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -511,16 +528,7 @@ mod tests {
         let trans = k.transition(0.12, 3.0).unwrap();
         let m = c.len();
         let lp: Vec<f64> = trans.stationary().unwrap().iter().map(|p| p.ln()).collect();
-        let mut le = Vec::new();
-        for t in 0..60 {
-            let a = 0.05 * t as f64;
-            let r = if jump && t >= 30 { -0.5 } else { 0.5 };
-            let target = [r * a.cos(), r * a.sin()];
-            le.extend(
-                c.iter()
-                    .map(|p| -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))),
-            );
-        }
+        let le = moving_point_emissions(&c, sharp, jump);
         let pos: Vec<f64> = c.iter().flat_map(|p| [p[0], p[1]]).collect();
         assert_eq!(pos.len(), 2 * m);
         (trans, le, lp, pos)

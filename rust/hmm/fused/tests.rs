@@ -2,23 +2,8 @@
 
 use super::*;
 use crate::hmm::gaussian::GaussianKernel;
+use crate::hmm::scaled::moving_point_emissions as emissions;
 use crate::mesh::ring_disk;
-
-/// Emissions of sharpness `sharp` around a point moving on a circle, which jumps to the
-/// opposite side at frame 30 when `jump`.
-fn emissions(c: &[[f64; 2]], sharp: f64, jump: bool) -> Vec<f64> {
-    let mut le = Vec::new();
-    for t in 0..60 {
-        let a = 0.05 * t as f64;
-        let r = if jump && t >= 30 { -0.5 } else { 0.5 };
-        let target = [r * a.cos(), r * a.sin()];
-        le.extend(
-            c.iter()
-                .map(|p| -sharp * ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2))),
-        );
-    }
-    le
-}
 
 /// Each walk's fused log-likelihood against `scaled::log_likelihood` alone (the
 /// separate probes), to 1e-12 relative: the sums run in another order, and each of
