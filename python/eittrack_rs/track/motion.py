@@ -95,7 +95,6 @@ def estimate_step_ml(
     bounds: tuple[float, float] | None = None,
     prior=None,
     kernel=None,
-    workers: int = 1,
 ) -> tuple[float, float, int]:
     """The motion step that maximises the forward-algorithm likelihood of one sequence's
     log-emissions (T, M) over a continuous range, to a relative precision of
@@ -104,12 +103,9 @@ def estimate_step_ml(
     whole range. ``bounds``: (lo, hi), default :func:`step_bounds`; ``prior``: the first
     state's distribution (None: stationary); ``kernel``: :func:`step_kernel` of these
     bounds, if already built. The search's first three probes (the guess and its
-    neighbours, which it needs unless the optimum lies far below) run as one fused pass;
-    ``workers`` > 1: :func:`step_search`'s speculation beside it. Returns (step, its
-    log-likelihood, number of likelihood evaluations)."""
-    return step_search(
-        log_emission, state_mesh, bounds=bounds, prior=prior, kernel=kernel, workers=workers
-    )[:3]
+    neighbours, which it needs unless the optimum lies far below) run as one fused pass.
+    Returns (step, its log-likelihood, number of likelihood evaluations)."""
+    return step_search(log_emission, state_mesh, bounds=bounds, prior=prior, kernel=kernel)[:3]
 
 
 def step_search(
