@@ -3,18 +3,23 @@ sequence of the multi scenario (rep 0 at 40 dB, up to 3 targets) against ``et.tr
 (the single-target tracker, on the scenario's forward mesh) on the same frames, and
 ``et.OnlineMultiTracker`` (lag 5) frames per second. Wall and process (CPU) time; BLAS pinned
 to one thread so that the figures are one core's. Targets: track_multi <= 2 s and <= 20x
-et.track; online >= 500 frames/s.
+et.track; online >= 500 frames/s. With ``--survey R``, also every sequence of reps 0..R-1 of the
+scenario at each SNR (the experiment's seed): track_multi's CPU time and its ratio to et.track
+on each, which vary with the sequence (how many targets, how close, how many sweeps).
 
-    /work/venv/bin/python benches/bench_multi.py
+    /work/venv/bin/python benches/bench_multi.py [--survey 5]
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 import eittrack_rs as et  # noqa: E402
 from eittrack_rs.experiment.config import Config  # noqa: E402
@@ -27,7 +32,29 @@ def timed(f):
     return out, time.perf_counter() - w, time.process_time() - c
 
 
+def survey(reps: int) -> None:
+    cfg = Config(reps=reps)
+    s = build_multi_setup(cfg)
+    rows = []
+    for si, snr in enumerate(cfg.snrs):
+        for rep in range(reps):
+            _, y = sequence(s, cfg.seed, rep, si)
+            _, _, cm = timed(lambda y=y: et.track_multi(y, None, model=s.model))
+            _, _, cs = timed(lambda y=y: et.track(y, s.forward_mesh))
+            rows.append((cm, cm / cs))
+            print(f"  {snr:.0f} dB rep {rep}: track_multi {cm:.2f} s CPU, {cm / cs:.1f}x et.track")
+    a = np.array(rows)
+    print(
+        f"survey, {len(a)} sequences: track_multi {a[:, 0].min():.2f}-{a[:, 0].max():.2f} s CPU "
+        f"(median {np.median(a[:, 0]):.2f}), {a[:, 1].min():.1f}-{a[:, 1].max():.1f}x et.track "
+        f"(median {np.median(a[:, 1]):.1f}x; {(a[:, 1] <= 20).sum()} at most 20x)"
+    )
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--survey", type=int, default=0, metavar="R", help="reps per SNR to survey")
+    args = ap.parse_args()
     cfg = Config(reps=1, frames=500, snrs=(40.0,))
     s = build_multi_setup(cfg)
     _, y = sequence(s, 0, 0, 0)
@@ -42,6 +69,8 @@ def main() -> None:
     ot.set_step(r.step)
     _, wo, co = timed(lambda: [ot.update(f) for f in y])
     print(f"OnlineMultiTracker: {len(y) / wo:.0f} frames/s wall, {len(y) / co:.0f} frames/s CPU")
+    if args.survey:
+        survey(args.survey)
 
 
 if __name__ == "__main__":

@@ -196,23 +196,29 @@ def test_joint_likelihood_comparison_does_not_depend_on_units():
 
 
 def test_amplitude_cost_is_the_marginal_over_the_prior(small_model_and_frames):
-    """One more target's emission with its amplitude integrated over the prior, present -
-    amplitude_cost, against quadrature of the Gaussian likelihood ratio of the frame with and
-    without the target, exp(-(|r - b u_i|^2 - |r|^2) / (2 sigma^2)), times N(b; a0 n_i,
+    """One more target's emission with its amplitude integrated over the prior (the scan
+    given the prior) against quadrature of the Gaussian likelihood ratio of the frame with
+    and without the target, exp(-(|r - b u_i|^2 - |r|^2) / (2 sigma^2)), times N(b; a0 n_i,
     (s n_i)^2) over b. Without mismatch (rho^2 = 0) the scan's profiled likelihood is exact
     for one target, so the two agree to the quadrature's accuracy (1e-7) on every state
-    with a positive projection."""
+    with a positive projection. The scan's own pricing is the profiled scan less
+    ``amplitude_cost`` (which re-prices cached emissions), to rounding (1e-12)."""
     from scipy.integrate import quad
 
     model, y = small_model_and_frames
     sigma2 = 1e-6 * float(np.mean(y**2))
     signal, basis = np.zeros_like(y[:1]), np.zeros((1, 0, y.shape[1]))
-    present, absent = model.one_more(y[:1], signal, basis, sigma2, 0.0, float(model.n_meas))
+    dof = float(model.n_meas)
+    present, absent = model.one_more(y[:1], signal, basis, sigma2, 0.0, dof)
     x = y[0] @ model.directions.T
     a0 = float(np.median(x[x > 0] / model.scales[x > 0]))
     prior = (a0, 0.3 * a0)
-    cost = model.amplitude_cost(y[:1], signal, prior, sigma2, 0.0, float(model.n_meas))
-    got = (present - cost - absent[:, None])[0]
+    priced, absent2 = model.one_more(y[:1], signal, basis, sigma2, 0.0, dof, prior)
+    np.testing.assert_array_equal(absent2, absent)
+    cost = model.amplitude_cost(y[:1], signal, prior, sigma2, 0.0, dof)
+    scale = np.abs(present).max() + np.abs(cost).max()
+    np.testing.assert_allclose(priced, present - cost, rtol=0, atol=1e-12 * scale)
+    got = (priced - absent[:, None])[0]
     for i in np.flatnonzero(x > 0)[:: max(1, int((x > 0).sum()) // 12)]:
         mu, sd = a0 * model.scales[i], 0.3 * a0 * model.scales[i]
         half = 12 * max(sd, np.sqrt(sigma2))
@@ -227,3 +233,74 @@ def test_amplitude_cost_is_the_marginal_over_the_prior(small_model_and_frames):
         val, _ = quad(f, lo, hi, points=sorted({x[i], mu}), limit=400, epsabs=0, epsrel=1e-11)
         want = x[i] ** 2 / (2 * sigma2) + np.log(val)
         assert abs(got[i] - want) < 1e-7 * max(1.0, abs(want)), (i, got[i], want)
+
+
+def reference_fit(model, y, states):
+    """``JointLikelihood.fit`` by scipy's NNLS (Lawson-Hanson on a QR of the design, not the
+    normal equations) and numpy's Householder QR for the fitted span (signs as the
+    Gram-Schmidt's: each row's own R diagonal positive; zero rows stay zero)."""
+    from scipy.optimize import nnls
+
+    t, k = states.shape
+    n = y.shape[1]
+    width = k * (1 + model.correction.shape[1])
+    c = model.joint.contributions_batch(np.ascontiguousarray(states), model.target)
+    signal, basis, amp = np.zeros((t, n)), np.zeros((t, width, n)), np.zeros((t, k))
+    for ti in range(t):
+        live = np.flatnonzero(states[ti] >= 0)
+        if live.size == 0:
+            continue
+        a, _ = nnls(c[ti, live].T, y[ti])
+        amp[ti, live] = a
+        rows = np.concatenate([c[ti, live], *model.correction[states[ti, live]]])
+        # A state with fewer correction directions has zero rows: no direction, and a
+        # QR through a zero column would rotate the ones after it.
+        nz = np.linalg.norm(rows, axis=1) > 0
+        qn, r = np.linalg.qr(rows[nz].T)
+        q = np.zeros_like(rows)
+        q[nz] = (qn * np.sign(np.diag(r))).T
+        fitted = a @ c[ti, live]
+        q_corr = q[live.size :]
+        signal[ti] = fitted + ((y[ti] - fitted) @ q_corr.T) @ q_corr
+        basis[ti, : len(q)] = q
+    return signal, basis, amp
+
+
+def test_fit_matches_scipy_nnls_and_a_qr(small_model_and_frames):
+    """The joint fit (rust/hmm/joint_fit.rs: NNLS on the normal equations, Gram-Schmidt)
+    against scipy's NNLS and numpy's QR (:func:`reference_fit`) on sets of 0-3 states,
+    including frames where an amplitude is held at 0 (a target on the frame's negated
+    response). 1e-9 relative: the normal equations square the contributions' condition
+    number (nearby states' responses are close)."""
+    model, y0 = small_model_and_frames
+    rng = np.random.default_rng(8)
+    m = model.n_states
+    t = 24
+    states = np.full((t, 3), -1, dtype=np.int64)
+    for ti in range(t):
+        kk = ti % 4
+        states[ti, :kk] = rng.choice(m, size=kk, replace=False)
+    c = model.joint.contributions_batch(states, model.target)
+    amps = rng.uniform(-0.5, 1.5, size=(t, 3))  # negative: the NNLS constraint binds
+    y = np.einsum("tk,tkn->tn", amps, c) + 1e-3 * np.abs(y0).max() * rng.standard_normal(
+        (t, y0.shape[1])
+    )
+    amp = np.zeros((t, 3))
+    signal, basis = model.fit(y, states, amp)
+    ref_signal, ref_basis, ref_amp = reference_fit(model, y, states)
+    scale = np.abs(y).max()
+    np.testing.assert_allclose(signal, ref_signal, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(basis, ref_basis, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(amp, ref_amp, rtol=0, atol=1e-9 * np.abs(ref_amp).max())
+    assert (amp[states < 0] == 0).all() and (ref_amp == 0).any()
+    assert np.abs(signal[(states < 0).all(axis=1)]).max() == 0.0
+
+
+def test_fit_bad_input_is_named():
+    f, s = np.ones((2, 4)), np.zeros((2, 1), dtype=np.int64)
+    c, corr = np.ones((2, 1, 4)), np.zeros((3, 1, 4))
+    err = _core.EitError
+    raises_named(err, "contributions", _core.fit_frames, f, s, np.ones((2, 2, 4)), corr)
+    raises_named(err, "corrections", _core.fit_frames, f, s, c, np.zeros((3, 1, 5)))
+    raises_named(err, "states", _core.fit_frames, f, np.full((2, 1), 3), c, corr)
+    raises_named(err, "frames", _core.fit_frames, np.full((2, 4), np.nan), s, c, corr)

@@ -108,23 +108,36 @@ def test_bad_input_is_named():
     raises_named(err, "dof", scan.scan, y, y, b, 1.0, g, 0.0)
     raises_named(err, "y", scan.scan, np.full((2, 3), np.nan), y, b, 1.0, g, 3.0)
     raises_named(err, "directions", _core.TargetScan, np.full((2, 3), np.inf))
+    # An amplitude prior: positive and finite, and the states' scales to state it in.
+    raises_named(err, "scales", _core.TargetScan, np.eye(3), np.ones(2))
+    raises_named(err, "scales", _core.TargetScan, np.eye(3), np.array([1.0, 0.0, 1.0]))
+    raises_named(err, "prior", scan.scan, y, y, b, 1.0, g, 3.0, (1.0, 1.0))
+    raises_named(err, "prior", scan.amplitude_cost, y, np.ones(2), 1.0, g, 3.0, (1.0, 1.0))
+    scaled = _core.TargetScan(np.eye(3), np.ones(3))
+    for bad in ((0.0, 1.0), (1.0, np.nan), (-1.0, -1.0)):
+        raises_named(err, "prior", scaled.scan, y, y, b, 1.0, g, 3.0, bad)
+    raises_named(err, "x", scaled.amplitude_cost, y, np.ones(3), 1.0, g, 3.0, (1.0, 1.0))
     raises_named(err, "signal2", _core.mixture_log_lik, np.ones(3), np.ones(2), 1.0, g, 3, 3.0)
 
 
-def test_orthonormal_rows_match_a_qr():
-    """Gram-Schmidt's rows are the Q of a Householder QR of the rows (numpy's, an
+def test_fitted_basis_is_a_qr_of_the_rows():
+    """The joint fit's basis (``_core.fit_frames``: Gram-Schmidt on a target's contribution
+    and then its corrections) is the Q of a Householder QR of those rows (numpy's, an
     independent algorithm), each with the sign of its R diagonal, and a row in the span of
     those before it gives zero. 1e-10: six well-conditioned rows of 40 lose a few ulp per
     projection."""
     rng = np.random.default_rng(3)
     c = rng.standard_normal((6, 40))
     c[3] = 2.0 * c[0] - c[2]  # dependent: zero
-    q = _core.orthonormal_rows(c)
+    frame, states = rng.standard_normal((1, 40)), np.zeros((1, 1), dtype=np.int64)
+    _, basis, _ = _core.fit_frames(frame, states, c[None, :1], c[None, 1:])
+    q = basis[0]
     keep = [0, 1, 2, 4, 5]
     qr_q, qr_r = np.linalg.qr(c[keep].T)
     np.testing.assert_allclose(q[keep], (qr_q * np.sign(np.diag(qr_r))).T, atol=1e-10)
     assert np.abs(q[3]).max() < 1e-10
-    raises_named(_core.EitError, "c", _core.orthonormal_rows, np.full((2, 3), np.nan))
+    bad = np.where(np.arange(5)[None, :, None] == 2, np.nan, c[None, 1:])
+    raises_named(_core.EitError, "corrections", _core.fit_frames, frame, states, c[None, :1], bad)
 
 
 def test_predict_log_matches_scipy():

@@ -21,7 +21,7 @@ __all__ = [
     "JointModel",
     "TargetScan",
     "mixture_log_lik",
-    "orthonormal_rows",
+    "fit_frames",
     "jac_matrix",
     "neighbour_stationary",
     "viterbi",
@@ -141,15 +141,33 @@ class JointModel:
 class TargetScan:
     """Each state's log-likelihood as one more target beside fitted others."""
 
-    def __new__(cls, directions: _F64) -> TargetScan: ...
+    def __new__(cls, directions: _F64, scales: _F64 | None = None) -> TargetScan: ...
     def scan(
-        self, y: _F64, signal: _F64, basis: _F64, sigma2: float, rho2: _F64, dof: float
+        self,
+        y: _F64,
+        signal: _F64,
+        basis: _F64,
+        sigma2: float,
+        rho2: _F64,
+        dof: float,
+        prior: tuple[float, float] | None = None,
     ) -> tuple[_F64, _F64]: ...
+    def amplitude_cost(
+        self,
+        x: _F64,
+        signal2: _F64,
+        sigma2: float,
+        rho2: _F64,
+        dof: float,
+        prior: tuple[float, float],
+    ) -> _F64: ...
 
 def mixture_log_lik(
     resid2: _F64, signal2: _F64, sigma2: float, rho2: _F64, n_meas: int, dof: float
 ) -> _F64: ...
-def orthonormal_rows(c: _F64) -> _F64: ...
+def fit_frames(
+    frames: _F64, states: _I64, contributions: _F64, corrections: _F64
+) -> tuple[_F64, _F64, _F64]: ...
 def jac_matrix(jac: _F64, lam: float, p: float = 0.5) -> _F64: ...
 
 @final

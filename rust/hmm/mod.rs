@@ -9,6 +9,7 @@ pub mod emission;
 pub mod forward_backward;
 pub mod fused;
 pub mod gaussian;
+pub mod joint_fit;
 pub mod one_more;
 pub mod online;
 pub mod scaled;

@@ -31,6 +31,7 @@ pub struct Mixture {
     n: f64,
     dof: f64,
     ln_g: f64,
+    mean_rho2: f64,
 }
 
 impl Mixture {
@@ -59,7 +60,16 @@ impl Mixture {
             n: n_meas as f64,
             dof,
             ln_g: (rho2.len() as f64).ln(),
+            mean_rho2: rho2.iter().sum::<f64>() / rho2.len() as f64,
         })
+    }
+
+    /// The variance v / w of one more target's amplitude estimate on its unit direction in a
+    /// frame of fitted signal energy `signal2`: the Gaussian likelihood's variance at the
+    /// grid's mean ratio over the composite weight (the tempered likelihood's curvature is
+    /// w / v). As `JointLikelihood.amplitude_variance`.
+    pub fn amplitude_variance(&self, signal2: f64) -> f64 {
+        self.sigma2 + self.mean_rho2 / self.dof * signal2
     }
 
     /// `out[i]`: the mixture's log-likelihood of residual energy `resid2[i]` with signal
@@ -68,6 +78,38 @@ impl Mixture {
     pub fn log_lik(&self, resid2: &[f64], signal2: &[f64], out: &mut [f64]) {
         let mut terms = vec![0.0; self.rho2.len() * resid2.len()];
         mixture_kernel(self, resid2, signal2, out, &mut terms);
+    }
+}
+
+/// A target's amplitude prior N(a0, s^2) in units of area (`JointLikelihood.amplitude_prior`).
+pub struct AmplitudePrior {
+    a0: f64,
+    s2: f64,
+}
+
+impl AmplitudePrior {
+    pub fn new(a0: f64, s: f64) -> Result<Self> {
+        if !(a0.is_finite() && a0 > 0.0 && s.is_finite() && s > 0.0) {
+            return Err(Error::arg(
+                "prior",
+                format!("expected positive finite (a0, s), got ({a0}, {s})"),
+            ));
+        }
+        Ok(AmplitudePrior { a0, s2: s * s })
+    }
+
+    /// `out[i]`: what integrating the amplitude of one more target on state i over the prior
+    /// costs against profiling it (docs/multi-target.md, "The cost of a target"), for its
+    /// projection `x[i]` on the state's unit direction, the state's response per unit of
+    /// area `scales[i]` and the frame's amplitude variance `var`
+    /// ([`Mixture::amplitude_variance`]):
+    /// 1/2 ln(1 + s^2 n_i^2 / V) + (x_i - a0 n_i)^2 / (2 (V + s^2 n_i^2)).
+    fn costs(&self, x: &[f64], scales: &[f64], var: f64, out: &mut [f64]) {
+        for ((o, &xi), &ni) in out.iter_mut().zip(x).zip(scales) {
+            let spread = self.s2 * ni * ni;
+            let d = xi - self.a0 * ni;
+            *o = 0.5 * ln_normal(1.0 + spread / var) + d * d / (2.0 * (var + spread));
+        }
     }
 }
 
@@ -113,15 +155,17 @@ fn mixture_terms(
 }
 
 /// The states' unit directions d_i (M x n), kept transposed (n x M_p, M_p = M rounded up
-/// to a whole STATE_TILE, zero-padded) for [`products`].
+/// to a whole STATE_TILE, zero-padded) for [`products`], and optionally their responses per
+/// unit of area (M,), which an amplitude prior is stated in.
 pub struct TargetScan {
     dt: Vec<f64>,
     m: usize,
     n: usize,
+    scales: Option<Vec<f64>>,
 }
 
 impl TargetScan {
-    pub fn new(directions: Vec<f64>, n: usize) -> Result<Self> {
+    pub fn new(directions: Vec<f64>, n: usize, scales: Option<Vec<f64>>) -> Result<Self> {
         if n == 0 || directions.is_empty() || directions.len() % n != 0 {
             return Err(Error::arg(
                 "directions",
@@ -133,6 +177,14 @@ impl TargetScan {
         }
         ensure_finite("directions", &directions)?;
         let m = directions.len() / n;
+        if let Some(sc) = &scales {
+            if sc.len() != m || sc.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(Error::arg(
+                    "scales",
+                    format!("expected {m} positive finite values, one per state"),
+                ));
+            }
+        }
         let mp = m.div_ceil(STATE_TILE) * STATE_TILE;
         let mut dt = vec![0.0; n * mp];
         for (i, d) in directions.chunks(n).enumerate() {
@@ -140,7 +192,50 @@ impl TargetScan {
                 dt[c * mp + i] = v;
             }
         }
-        Ok(TargetScan { dt, m, n })
+        Ok(TargetScan { dt, m, n, scales })
+    }
+
+    /// The scales an amplitude prior needs, or an error naming `prior`.
+    fn scales_for(&self, prior: Option<&AmplitudePrior>) -> Result<Option<&[f64]>> {
+        match (prior, &self.scales) {
+            (None, _) => Ok(None),
+            (Some(_), Some(sc)) => Ok(Some(sc)),
+            (Some(_), None) => Err(Error::arg(
+                "prior",
+                "the scan was built without the states' scales, which an amplitude prior needs",
+            )),
+        }
+    }
+
+    /// (T x M, row-major) [`AmplitudePrior::costs`] of every state in frames whose
+    /// projections on the states' directions are `x` (T x M) and fitted signal energies
+    /// `signal2` (T,).
+    pub fn amplitude_costs(
+        &self,
+        x: &[f64],
+        signal2: &[f64],
+        mix: &Mixture,
+        prior: &AmplitudePrior,
+    ) -> Result<Vec<f64>> {
+        let m = self.m;
+        if x.len() != signal2.len() * m {
+            return Err(Error::arg(
+                "x",
+                format!(
+                    "expected ({}, {m}) values, one row per signal2, got {}",
+                    signal2.len(),
+                    x.len()
+                ),
+            ));
+        }
+        ensure_finite("x", x)?;
+        ensure_finite("signal2", signal2)?;
+        let scales = self.scales_for(Some(prior))?.unwrap_or_default();
+        let mut out = vec![0.0; x.len()];
+        for ((o, xt), &s2) in out.chunks_mut(m).zip(x.chunks(m)).zip(signal2) {
+            prior.costs(xt, scales, mix.amplitude_variance(s2), o);
+        }
+        Ok(out)
     }
 
     pub fn n_states(&self) -> usize {
@@ -154,7 +249,9 @@ impl TargetScan {
     /// (present (T x M, row-major), absent (T,)): each state's log-likelihood as one more
     /// target, and the others' alone, for frames `y` and the others' fitted `signal` (T x n)
     /// and orthonormal `basis` (T x K x n; all-zero rows are unused slots). A state that
-    /// gains nothing has the others' likelihood itself.
+    /// gains nothing has the others' likelihood itself. With a `prior`, each present value
+    /// is less what the target costs under it ([`AmplitudePrior::costs`] of the state's
+    /// projection on the residual, which the scan's product gives anyway).
     pub fn scan(
         &self,
         y: &[f64],
@@ -162,6 +259,7 @@ impl TargetScan {
         basis: &[f64],
         k: usize,
         mix: &Mixture,
+        prior: Option<&AmplitudePrior>,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
         let (n, m) = (self.n, self.n_states());
         let t = y.len() / n;
@@ -179,6 +277,8 @@ impl TargetScan {
         for (arg, v) in [("y", y), ("signal", signal), ("basis", basis)] {
             ensure_finite(arg, v)?;
         }
+        let scales = self.scales_for(prior)?;
+        let mut cost = vec![0.0; if prior.is_some() { m } else { 0 }];
         let mp = self.dt.len() / n;
         let mut present = vec![0.0; t * m];
         let mut absent = vec![0.0; t];
@@ -226,7 +326,15 @@ impl TargetScan {
                     let gain = (p.max(0.0).powi(2) / (1.0 - *s).max(MIN_RESIDUAL_NORM2)).min(r2);
                     (*p, *s) = (r2 - gain, s2 + gain);
                 }
-                mix.log_lik(resid, sig, &mut present[ti * m..(ti + 1) * m]);
+                let out = &mut present[ti * m..(ti + 1) * m];
+                mix.log_lik(resid, sig, out);
+                if let (Some(p), Some(sc)) = (prior, scales) {
+                    let x = &table[span.start * mp..span.start * mp + m];
+                    p.costs(x, sc, mix.amplitude_variance(s2), &mut cost);
+                    for (o, c) in out.iter_mut().zip(&cost) {
+                        *o -= c;
+                    }
+                }
                 let mut a = [0.0];
                 mix.log_lik(&[r2], &[s2], &mut a);
                 absent[ti] = a[0];
@@ -346,15 +454,53 @@ mod tests {
         assert!(Mixture::new(1.0, &[], 4, 4.0).is_err());
         assert!(Mixture::new(1.0, &[-0.1], 4, 4.0).is_err());
         assert!(Mixture::new(1.0, &[0.1], 4, 0.0).is_err());
-        assert!(TargetScan::new(vec![1.0; 5], 2).is_err());
-        assert!(TargetScan::new(vec![f64::NAN, 1.0], 2).is_err());
-        let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2).unwrap();
+        assert!(TargetScan::new(vec![1.0; 5], 2, None).is_err());
+        assert!(TargetScan::new(vec![f64::NAN, 1.0], 2, None).is_err());
+        assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![1.0, 1.0])).is_err());
+        assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![0.0])).is_err());
+        let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, None).unwrap();
         let mix = Mixture::new(1.0, &[0.0], 2, 2.0).unwrap();
         assert!(scan
-            .scan(&[1.0, 2.0], &[0.0, 0.0], &[1.0], 1, &mix)
+            .scan(&[1.0, 2.0], &[0.0, 0.0], &[1.0], 1, &mix, None)
             .is_err());
         assert!(scan
-            .scan(&[1.0, f64::NAN], &[0.0, 0.0], &[], 0, &mix)
+            .scan(&[1.0, f64::NAN], &[0.0, 0.0], &[], 0, &mix, None)
             .is_err());
+        assert!(AmplitudePrior::new(0.0, 1.0).is_err());
+        assert!(AmplitudePrior::new(1.0, f64::NAN).is_err());
+        let prior = AmplitudePrior::new(1.0, 0.5).unwrap();
+        // Without scales a prior cannot be priced.
+        assert!(scan
+            .scan(&[1.0, 2.0], &[0.0, 0.0], &[], 0, &mix, Some(&prior))
+            .is_err());
+        assert!(scan
+            .amplitude_costs(&[1.0, 2.0], &[0.0], &mix, &prior)
+            .is_err());
+        let scaled = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, Some(vec![1.0, 2.0])).unwrap();
+        assert!(scaled
+            .amplitude_costs(&[1.0], &[0.0], &mix, &prior)
+            .is_err());
+    }
+
+    /// The scan with a prior is the scan without less the costs, which are the formula's.
+    #[test]
+    fn prior_costs_are_subtracted_from_the_scan() {
+        let (sc, s) = (vec![0.7, 1.3, 2.0], 0.4);
+        let d = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.6, 0.8, 0.0];
+        let scan = TargetScan::new(d.to_vec(), 3, Some(sc.clone())).unwrap();
+        let mix = Mixture::new(0.2, &[0.0, 0.05], 3, 2.0).unwrap();
+        let prior = AmplitudePrior::new(0.9, s).unwrap();
+        let (y, signal) = ([1.5, -0.4, 0.3], [0.2, 0.1, 0.0]);
+        let (plain, _) = scan.scan(&y, &signal, &[], 0, &mix, None).unwrap();
+        let (priced, _) = scan.scan(&y, &signal, &[], 0, &mix, Some(&prior)).unwrap();
+        let s2: f64 = signal.iter().map(|v| v * v).sum();
+        let var = 0.2 + 0.025 / 2.0 * s2;
+        for i in 0..3 {
+            let x: f64 = (0..3).map(|c| d[i * 3 + c] * (y[c] - signal[c])).sum();
+            let spread = s * s * sc[i] * sc[i];
+            let want = 0.5 * (1.0 + spread / var).ln()
+                + (x - 0.9 * sc[i]).powi(2) / (2.0 * (var + spread));
+            assert!((plain[i] - priced[i] - want).abs() < 1e-12, "{i}");
+        }
     }
 }

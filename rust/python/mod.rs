@@ -211,7 +211,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<filters::PyKalmanFilter>()?;
     m.add_class::<filters::PyOnlineHmm>()?;
     m.add_function(wrap_pyfunction!(multi::mixture_log_lik, m)?)?;
-    m.add_function(wrap_pyfunction!(multi::orthonormal_rows, m)?)?;
+    m.add_function(wrap_pyfunction!(multi::fit_frames, m)?)?;
     m.add_function(wrap_pyfunction!(model::ring_disk, m)?)?;
     m.add_function(wrap_pyfunction!(model::jac_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(sequences::neighbour_stationary, m)?)?;

@@ -4,7 +4,8 @@ use super::model::PyForwardModel;
 use super::{c_slice, slice1, slice2, to_array2};
 use crate::error::{checked_count, ensure_finite, ensure_fits, Error};
 use crate::fem::multi::JointModel;
-use crate::hmm::one_more::{orthonormal_rows as gram_schmidt, Mixture, TargetScan};
+use crate::hmm::joint_fit::{fit_frames as fit_joint, Shapes};
+use crate::hmm::one_more::{AmplitudePrior, Mixture, TargetScan};
 use numpy::ndarray::Array3;
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
@@ -111,20 +112,54 @@ pub struct PyTargetScan {
 
 #[pymethods]
 impl PyTargetScan {
-    /// `directions` (M, n): the states' unit single-target responses.
+    /// `directions` (M, n): the states' unit single-target responses; `scales` (M,), their
+    /// responses per unit of area, which an amplitude prior is stated in.
     #[new]
-    fn new(directions: PyReadonlyArray2<'_, f64>) -> PyResult<Self> {
+    #[pyo3(signature = (directions, scales=None))]
+    fn new(
+        directions: PyReadonlyArray2<'_, f64>,
+        scales: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<Self> {
         let n = directions.shape()[1];
         let d = slice2(&directions, "directions")?.into_owned();
+        let sc = match &scales {
+            Some(a) => Some(slice1(a, "scales")?.into_owned()),
+            None => None,
+        };
         Ok(PyTargetScan {
-            inner: TargetScan::new(d, n)?,
+            inner: TargetScan::new(d, n, sc)?,
         })
+    }
+
+    /// (T, M) what one more target on each state costs under the amplitude prior
+    /// `prior` = (a0, s) (`hmm::one_more::AmplitudePrior::costs`), given its projections `x`
+    /// (T, M) on the states' directions and the frames' fitted signal energies `signal2`
+    /// (T,).
+    #[allow(clippy::too_many_arguments)] // the Python signature's
+    fn amplitude_cost<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyReadonlyArray2<'py, f64>,
+        signal2: PyReadonlyArray1<'py, f64>,
+        sigma2: f64,
+        rho2: PyReadonlyArray1<'py, f64>,
+        dof: f64,
+        prior: (f64, f64),
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (xv, sv) = (slice2(&x, "x")?, slice1(&signal2, "signal2")?);
+        let mix = Mixture::new(sigma2, &slice1(&rho2, "rho2")?, self.inner.n_meas(), dof)?;
+        let p = AmplitudePrior::new(prior.0, prior.1)?;
+        let scan = &self.inner;
+        let out = py.detach(|| scan.amplitude_costs(&xv, &sv, &mix, &p))?;
+        to_array2(py, out, sv.len(), scan.n_states())
     }
 
     /// (present (T, M), absent (T,)) for frames `y` (T, n), the others' fitted `signal`
     /// (T, n) and orthonormal `basis` (T, K, n), noise variance `sigma2`, the mismatch
-    /// ratio's grid `rho2` (G,) and the mismatch's channels `dof`.
+    /// ratio's grid `rho2` (G,) and the mismatch's channels `dof`; with `prior` = (a0, s),
+    /// present less what the target costs under it (`amplitude_cost`).
     #[allow(clippy::too_many_arguments)] // the Python signature's
+    #[pyo3(signature = (y, signal, basis, sigma2, rho2, dof, prior=None))]
     fn scan<'py>(
         &self,
         py: Python<'py>,
@@ -134,6 +169,7 @@ impl PyTargetScan {
         sigma2: f64,
         rho2: PyReadonlyArray1<'py, f64>,
         dof: f64,
+        prior: Option<(f64, f64)>,
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
         let n = self.inner.n_meas();
         let (t, k, nb) = basis.as_array().dim();
@@ -153,8 +189,11 @@ impl PyTargetScan {
             c_slice(&basis, "basis")?,
         );
         let mix = Mixture::new(sigma2, &slice1(&rho2, "rho2")?, n, dof)?;
+        let p = prior
+            .map(|(a0, s)| AmplitudePrior::new(a0, s))
+            .transpose()?;
         let scan = &self.inner;
-        let (present, absent) = py.detach(|| scan.scan(&yv, &sv, &bv, k, &mix))?;
+        let (present, absent) = py.detach(|| scan.scan(&yv, &sv, &bv, k, &mix, p.as_ref()))?;
         Ok((
             to_array2(py, present, t, scan.n_states())?,
             PyArray1::from_vec(py, absent),
@@ -194,16 +233,41 @@ pub fn mixture_log_lik<'py>(
     Ok(PyArray1::from_vec(py, out))
 }
 
-/// Gram-Schmidt on the rows of `c` (K, n) (`hmm::one_more::orthonormal_rows`): each row off
-/// the ones before it, normalised, or zero when in their span.
+/// The joint model's fit of targets `states` (T, K; negative = none) to `frames` (T, n)
+/// (`hmm::joint_fit`): their `contributions` (T, K, n) with non-negative amplitudes, then
+/// the states' local `corrections` (M, L, n). Returns (signal (T, n), basis
+/// (T, K (1 + L), n), amplitudes (T, K)).
 #[pyfunction]
-pub fn orthonormal_rows<'py>(
+#[allow(clippy::type_complexity)] // three arrays, as the Python function returns them
+pub fn fit_frames<'py>(
     py: Python<'py>,
-    c: PyReadonlyArray2<'py, f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let (k, n) = c.as_array().dim();
-    let mut q = slice2(&c, "c")?.into_owned();
-    ensure_finite("c", &q)?;
-    gram_schmidt(&mut q, n);
-    to_array2(py, q, k, n)
+    frames: PyReadonlyArray2<'py, f64>,
+    states: PyReadonlyArray2<'py, i64>,
+    contributions: PyReadonlyArray3<'py, f64>,
+    corrections: PyReadonlyArray3<'py, f64>,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray3<f64>>,
+    Bound<'py, PyArray2<f64>>,
+)> {
+    let (t, n) = frames.as_array().dim();
+    let k = states.as_array().dim().1;
+    let (m, l, nc) = corrections.as_array().dim();
+    if nc != n {
+        return Err(Error::arg("corrections", format!("expected {n} columns, got {nc}")).into());
+    }
+    let shapes = Shapes { t, k, n, m, l };
+    let (f, st) = (slice2(&frames, "frames")?, c_slice(&states, "states")?);
+    let (c, corr) = (
+        c_slice(&contributions, "contributions")?,
+        c_slice(&corrections, "corrections")?,
+    );
+    let fit = py.detach(|| fit_joint(&f, &st, &c, &corr, &shapes))?;
+    let basis = Array3::from_shape_vec((t, k * (1 + l), n), fit.basis)
+        .map_err(|e| Error::arg("output", e.to_string()))?;
+    Ok((
+        to_array2(py, fit.signal, t, n)?,
+        basis.into_pyarray(py),
+        to_array2(py, fit.amplitudes, t, k)?,
+    ))
 }

@@ -54,6 +54,9 @@ TARGET_COSTS = ("bic", "marginal")
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
 #: predecessors lie in cells whose best message cannot win.
 VITERBI_CELL = 0.3
+#: The sets of other targets whose emissions :class:`SlotEmissions` keeps per frame: a
+#: sweep and the labelling after it bring back sets a few calls old.
+CACHE_DEPTH = 8
 #: Log-probability standing for an impossible move in :func:`relabel`'s matching.
 IMPOSSIBLE = -1e6
 #: The share of a frame's posterior mass left at its states' area prior in
@@ -210,56 +213,67 @@ def target_cost(model: JointLikelihood, y, signal, sigma2: float, rho2, dof: flo
 def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, prior):
     """:func:`slot_emissions` given the others' :meth:`JointLikelihood.fit` ``fit``."""
     signal, basis = fit
-    present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof)
+    present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof, prior)
     le = np.empty((y.shape[0], model.n_states + 1))
     le[:, 0] = absent
-    le[:, 1:] = present - target_cost(model, y, signal, sigma2, rho2, dof, prior)
+    le[:, 1:] = present
+    if prior is None:  # with a prior the scan has priced each target itself
+        le[:, 1:] -= target_cost(model, y, signal, sigma2, rho2, dof, None)
     le[:, 1:][model.blocked(others)] = -np.inf
     return le
 
 
 class SlotEmissions:
     """Each slot's :func:`slot_emissions`, computed only on the frames whose set of other
-    targets no slot's last call had: the emission of a frame depends on that set alone (not
-    on the slot, nor on the order of the others), a sweep of the coordinate ascent moves the
-    others in a few frames only, and :func:`relabel` exchanges targets between slots, which
-    gives one slot the set another had. :meth:`reprice` changes the cost of a target without
-    fitting or scanning again."""
+    targets was not seen there before: the emission of a frame depends on that set alone
+    (not on the slot, nor on the order of the others), a sweep of the coordinate ascent
+    moves the others in a few frames only, and :func:`relabel` exchanges targets between
+    slots, which gives one slot the set another had, or had sweeps ago. The last
+    CACHE_DEPTH sets of each frame are kept. :meth:`reprice` changes the cost of a target
+    without fitting or scanning again."""
 
     def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None):
         self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior)
-        # slot -> (sorted others (T, K - 1), emissions (T, M + 1), the others' signal (T, n))
-        self._last: dict = {}
+        # per frame: {sorted others' bytes: (emission row (M + 1,), the others' signal (n,))}
+        self._seen: list[dict] = [{} for _ in range(y.shape[0])]
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
         key = np.sort(others, axis=1)
         le = np.empty((self.y.shape[0], self.model.n_states + 1))
-        signal = np.empty_like(self.y)
-        todo = np.ones(self.y.shape[0], dtype=bool)
-        # The slot's own last call first: it matches in most frames.
-        for i in sorted(self._last, key=lambda i: i != j):
-            old, cached, sig = self._last[i]
-            same = todo & (old == key).all(axis=1)
-            le[same], signal[same] = cached[same], sig[same]
-            todo &= ~same
-        rows = np.flatnonzero(todo)
+        todo = []
+        for t, (seen, k) in enumerate(zip(self._seen, key)):
+            hit = seen.get(k.tobytes())
+            if hit is None:
+                todo.append(t)
+            else:
+                le[t] = hit[0]
+        rows = np.array(todo, dtype=np.int64)
         if rows.size:
             fit = self.model.fit(self.y[rows], key[rows])
-            signal[rows] = fit[0]
             le[rows] = fitted_emissions(self.model, self.y[rows], key[rows], fit, *self.args)
-        self._last[j] = (key, le, signal)
+            for t, row, sig in zip(rows, le[rows], fit[0]):
+                seen = self._seen[t]
+                if len(seen) >= CACHE_DEPTH:
+                    del seen[next(iter(seen))]  # the oldest
+                seen[key[t].tobytes()] = (row, sig)
         return le
 
     def reprice(self, prior) -> None:
         """The cached emissions with a target's cost under amplitude prior ``prior`` instead
         of the current one (the scan's likelihoods and the fits are the same)."""
         sigma2, rho2, dof, old = self.args
-        for _, le, signal in self._last.values():
-            present = le[:, 1:]
-            live = np.isfinite(present)
-            change = target_cost(self.model, self.y, signal, sigma2, rho2, dof, old)
-            change = change - target_cost(self.model, self.y, signal, sigma2, rho2, dof, prior)
-            present[live] += np.broadcast_to(change, present.shape)[live]
+        entries = [(t, e) for t, seen in enumerate(self._seen) for e in seen.values()]
+        if entries:
+            frames = np.array([t for t, _ in entries])
+            signal = np.array([e[1] for _, e in entries])
+            y = self.y[frames]
+            change = target_cost(self.model, y, signal, sigma2, rho2, dof, old)
+            change = change - target_cost(self.model, y, signal, sigma2, rho2, dof, prior)
+            change = np.broadcast_to(change, (len(entries), self.model.n_states))
+            for (_, (row, _)), c in zip(entries, change):
+                present = row[1:]
+                live = np.isfinite(present)
+                present[live] += c[live]
         self.args = (sigma2, rho2, dof, prior)
 
 

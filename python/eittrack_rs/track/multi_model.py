@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 
 from .. import _core
 from ..model.forward import ForwardModel
@@ -61,7 +60,6 @@ class JointLikelihood:
         self.state_mesh = self.emission.state_mesh
         self.protocol = self.emission.protocol
         self.directions = self.emission.directions_
-        self.scan = _core.TargetScan(self.directions)
         m = self.state_mesh.n_elements
         fwd = ForwardModel(self.state_mesh, self.protocol)
         self.joint = _core.JointModel(fwd, np.full(m, float(sigma0)))
@@ -72,6 +70,7 @@ class JointLikelihood:
         #: amplitude in these units (its area times the contrast's) does not depend on where
         #: it is, so one prior holds for every state (as ``et.track``'s, rust/hmm/amplitude.rs).
         self.scales = self.emission.norms_ / self.state_mesh.areas
+        self.scan = _core.TargetScan(self.directions, self.scales)
         self.n_meas = self.protocol.n_meas
         #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
         self.noise_basis = self.emission.complement_
@@ -98,28 +97,16 @@ class JointLikelihood:
         orthonormal basis of everything fitted. ``amplitudes`` (T, K), if given, receives
         the NNLS amplitudes (of the contributions, as ``JointModel`` scales them)."""
         t, k = states.shape
-        n = y.shape[1]
-        width = k * (1 + self.correction.shape[1])
-        signal = np.zeros((t, n))
-        basis = np.zeros((t, width, n))
+        states = np.ascontiguousarray(states, dtype=np.int64)
         if k == 0 or (states < 0).all():
-            return signal, basis
-        c = self.joint.contributions_batch(
-            np.ascontiguousarray(states, dtype=np.int64), self.target
+            width = k * (1 + self.correction.shape[1])
+            return np.zeros((t, y.shape[1])), np.zeros((t, width, y.shape[1]))
+        c = self.joint.contributions_batch(states, self.target)
+        signal, basis, amp = _core.fit_frames(
+            np.ascontiguousarray(y, dtype=float), states, c, self.correction
         )
-        for ti in range(t):
-            live = np.flatnonzero(states[ti] >= 0)
-            if live.size == 0:
-                continue
-            a, _ = nnls(c[ti, live].T, y[ti])
-            if amplitudes is not None:
-                amplitudes[ti, live] = a
-            rows = np.concatenate([c[ti, live], *self.correction[states[ti, live]]])
-            q = _core.orthonormal_rows(rows)
-            q_corr = q[live.size :]
-            fitted = a @ c[ti, live]
-            signal[ti] = fitted + ((y[ti] - fitted) @ q_corr.T) @ q_corr
-            basis[ti, : len(q)] = q
+        if amplitudes is not None:
+            amplitudes[:] = amp
         return signal, basis
 
     def noise(self, y: np.ndarray) -> float:
@@ -227,7 +214,7 @@ class JointLikelihood:
         """The variance v / w of one more target's amplitude estimate on its unit direction in
         frames whose fitted signal energy is ``signal2``: the Gaussian likelihood's variance v
         at the grid's mean mismatch ratio, over the composite weight w (the tempered
-        likelihood's curvature is w / v)."""
+        likelihood's curvature is w / v; the scan's ``Mixture::amplitude_variance``)."""
         return sigma2 + float(np.mean(rho2)) / dof * np.asarray(signal2)
 
     def amplitude_prior(self, y, states, sigma2: float, rho2, dof: float):
@@ -265,25 +252,21 @@ class JointLikelihood:
 
         The exact log-ratio of the marginal to the profiled likelihood of a Gaussian
         likelihood in the amplitude (first order in the target's interaction with the
-        others, as the scan)."""
-        a0, s = prior
+        others, as the scan; ``_core.TargetScan.amplitude_cost``, which :meth:`one_more`
+        subtracts itself when given the prior)."""
         x = self.emission.project(y - signal)
-        var = self.amplitude_variance(np.einsum("ij,ij->i", signal, signal), sigma2, rho2, dof)
-        total = (s * self.scales) ** 2 + var[:, None]
-        # In place: online, with one frame, the temporaries cost more than the arithmetic.
-        x -= a0 * self.scales
-        x *= x
-        x /= 2.0 * total
-        total /= var[:, None]
-        x += 0.5 * np.log(total)
-        return x
+        s2 = np.einsum("ij,ij->i", signal, signal)
+        return self.scan.amplitude_cost(
+            x, s2, float(sigma2), np.atleast_1d(np.asarray(rho2, dtype=float)), float(dof), prior
+        )
 
-    def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float):
+    def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float, prior=None):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,
         and (T,) that of the others alone (``_core.TargetScan``, rust/hmm/one_more.rs). The
         new target's amplitude is profiled on its direction off the others' span (first
         order in its interaction with them); a state that gains nothing has the others'
-        likelihood itself."""
+        likelihood itself. With an amplitude prior ``prior`` = (a0, s), each state's value
+        is less what the target costs under it (:meth:`amplitude_cost`)."""
         return self.scan.scan(
             np.ascontiguousarray(y, dtype=float),
             np.ascontiguousarray(signal, dtype=float),
@@ -291,6 +274,7 @@ class JointLikelihood:
             float(sigma2),
             np.atleast_1d(np.asarray(rho2, dtype=float)),
             float(dof),
+            prior,
         )
 
 
@@ -350,15 +334,25 @@ class Children:
         child's prior share times its likelihood as that target, scored as the scan scores
         a state (amplitude profiled off the others' span, rust/hmm/one_more.rs; what a
         target costs is the same for the four)."""
-        u = self.directions[states]  # (P, 4, n)
-        r = y[frames] - signal[frames]
-        q = basis[frames]  # (P, width, n); rows of zeros where a frame fits fewer
-        qu = np.einsum("pkn,pcn->pck", q, u)
-        qr = np.einsum("pkn,pn->pk", q, r)
-        proj = np.einsum("pcn,pn->pc", u, r) - np.einsum("pck,pk->pc", qu, qr)
-        r2 = np.einsum("pn,pn->p", r, r)[:, None]
-        s2 = np.einsum("pn,pn->p", signal[frames], signal[frames])[:, None]
-        denom = np.maximum(1.0 - (qu**2).sum(axis=2), MIN_RESIDUAL_NORM2)
+        n = y.shape[1]
+        proj = np.empty((len(states), 4))
+        qu2 = np.empty((len(states), 4))
+        # Frame by frame: where the posterior is broad (20 dB) a frame has hundreds of
+        # states, and gathering each pair's basis (P, width, n) took gigabytes.
+        order = np.argsort(frames, kind="stable")
+        cuts = np.flatnonzero(np.diff(frames[order])) + 1
+        for part in np.split(order, cuts) if len(order) else ():
+            f = frames[part[0]]
+            r = y[f] - signal[f]
+            q = basis[f]  # (width, n); rows of zeros where the frame fits fewer
+            u = self.directions[states[part]].reshape(-1, n)  # (4 p, n)
+            ur, uq = u @ r, u @ q.T
+            proj[part] = (ur - uq @ (q @ r)).reshape(-1, 4)
+            qu2[part] = (uq**2).sum(axis=1).reshape(-1, 4)
+        res = y - signal
+        r2 = np.einsum("tn,tn->t", res, res)[frames, None]
+        s2 = np.einsum("tn,tn->t", signal, signal)[frames, None]
+        denom = np.maximum(1.0 - qu2, MIN_RESIDUAL_NORM2)
         gain = np.minimum(np.maximum(proj, 0.0) ** 2 / denom, r2)
         lw = model.log_lik(r2 - gain, s2 + gain, sigma2, rho2, dof) + self.log_share[states]
         w = np.exp(lw - lw.max(axis=1, keepdims=True))

@@ -132,17 +132,24 @@ class OnlineMultiTracker:
         # lag frames later.
         priors = [self._predict(a) for a in self._alpha]
         emis = np.empty((self.max_targets, m.n_states + 1))
+        # A slot's emission depends on the set of the others' states alone (as offline,
+        # ``SlotEmissions``): slots that see the same set, as the absent ones do while
+        # fewer than max_targets - 1 targets are present, share one fit and scan.
+        seen: dict = {}
         for j in range(self.max_targets):
-            others = np.delete(self._state, j)[None, :]
-            emis[j] = slot_emissions(
-                m,
-                y,
-                others,
-                self.noise_var,
-                self.mismatch_ratio,
-                self.mismatch_dof,
-                self.amplitude_prior,
-            )[0]
+            others = np.sort(np.delete(self._state, j))
+            key = others.tobytes()
+            if key not in seen:
+                seen[key] = slot_emissions(
+                    m,
+                    y,
+                    others[None, :],
+                    self.noise_var,
+                    self.mismatch_ratio,
+                    self.mismatch_dof,
+                    self.amplitude_prior,
+                )[0]
+            emis[j] = seen[key]
             alpha = priors[j] + emis[j]
             alpha -= alpha.max()
             self._alpha[j] = alpha
