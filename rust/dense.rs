@@ -33,3 +33,8 @@ pub fn llt_solve_in_place(
     solve::solve_in_place_with_conj(l.as_ref(), Conj::No, rhs, par, MemStack::new(&mut mem));
     Ok(())
 }
+
+/// The dot product of two slices (over the shorter's length), summed in order.
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}

@@ -195,44 +195,61 @@ def test_joint_likelihood_comparison_does_not_depend_on_units():
         np.testing.assert_allclose(ll - ll[0], ref, rtol=1e-9)
 
 
-def test_amplitude_cost_is_the_marginal_over_the_prior(small_model_and_frames):
+@pytest.mark.parametrize("with_other", [False, True])
+def test_amplitude_cost_is_the_marginal_over_the_prior(small_model_and_frames, with_other):
     """One more target's emission with its amplitude integrated over the prior (the scan
-    given the prior) against quadrature of the Gaussian likelihood ratio of the frame with
-    and without the target, exp(-(|r - b u_i|^2 - |r|^2) / (2 sigma^2)), times N(b; a0 n_i,
-    (s n_i)^2) over b. Without mismatch (rho^2 = 0) the scan's profiled likelihood is exact
-    for one target, so the two agree to the quadrature's accuracy (1e-7) on every state
-    with a positive projection. The scan's own pricing is the profiled scan less
-    ``amplitude_cost`` (which re-prices cached emissions), to rounding (1e-12)."""
+    given the prior) against quadrature of the likelihood ratio of the frame with and
+    without the target, the others refitted, exp(-(|r - b u_i'|^2 - |r|^2) / (2 sigma^2))
+    (u_i' the part of its direction off the others' span, built here by numpy's
+    projection), times N(b; a0 n_i, (s n_i)^2) over b. Without mismatch (rho^2 = 0) the
+    scan's profiled likelihood is exact, so the two agree to the quadrature's accuracy
+    (1e-7) on every state with a positive projection; with another target fitted, on
+    states whose directions lie up to 90 % in its span (where taking the raw projection as
+    the amplitude, as the cost once did, is several times off)."""
     from scipy.integrate import quad
 
     model, y = small_model_and_frames
     sigma2 = 1e-6 * float(np.mean(y**2))
-    signal, basis = np.zeros_like(y[:1]), np.zeros((1, 0, y.shape[1]))
     dof = float(model.n_meas)
-    present, absent = model.one_more(y[:1], signal, basis, sigma2, 0.0, dof)
-    x = y[0] @ model.directions.T
-    a0 = float(np.median(x[x > 0] / model.scales[x > 0]))
+    x0 = y[0] @ model.directions.T
+    if with_other:
+        signal, basis = model.fit(y[:1], np.array([[int(np.argmax(x0))]]))
+    else:
+        signal, basis = np.zeros_like(y[:1]), np.zeros((1, 0, y.shape[1]))
+    r = y[0] - signal[0]
+    q = basis[0][np.abs(basis[0]).sum(axis=1) > 0]
+    u = model.directions - (model.directions @ q.T) @ q  # off the others' span
+    proj, keep = u @ r, (u**2).sum(axis=1)
+    a0 = float(np.median(x0[x0 > 0] / model.scales[x0 > 0]))
     prior = (a0, 0.3 * a0)
-    priced, absent2 = model.one_more(y[:1], signal, basis, sigma2, 0.0, dof, prior)
-    np.testing.assert_array_equal(absent2, absent)
-    cost = model.amplitude_cost(y[:1], signal, prior, sigma2, 0.0, dof)
-    scale = np.abs(present).max() + np.abs(cost).max()
-    np.testing.assert_allclose(priced, present - cost, rtol=0, atol=1e-12 * scale)
-    got = (priced - absent[:, None])[0]
-    for i in np.flatnonzero(x > 0)[:: max(1, int((x > 0).sum()) // 12)]:
+    present, absent = model.one_more(y[:1], signal, basis, sigma2, 0.0, dof, prior)
+    got = (present - absent[:, None])[0]
+    ok = np.flatnonzero((proj > 0) & (keep > 0.1))
+    picks = ok[:: max(1, ok.size // 10)]
+    if with_other:
+        picks = np.r_[picks, ok[np.argsort(keep[ok])[:4]]]  # the most overlapped
+        assert keep[picks].min() < 0.5
+    for i in picks:
         mu, sd = a0 * model.scales[i], 0.3 * a0 * model.scales[i]
-        half = 12 * max(sd, np.sqrt(sigma2))
+        bhat = proj[i] / keep[i]
+        half = 12 * max(sd, np.sqrt(sigma2 / keep[i]))
 
-        def f(b, i=i, mu=mu, sd=sd):
-            ll = (2 * b * x[i] - b * b) / (2 * sigma2)
-            return np.exp(ll - x[i] ** 2 / (2 * sigma2) - (b - mu) ** 2 / (2 * sd**2)) / (
-                np.sqrt(2 * np.pi) * sd
-            )
+        def g(b, i=i, mu=mu, sd=sd, bhat=bhat):
+            return -keep[i] * (b - bhat) ** 2 / (2 * sigma2) - (b - mu) ** 2 / (2 * sd**2)
 
-        lo, hi = min(mu, x[i]) - half, max(mu, x[i]) + half
-        val, _ = quad(f, lo, hi, points=sorted({x[i], mu}), limit=400, epsabs=0, epsrel=1e-11)
-        want = x[i] ** 2 / (2 * sigma2) + np.log(val)
-        assert abs(got[i] - want) < 1e-7 * max(1.0, abs(want)), (i, got[i], want)
+        lo, hi = min(mu, bhat) - half, max(mu, bhat) + half
+        top = g(np.linspace(lo, hi, 20001)).max()  # the integrand's scale, against underflow
+        val, _ = quad(
+            lambda b, g=g, top=top: np.exp(g(b) - top),
+            lo,
+            hi,
+            points=sorted({bhat, mu}),
+            limit=400,
+            epsabs=0,
+            epsrel=1e-11,
+        )
+        want = proj[i] ** 2 / (2 * sigma2 * keep[i]) + top + np.log(val / (np.sqrt(2 * np.pi) * sd))
+        assert abs(got[i] - want) < 1e-7 * max(1.0, abs(want)), (i, keep[i], got[i], want)
 
 
 def reference_fit(model, y, states):

@@ -112,11 +112,9 @@ def test_bad_input_is_named():
     raises_named(err, "scales", _core.TargetScan, np.eye(3), np.ones(2))
     raises_named(err, "scales", _core.TargetScan, np.eye(3), np.array([1.0, 0.0, 1.0]))
     raises_named(err, "prior", scan.scan, y, y, b, 1.0, g, 3.0, (1.0, 1.0))
-    raises_named(err, "prior", scan.amplitude_cost, y, np.ones(2), 1.0, g, 3.0, (1.0, 1.0))
     scaled = _core.TargetScan(np.eye(3), np.ones(3))
     for bad in ((0.0, 1.0), (1.0, np.nan), (-1.0, -1.0)):
         raises_named(err, "prior", scaled.scan, y, y, b, 1.0, g, 3.0, bad)
-    raises_named(err, "x", scaled.amplitude_cost, y, np.ones(3), 1.0, g, 3.0, (1.0, 1.0))
     raises_named(err, "signal2", _core.mixture_log_lik, np.ones(3), np.ones(2), 1.0, g, 3, 3.0)
 
 

@@ -152,15 +152,6 @@ class TargetScan:
         dof: float,
         prior: tuple[float, float] | None = None,
     ) -> tuple[_F64, _F64]: ...
-    def amplitude_cost(
-        self,
-        x: _F64,
-        signal2: _F64,
-        sigma2: float,
-        rho2: _F64,
-        dof: float,
-        prior: tuple[float, float],
-    ) -> _F64: ...
 
 def mixture_log_lik(
     resid2: _F64, signal2: _F64, sigma2: float, rho2: _F64, n_meas: int, dof: float

@@ -6,6 +6,7 @@
 //! span). One frame at a time: K is a few targets, and a frame's whole fit is a few
 //! microseconds, where the per-frame calls of scipy's NNLS and numpy cost ~50 each.
 
+use crate::dense::dot;
 use crate::error::{ensure_finite, Error, Result};
 use crate::hmm::one_more::orthonormal_rows;
 
@@ -220,10 +221,6 @@ fn solve_passive(g: &[f64], b: &[f64], passive: &[bool], scale: f64) -> Vec<f64>
         z[*i] = v;
     }
     z
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@
 //! [r; Q] D^T per block of frames gives every dot product with a direction; the mixture is
 //! evaluated with the package's branch-free `exp` and `ln` (a few ulp from the C library's).
 
+use crate::dense::dot;
 use crate::error::{ensure_finite, Error, Result};
 use crate::exp::exp_nonpositive;
 use crate::ln::ln_normal;
@@ -99,16 +100,21 @@ impl AmplitudePrior {
     }
 
     /// `out[i]`: what integrating the amplitude of one more target on state i over the prior
-    /// costs against profiling it (docs/multi-target.md, "The cost of a target"), for its
-    /// projection `x[i]` on the state's unit direction, the state's response per unit of
-    /// area `scales[i]` and the frame's amplitude variance `var`
-    /// ([`Mixture::amplitude_variance`]):
-    /// 1/2 ln(1 + s^2 n_i^2 / V) + (x_i - a0 n_i)^2 / (2 (V + s^2 n_i^2)).
-    fn costs(&self, x: &[f64], scales: &[f64], var: f64, out: &mut [f64]) {
-        for ((o, &xi), &ni) in out.iter_mut().zip(x).zip(scales) {
-            let spread = self.s2 * ni * ni;
-            let d = xi - self.a0 * ni;
-            *o = 0.5 * ln_normal(1.0 + spread / var) + d * d / (2.0 * (var + spread));
+    /// costs against profiling it (docs/multi-target.md, "The cost of a target"). Its
+    /// direction u_i has the part 1 - `sq[i]` of its norm off the others' span and the
+    /// projection `proj[i]` of the residual there, so with the others refitted the
+    /// likelihood in its amplitude b is Gaussian about b^ = proj / (1 - sq) with variance
+    /// V / (1 - sq), V the frame's `var` ([`Mixture::amplitude_variance`]); with n_i the
+    /// state's response per unit of area (`scales[i]`) and the prior N(a0 n_i, s^2 n_i^2):
+    /// 1/2 ln(1 + s^2 n_i^2 (1 - sq) / V) + (b^ - a0 n_i)^2 / (2 (V / (1 - sq) + s^2 n_i^2)).
+    /// (Taking b^ as proj, the overlap ignored, made a target beside others look several
+    /// times too weak: most of its response is the others' span, which their fit takes.)
+    fn costs(&self, proj: &[f64], sq: &[f64], scales: &[f64], var: f64, out: &mut [f64]) {
+        for (((o, &p), &q), &ni) in out.iter_mut().zip(proj).zip(sq).zip(scales) {
+            let keep = (1.0 - q).max(MIN_RESIDUAL_NORM2);
+            let (spread, v) = (self.s2 * ni * ni, var / keep);
+            let d = p / keep - self.a0 * ni;
+            *o = 0.5 * ln_normal(1.0 + spread / v) + d * d / (2.0 * (v + spread));
         }
     }
 }
@@ -207,37 +213,6 @@ impl TargetScan {
         }
     }
 
-    /// (T x M, row-major) [`AmplitudePrior::costs`] of every state in frames whose
-    /// projections on the states' directions are `x` (T x M) and fitted signal energies
-    /// `signal2` (T,).
-    pub fn amplitude_costs(
-        &self,
-        x: &[f64],
-        signal2: &[f64],
-        mix: &Mixture,
-        prior: &AmplitudePrior,
-    ) -> Result<Vec<f64>> {
-        let m = self.m;
-        if x.len() != signal2.len() * m {
-            return Err(Error::arg(
-                "x",
-                format!(
-                    "expected ({}, {m}) values, one row per signal2, got {}",
-                    signal2.len(),
-                    x.len()
-                ),
-            ));
-        }
-        ensure_finite("x", x)?;
-        ensure_finite("signal2", signal2)?;
-        let scales = self.scales_for(Some(prior))?.unwrap_or_default();
-        let mut out = vec![0.0; x.len()];
-        for ((o, xt), &s2) in out.chunks_mut(m).zip(x.chunks(m)).zip(signal2) {
-            prior.costs(xt, scales, mix.amplitude_variance(s2), o);
-        }
-        Ok(out)
-    }
-
     pub fn n_states(&self) -> usize {
         self.m
     }
@@ -250,8 +225,8 @@ impl TargetScan {
     /// target, and the others' alone, for frames `y` and the others' fitted `signal` (T x n)
     /// and orthonormal `basis` (T x K x n; all-zero rows are unused slots). A state that
     /// gains nothing has the others' likelihood itself. With a `prior`, each present value
-    /// is less what the target costs under it ([`AmplitudePrior::costs`] of the state's
-    /// projection on the residual, which the scan's product gives anyway).
+    /// is less what the target costs under it ([`AmplitudePrior::costs`], from the
+    /// projections the scan computes anyway).
     pub fn scan(
         &self,
         y: &[f64],
@@ -320,6 +295,9 @@ impl TargetScan {
                         *s += qu * qu;
                     }
                 }
+                if let (Some(p), Some(sc)) = (prior, scales) {
+                    p.costs(&proj, &sq, sc, mix.amplitude_variance(s2), &mut cost);
+                }
                 // gain 0 gives the others' own likelihood, to the bit (the same operations).
                 let (resid, sig) = (&mut proj, &mut sq);
                 for (p, s) in resid.iter_mut().zip(sig.iter_mut()) {
@@ -328,9 +306,7 @@ impl TargetScan {
                 }
                 let out = &mut present[ti * m..(ti + 1) * m];
                 mix.log_lik(resid, sig, out);
-                if let (Some(p), Some(sc)) = (prior, scales) {
-                    let x = &table[span.start * mp..span.start * mp + m];
-                    p.costs(x, sc, mix.amplitude_variance(s2), &mut cost);
+                if prior.is_some() {
                     for (o, c) in out.iter_mut().zip(&cost) {
                         *o -= c;
                     }
@@ -417,10 +393,6 @@ fn tiles<const B: usize>(rows: &[f64], dt: &[f64], n: usize, table: &mut [f64]) 
     }
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -473,16 +445,10 @@ mod tests {
         assert!(scan
             .scan(&[1.0, 2.0], &[0.0, 0.0], &[], 0, &mix, Some(&prior))
             .is_err());
-        assert!(scan
-            .amplitude_costs(&[1.0, 2.0], &[0.0], &mix, &prior)
-            .is_err());
-        let scaled = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, Some(vec![1.0, 2.0])).unwrap();
-        assert!(scaled
-            .amplitude_costs(&[1.0], &[0.0], &mix, &prior)
-            .is_err());
     }
 
-    /// The scan with a prior is the scan without less the costs, which are the formula's.
+    /// The scan with a prior is the scan without less the costs, which are the formula's
+    /// with the overlap of each direction with the others' span (one basis row here).
     #[test]
     fn prior_costs_are_subtracted_from_the_scan() {
         let (sc, s) = (vec![0.7, 1.3, 2.0], 0.4);
@@ -491,15 +457,20 @@ mod tests {
         let mix = Mixture::new(0.2, &[0.0, 0.05], 3, 2.0).unwrap();
         let prior = AmplitudePrior::new(0.9, s).unwrap();
         let (y, signal) = ([1.5, -0.4, 0.3], [0.2, 0.1, 0.0]);
-        let (plain, _) = scan.scan(&y, &signal, &[], 0, &mix, None).unwrap();
-        let (priced, _) = scan.scan(&y, &signal, &[], 0, &mix, Some(&prior)).unwrap();
+        let q = [0.0, 0.6, 0.8];
+        let (plain, _) = scan.scan(&y, &signal, &q, 1, &mix, None).unwrap();
+        let (priced, _) = scan.scan(&y, &signal, &q, 1, &mix, Some(&prior)).unwrap();
         let s2: f64 = signal.iter().map(|v| v * v).sum();
         let var = 0.2 + 0.025 / 2.0 * s2;
+        let r: Vec<f64> = y.iter().zip(&signal).map(|(a, b)| a - b).collect();
         for i in 0..3 {
-            let x: f64 = (0..3).map(|c| d[i * 3 + c] * (y[c] - signal[c])).sum();
+            let di = &d[i * 3..i * 3 + 3];
+            let (qd, qr) = (dot(&q, di), dot(&q, &r));
+            let keep = 1.0 - qd * qd;
+            let (bhat, v) = ((dot(di, &r) - qd * qr) / keep, var / keep);
             let spread = s * s * sc[i] * sc[i];
-            let want = 0.5 * (1.0 + spread / var).ln()
-                + (x - 0.9 * sc[i]).powi(2) / (2.0 * (var + spread));
+            let want =
+                0.5 * (1.0 + spread / v).ln() + (bhat - 0.9 * sc[i]).powi(2) / (2.0 * (v + spread));
             assert!((plain[i] - priced[i] - want).abs() < 1e-12, "{i}");
         }
     }

@@ -21,6 +21,7 @@
 //! every reachable state at any magnitude. On the likelihood emissions of simulated data
 //! nearly every sequence stays `FAST`.
 
+use crate::dense::dot;
 use crate::error::Result;
 use crate::hmm::forward_backward::{self as logspace, check_log_prior};
 use crate::hmm::sparse;
@@ -117,10 +118,6 @@ pub(crate) fn predict(tier: Tier, trans: &Transition, alpha: &[f64], e: &[f64], 
     if dropped > 0.0 && dropped > PRUNE_TOL * dot(pred, e) {
         trans.propagate_above(alpha, pred, 0.0);
     }
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// One forward step from the prediction `pred` = P alpha_(t-1) and the frame's scaled

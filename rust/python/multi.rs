@@ -131,33 +131,10 @@ impl PyTargetScan {
         })
     }
 
-    /// (T, M) what one more target on each state costs under the amplitude prior
-    /// `prior` = (a0, s) (`hmm::one_more::AmplitudePrior::costs`), given its projections `x`
-    /// (T, M) on the states' directions and the frames' fitted signal energies `signal2`
-    /// (T,).
-    #[allow(clippy::too_many_arguments)] // the Python signature's
-    fn amplitude_cost<'py>(
-        &self,
-        py: Python<'py>,
-        x: PyReadonlyArray2<'py, f64>,
-        signal2: PyReadonlyArray1<'py, f64>,
-        sigma2: f64,
-        rho2: PyReadonlyArray1<'py, f64>,
-        dof: f64,
-        prior: (f64, f64),
-    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let (xv, sv) = (slice2(&x, "x")?, slice1(&signal2, "signal2")?);
-        let mix = Mixture::new(sigma2, &slice1(&rho2, "rho2")?, self.inner.n_meas(), dof)?;
-        let p = AmplitudePrior::new(prior.0, prior.1)?;
-        let scan = &self.inner;
-        let out = py.detach(|| scan.amplitude_costs(&xv, &sv, &mix, &p))?;
-        to_array2(py, out, sv.len(), scan.n_states())
-    }
-
     /// (present (T, M), absent (T,)) for frames `y` (T, n), the others' fitted `signal`
     /// (T, n) and orthonormal `basis` (T, K, n), noise variance `sigma2`, the mismatch
     /// ratio's grid `rho2` (G,) and the mismatch's channels `dof`; with `prior` = (a0, s),
-    /// present less what the target costs under it (`amplitude_cost`).
+    /// present less what the target costs under it (`hmm::one_more::AmplitudePrior`).
     #[allow(clippy::too_many_arguments)] // the Python signature's
     #[pyo3(signature = (y, signal, basis, sigma2, rho2, dof, prior=None))]
     fn scan<'py>(

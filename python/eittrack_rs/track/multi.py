@@ -198,16 +198,9 @@ def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: 
     """(T, M + 1) log-emissions of one slot given the other slots' states ``others``
     (T, K - 1): column 0 absent, 1 + i a target at i less its cost, -inf where closed
     (within MIN_SEPARATION of another slot's target). The cost: with an amplitude prior
-    ``prior`` = (a0, s), the amplitude integrated over it (``JointLikelihood.amplitude_cost``);
+    ``prior`` = (a0, s), the amplitude integrated over it (``JointLikelihood.one_more``);
     without, the BIC penalty."""
     return fitted_emissions(model, y, others, model.fit(y, others), sigma2, rho2, dof, prior)
-
-
-def target_cost(model: JointLikelihood, y, signal, sigma2: float, rho2, dof: float, prior):
-    """(T, M) or a scalar: what a present target costs (:func:`slot_emissions`)."""
-    if prior is None:
-        return PENALTY * np.log(model.n_meas)
-    return model.amplitude_cost(y, signal, prior, sigma2, rho2, dof)
 
 
 def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, prior):
@@ -218,7 +211,7 @@ def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, pri
     le[:, 0] = absent
     le[:, 1:] = present
     if prior is None:  # with a prior the scan has priced each target itself
-        le[:, 1:] -= target_cost(model, y, signal, sigma2, rho2, dof, None)
+        le[:, 1:] -= PENALTY * np.log(model.n_meas)
     le[:, 1:][model.blocked(others)] = -np.inf
     return le
 
@@ -229,12 +222,12 @@ class SlotEmissions:
     (not on the slot, nor on the order of the others), a sweep of the coordinate ascent
     moves the others in a few frames only, and :func:`relabel` exchanges targets between
     slots, which gives one slot the set another had, or had sweeps ago. The last
-    CACHE_DEPTH sets of each frame are kept. :meth:`reprice` changes the cost of a target
-    without fitting or scanning again."""
+    CACHE_DEPTH sets of each frame are kept. :meth:`reprice` changes the cost of a
+    target."""
 
     def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None):
         self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior)
-        # per frame: {sorted others' bytes: (emission row (M + 1,), the others' signal (n,))}
+        # per frame: {sorted others' bytes: emission row (M + 1,)}
         self._seen: list[dict] = [{} for _ in range(y.shape[0])]
 
     def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
@@ -246,35 +239,25 @@ class SlotEmissions:
             if hit is None:
                 todo.append(t)
             else:
-                le[t] = hit[0]
+                le[t] = hit
         rows = np.array(todo, dtype=np.int64)
         if rows.size:
             fit = self.model.fit(self.y[rows], key[rows])
             le[rows] = fitted_emissions(self.model, self.y[rows], key[rows], fit, *self.args)
-            for t, row, sig in zip(rows, le[rows], fit[0]):
+            for t, row in zip(rows, le[rows]):
                 seen = self._seen[t]
                 if len(seen) >= CACHE_DEPTH:
                     del seen[next(iter(seen))]  # the oldest
-                seen[key[t].tobytes()] = (row, sig)
+                seen[key[t].tobytes()] = row
         return le
 
     def reprice(self, prior) -> None:
-        """The cached emissions with a target's cost under amplitude prior ``prior`` instead
-        of the current one (the scan's likelihoods and the fits are the same)."""
-        sigma2, rho2, dof, old = self.args
-        entries = [(t, e) for t, seen in enumerate(self._seen) for e in seen.values()]
-        if entries:
-            frames = np.array([t for t, _ in entries])
-            signal = np.array([e[1] for _, e in entries])
-            y = self.y[frames]
-            change = target_cost(self.model, y, signal, sigma2, rho2, dof, old)
-            change = change - target_cost(self.model, y, signal, sigma2, rho2, dof, prior)
-            change = np.broadcast_to(change, (len(entries), self.model.n_states))
-            for (_, (row, _)), c in zip(entries, change):
-                present = row[1:]
-                live = np.isfinite(present)
-                present[live] += c[live]
+        """A target's cost under amplitude prior ``prior`` from now on: the cached emissions
+        are dropped (the cost needs each direction's overlap with the others' span, which
+        only the scan has)."""
+        sigma2, rho2, dof, _ = self.args
         self.args = (sigma2, rho2, dof, prior)
+        self._seen = [{} for _ in self._seen]
 
 
 def decode(

@@ -242,31 +242,23 @@ class JointLikelihood:
         noise = float(np.mean(var / n_i**2))
         return a0, float(np.sqrt(max(sd**2 - noise, (MIN_RELATIVE_SPREAD * a0) ** 2)))
 
-    def amplitude_cost(self, y, signal, prior, sigma2: float, rho2, dof: float):
-        """(T, M) what integrating one more target's amplitude over its prior ``prior`` =
-        (a0, s) costs against profiling it, per frame and state (docs/multi-target.md,
-        "The cost of a target"): with x = u_i . r_t (r_t the residual of the others' fit),
-        n_i its scale and V = v / w (:meth:`amplitude_variance`),
-
-            1/2 log(1 + s^2 n_i^2 / V) + (x - a0 n_i)^2 / (2 (V + s^2 n_i^2)).
-
-        The exact log-ratio of the marginal to the profiled likelihood of a Gaussian
-        likelihood in the amplitude (first order in the target's interaction with the
-        others, as the scan; ``_core.TargetScan.amplitude_cost``, which :meth:`one_more`
-        subtracts itself when given the prior)."""
-        x = self.emission.project(y - signal)
-        s2 = np.einsum("ij,ij->i", signal, signal)
-        return self.scan.amplitude_cost(
-            x, s2, float(sigma2), np.atleast_1d(np.asarray(rho2, dtype=float)), float(dof), prior
-        )
-
     def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float, prior=None):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,
         and (T,) that of the others alone (``_core.TargetScan``, rust/hmm/one_more.rs). The
         new target's amplitude is profiled on its direction off the others' span (first
         order in its interaction with them); a state that gains nothing has the others'
         likelihood itself. With an amplitude prior ``prior`` = (a0, s), each state's value
-        is less what the target costs under it (:meth:`amplitude_cost`)."""
+        is less what integrating the target's amplitude over it costs against profiling it
+        (docs/multi-target.md, "The cost of a target"): with the others refitted, the
+        likelihood in the amplitude b of direction u_i is Gaussian about
+        b^ = proj_i / (1 - sq_i) with variance V / (1 - sq_i), sq_i the part of u_i in the
+        others' span and V = v / w (:meth:`amplitude_variance`); with n_i its scale,
+
+            1/2 log(1 + s^2 n_i^2 (1 - sq_i) / V)
+                + (b^ - a0 n_i)^2 / (2 (V / (1 - sq_i) + s^2 n_i^2)),
+
+        the exact log-ratio of the marginal to the profiled likelihood of a Gaussian
+        likelihood in the amplitude."""
         return self.scan.scan(
             np.ascontiguousarray(y, dtype=float),
             np.ascontiguousarray(signal, dtype=float),
