@@ -334,7 +334,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
             assert (means[j] == 0).all()
             continue
         others = np.delete(states, j, axis=0).T
-        le = emissions(j, others).copy()
+        le = emissions(others).copy()
         # The slot's presence path as evidence: present where it says so, absent elsewhere.
         le[on, 0] = -np.inf
         le[~on, 1:] = -np.inf

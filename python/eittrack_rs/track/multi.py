@@ -230,7 +230,8 @@ class SlotEmissions:
         # per frame: {sorted others' bytes: emission row (M + 1,)}
         self._seen: list[dict] = [{} for _ in range(y.shape[0])]
 
-    def __call__(self, j: int, others: np.ndarray) -> np.ndarray:
+    def __call__(self, others: np.ndarray) -> np.ndarray:
+        """(T, M + 1) the emissions of a slot whose others are ``others`` (T, K - 1)."""
         key = np.sort(others, axis=1)
         le = np.empty((self.y.shape[0], self.model.n_states + 1))
         todo = []
@@ -244,11 +245,11 @@ class SlotEmissions:
         if rows.size:
             fit = self.model.fit(self.y[rows], key[rows])
             le[rows] = fitted_emissions(self.model, self.y[rows], key[rows], fit, *self.args)
-            for t, row in zip(rows, le[rows]):
+            for t in rows:
                 seen = self._seen[t]
                 if len(seen) >= CACHE_DEPTH:
                     del seen[next(iter(seen))]  # the oldest
-                seen[key[t].tobytes()] = row
+                seen[key[t].tobytes()] = le[t].copy()  # its own memory, freed on eviction
         return le
 
     def reprice(self, prior) -> None:
@@ -303,7 +304,7 @@ def decode(
     for sweep in range(MAX_SWEEPS):
         changed = False
         for j in range(max_targets):
-            le = emissions(j, np.delete(states, j, axis=0).T)
+            le = emissions(np.delete(states, j, axis=0).T)
             path, _ = trans.viterbi(le, log_prior)
             new = path - 1
             if not np.array_equal(new, states[j]):
@@ -371,7 +372,7 @@ def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
         if on.size == 0:
             continue
         others = np.delete(states, j, axis=0).T
-        le = emissions(j, others)[:, 1:]
+        le = emissions(others)[:, 1:]
         w = np.empty((on.size, model.n_states))
         # The stretches of presence: runs of consecutive frames in ``on``.
         cuts = np.flatnonzero(np.diff(on) > 1) + 1
