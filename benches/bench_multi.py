@@ -39,16 +39,21 @@ def survey(reps: int) -> None:
     for si, snr in enumerate(cfg.snrs):
         for rep in range(reps):
             _, y = sequence(s, cfg.seed, rep, si)
-            _, _, cm = timed(lambda y=y: et.track_multi(y, None, model=s.model))
-            _, _, cs = timed(lambda y=y: et.track(y, s.forward_mesh))
-            rows.append((cm, cm / cs))
-            print(f"  {snr:.0f} dB rep {rep}: track_multi {cm:.2f} s CPU, {cm / cs:.1f}x et.track")
+            _, wm, cm = timed(lambda y=y: et.track_multi(y, None, model=s.model))
+            _, ws, cs = timed(lambda y=y: et.track(y, s.forward_mesh))
+            rows.append((cm, cm / cs, wm, wm / ws))
+            print(
+                f"  {snr:.0f} dB rep {rep}: track_multi {cm:.2f} s CPU, {cm / cs:.1f}x et.track; "
+                f"{wm:.2f} s wall, {wm / ws:.1f}x"
+            )
     a = np.array(rows)
-    print(
-        f"survey, {len(a)} sequences: track_multi {a[:, 0].min():.2f}-{a[:, 0].max():.2f} s CPU "
-        f"(median {np.median(a[:, 0]):.2f}), {a[:, 1].min():.1f}-{a[:, 1].max():.1f}x et.track "
-        f"(median {np.median(a[:, 1]):.1f}x; {(a[:, 1] <= 20).sum()} at most 20x)"
-    )
+    for name, col in (("CPU", 0), ("wall", 2)):
+        x, r = a[:, col], a[:, col + 1]
+        print(
+            f"survey, {len(a)} sequences, {name}: track_multi {x.min():.2f}-{x.max():.2f} s "
+            f"(median {np.median(x):.2f}), {r.min():.1f}-{r.max():.1f}x et.track "
+            f"(median {np.median(r):.1f}x; {(r <= 20).sum()} at most 20x)"
+        )
 
 
 def main() -> None:
