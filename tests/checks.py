@@ -8,6 +8,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 
 def rel(a, b) -> float:
@@ -48,3 +49,14 @@ def killing_a_busy_worker(client, when, timeout: float = 120):
     finally:
         done.set()
         t.join()
+
+
+def incidence_adjacency(mesh) -> np.ndarray:
+    """Elements sharing an edge OR a node, from the element-node incidence (boolean E x E,
+    zero diagonal): independent of the package's adjacency code."""
+    el = np.asarray(mesh.elements)
+    e, n = el.shape[0], int(el.max()) + 1
+    b = sp.csr_matrix((np.ones(el.size), (np.repeat(np.arange(e), 3), el.ravel())), (e, n))
+    s = (b @ b.T).toarray() > 0
+    np.fill_diagonal(s, False)
+    return s

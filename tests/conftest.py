@@ -29,6 +29,17 @@ def _pyeit_mesh(h0: float, seed: int = 0):
 
 
 @pytest.fixture(scope="session")
+def paper_inverse_mesh():
+    """The paper's inverse mesh from the package's own mesher: disk_mesh(16, h0=0.212),
+    about 153 elements."""
+    import eittrack_rs as et
+
+    m = et.disk_mesh(16, h0=0.212)
+    assert 140 <= m.n_elements <= 170
+    return m
+
+
+@pytest.fixture(scope="session")
 def pyeit_create():
     """``pyeit_create(h0, seed)``: ``pyeit.mesh.create(16, h0)`` after seeding numpy's global
     RNG with ``seed`` (the global state is restored afterwards)."""

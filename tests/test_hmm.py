@@ -1,4 +1,5 @@
-"""HMM kernels: ``transition_matrix``, ``viterbi``, ``forward_backward``, ``forward_filter``.
+"""HMM kernels: ``viterbi``, ``forward_backward``, ``forward_filter`` (the transitions
+themselves: ``test_transitions.py``).
 
 Independent references, each written here in plain numpy / scipy or taken from hmmlearn:
 
@@ -12,8 +13,7 @@ Independent references, each written here in plain numpy / scipy or taken from h
   Its functions take probabilities for the start and transition and log-probabilities for
   the frames;
 - a dense log-space forward-backward with ``scipy.special.logsumexp``;
-- the closed-form stationary distribution of the neighbour rule and numpy's eigenvector;
-- an element adjacency computed here from the element-node incidence (edge OR node).
+- an element adjacency from the element-node incidence (``checks.incidence_adjacency``).
 
 Tolerances: 1e-9 (absolute on probabilities, relative to max(1, |value|) on
 log-probabilities) as the issue asks; the kernels and the references are both exact
@@ -28,6 +28,7 @@ import math
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from checks import incidence_adjacency
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from scipy.special import logsumexp
@@ -57,27 +58,13 @@ def single_blas_thread():
 
 
 @pytest.fixture(scope="module")
-def mesh():
-    """The paper's inverse mesh: pyEIT distmesh, h0 = 0.212, about 153 elements."""
-    m = et.disk_mesh(16, h0=0.212)
-    assert 140 <= m.n_elements <= 170
-    return m
+def mesh(paper_inverse_mesh):
+    return paper_inverse_mesh
 
 
 @pytest.fixture(scope="module")
 def dense_p(mesh):
     return et.transition_matrix(mesh).toarray()
-
-
-def incidence_adjacency(mesh) -> np.ndarray:
-    """Elements sharing an edge OR a node, from the element-node incidence (boolean E x E,
-    zero diagonal): independent of the package's adjacency code."""
-    el = np.asarray(mesh.elements)
-    e, n = el.shape[0], int(el.max()) + 1
-    b = sp.csr_matrix((np.ones(el.size), (np.repeat(np.arange(e), 3), el.ravel())), (e, n))
-    s = (b @ b.T).toarray() > 0
-    np.fill_diagonal(s, False)
-    return s
 
 
 # --------------------------------------------------------------------------- references
@@ -442,60 +429,6 @@ def test_forward_backward_finite_at_100_db(mesh, dense_p):
 
 
 # --------------------------------------------------------------------------- transition matrices
-
-
-def test_neighbour_transition_structure(mesh):
-    """Against the adjacency computed here from the element-node incidence: columns sum to
-    1, nnz = E + sum of degrees, P[i, j] = 1 / (d_j + 1) on the closed neighbourhood."""
-    p = et.transition_matrix(mesh)
-    assert sp.issparse(p) and p.format == "csc" and p.shape == (mesh.n_elements,) * 2
-    s = incidence_adjacency(mesh)
-    deg = s.sum(axis=0)
-    np.testing.assert_allclose(np.asarray(p.sum(axis=0)).ravel(), 1.0, atol=1e-12)
-    assert p.nnz == mesh.n_elements + deg.sum()
-    expected = (s | np.eye(mesh.n_elements, dtype=bool)) / (deg + 1.0)[None, :]
-    np.testing.assert_allclose(p.toarray(), expected, rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(mesh.adjacency().toarray() != 0, s)
-
-
-def test_stationary_distribution_closed_form(mesh, dense_p):
-    """pi_j = (d_j + 1) / sum_k (d_k + 1) (degrees from the incidence here) vs the package's
-    closed form, the Rust power iteration and numpy's eigenvector for eigenvalue 1; P pi = pi.
-    The power iteration stops at an L1 step below 1e-15: 1e-12 is ample."""
-    deg = incidence_adjacency(mesh).sum(axis=0)
-    pi = (deg + 1.0) / (deg + 1.0).sum()
-    np.testing.assert_allclose(_core.neighbour_stationary(mesh), pi, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(_core.Transition.neighbour(mesh).stationary(), pi, atol=1e-12)
-    w, v = np.linalg.eig(dense_p)
-    k = int(np.argmin(np.abs(w - 1.0)))
-    assert abs(w[k] - 1.0) < 1e-12
-    eig = np.real(v[:, k])
-    np.testing.assert_allclose(eig / eig.sum(), pi, atol=1e-12)
-    np.testing.assert_allclose(dense_p @ pi, pi, atol=1e-15)
-    # on a structured mesh too
-    ring = et.ring_disk_mesh(4, 16)
-    deg = incidence_adjacency(ring).sum(axis=0)
-    np.testing.assert_allclose(
-        _core.Transition.neighbour(ring).stationary(), (deg + 1.0) / (deg + 1.0).sum(), atol=1e-12
-    )
-
-
-@pytest.mark.parametrize("step", [0.1, 0.25])
-def test_gaussian_transition(mesh, step):
-    """step=s: weights exp(-|c_i - c_j|^2 / (2 s^2)) within 3 s (recomputed here from the
-    centroids), columns normalised to 1 (1e-12), sparse (well under E^2 entries)."""
-    p = et.transition_matrix(mesh, step=step)
-    e = mesh.n_elements
-    assert sp.issparse(p) and p.shape == (e, e)
-    np.testing.assert_allclose(np.asarray(p.sum(axis=0)).ravel(), 1.0, atol=1e-12)
-    assert p.nnz < 0.7 * e * e
-    c = mesh.centroids
-    d2 = ((c[:, None, :] - c[None, :, :]) ** 2).sum(axis=2)
-    w = np.where(d2 <= (3.0 * step) ** 2, np.exp(-d2 / (2 * step**2)), 0.0)
-    np.testing.assert_allclose(p.toarray(), w / w.sum(axis=0), rtol=0, atol=1e-12)
-    assert (p.diagonal() > 0).all()
-    with pytest.raises(ValueError, match="step"):
-        et.transition_matrix(mesh, step=-1.0)
 
 
 # --------------------------------------------------------------------------- bad input

@@ -91,7 +91,8 @@ pub fn fit_frames(
             let st = states[ti * k + j] as usize;
             rows.extend_from_slice(&corrections[st * l * n..(st + 1) * l * n]);
         }
-        ensure_finite("corrections", &rows)?;
+        // The contributions were checked whole; of the corrections, the rows in use.
+        ensure_finite("corrections", &rows[live.len() * n..])?;
         orthonormal_rows(&mut rows, n);
         let signal = &mut out.signal[ti * n..(ti + 1) * n];
         for (col, &aj) in cols.iter().zip(&a) {

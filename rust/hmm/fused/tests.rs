@@ -39,12 +39,17 @@ fn assert_as_separate(
 /// Broad emissions (every state active: the active-state recursion refuses them, so
 /// the fused pass runs) under Gaussian and annular walks, three and five at once (two
 /// groups).
+/// The kernel of the two comparisons' mesh (a 6-ring disk, reach 0.6) and
+/// `moving_point_emissions` on it (`scale`, `jump` as there).
+fn kernel_and_emissions(scale: f64, jump: bool) -> (GaussianKernel, Vec<f64>) {
+    let mesh = ring_disk(6, 16).unwrap();
+    let le = emissions(&mesh.centroids(), scale, jump);
+    (GaussianKernel::new(&mesh, 0.6).unwrap(), le)
+}
+
 #[test]
 fn fused_pass_equals_separate_passes() {
-    let mesh = ring_disk(6, 16).unwrap();
-    let c = mesh.centroids();
-    let k = GaussianKernel::new(&mesh, 0.6).unwrap();
-    let le = emissions(&c, 5.0, false);
+    let (k, le) = kernel_and_emissions(5.0, false);
     for shape in [0.0, 1.5] {
         let fused = assert_as_separate(&k, &le, &[0.2, 0.15, 0.1], shape);
         assert!(fused.iter().all(Option::is_some), "{fused:?}");
@@ -56,10 +61,7 @@ fn fused_pass_equals_separate_passes() {
 /// pass (the separate pass goes to log space), the longer walk's stays.
 #[test]
 fn a_walk_that_underflows_is_run_alone() {
-    let mesh = ring_disk(6, 16).unwrap();
-    let c = mesh.centroids();
-    let k = GaussianKernel::new(&mesh, 0.6).unwrap();
-    let le = emissions(&c, 300.0, true);
+    let (k, le) = kernel_and_emissions(300.0, true);
     let fused = assert_as_separate(&k, &le, &[0.2, 0.03], 0.0);
     assert!(fused[0].is_some() && fused[1].is_none(), "{fused:?}");
 }
