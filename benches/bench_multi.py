@@ -6,8 +6,9 @@ to one thread so that the figures are one core's. Targets: track_multi <= 2 s an
 et.track; online >= 500 frames/s. With ``--survey R``, also every sequence of reps 0..R-1 of the
 scenario at each SNR (the experiment's seed): track_multi's CPU time and its ratio to et.track
 on each, which vary with the sequence (how many targets, how close, how many sweeps).
+``--presence marginal`` times ``track_multi(presence="marginal")``.
 
-    /work/venv/bin/python benches/bench_multi.py [--survey 5]
+    /work/venv/bin/python benches/bench_multi.py [--survey 5] [--presence marginal]
 """
 
 from __future__ import annotations
@@ -32,14 +33,14 @@ def timed(f):
     return out, time.perf_counter() - w, time.process_time() - c
 
 
-def survey(reps: int) -> None:
+def survey(reps: int, presence: str) -> None:
     cfg = Config(reps=reps)
     s = build_multi_setup(cfg)
     rows = []
     for si, snr in enumerate(cfg.snrs):
         for rep in range(reps):
             _, y = sequence(s, cfg.seed, rep, si)
-            _, wm, cm = timed(lambda y=y: et.track_multi(y, None, model=s.model))
+            _, wm, cm = timed(lambda y=y: et.track_multi(y, None, model=s.model, presence=presence))
             _, ws, cs = timed(lambda y=y: et.track(y, s.forward_mesh))
             rows.append((cm, cm / cs, wm, wm / ws))
             print(
@@ -59,11 +60,14 @@ def survey(reps: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--survey", type=int, default=0, metavar="R", help="reps per SNR to survey")
+    ap.add_argument(
+        "--presence", default="path", choices=("path", "marginal"), help="track_multi(presence=)"
+    )
     args = ap.parse_args()
     cfg = Config(reps=1, frames=500, snrs=(40.0,))
     s = build_multi_setup(cfg)
     _, y = sequence(s, 0, 0, 0)
-    r, wm, cm = timed(lambda: et.track_multi(y, None, model=s.model))
+    r, wm, cm = timed(lambda: et.track_multi(y, None, model=s.model, presence=args.presence))
     _, ws, cs = timed(lambda: et.track(y, s.forward_mesh))
     print(f"track_multi: {wm:.2f} s wall, {cm:.2f} s CPU; counts {sorted(set(r.counts.tolist()))}")
     print(f"et.track (single target): {ws:.2f} s wall, {cs:.2f} s CPU")
@@ -75,7 +79,7 @@ def main() -> None:
     _, wo, co = timed(lambda: [ot.update(f) for f in y])
     print(f"OnlineMultiTracker: {len(y) / wo:.0f} frames/s wall, {len(y) / co:.0f} frames/s CPU")
     if args.survey:
-        survey(args.survey)
+        survey(args.survey, args.presence)
 
 
 if __name__ == "__main__":

@@ -200,6 +200,8 @@ def _bad_inputs(d, data) -> dict:
         "--animate with --online": (["-", "--online", "--animate", *ref], "--animate"),
         "--max-targets with hmm": ([d / "frames.csv", "--max-targets", "2", "--method", "hmm",
                                     *ref], "--max-targets"),
+        "--presence without --max-targets": ([d / "frames.csv", "--presence", "marginal",
+                                             *ref], "--presence"),
         "--errors with hmm": ([d / "frames.csv", "--errors", "relative", "--method", "hmm",
                                *ref], "--errors"),
         "--errors with --online": (["-", "--online", "--errors", "relative", *ref], "--errors"),
@@ -429,16 +431,26 @@ def test_relative_errors_are_et_tracks(tmp_path, data, model):
 
 
 @pytest.mark.skipif(not HAS_MULTI, reason="et.track_multi (track/multi.py) is not merged yet")
-def test_max_targets_writes_one_row_per_target(tmp_path, data, model):
-    """--max-targets 2 on one target: rows (frame, track, x, y) equal ``track_multi``'s."""
+@pytest.mark.parametrize("presence", [None, "marginal"])
+def test_max_targets_writes_one_row_per_target(tmp_path, data, model, presence):
+    """--max-targets 2 on one target: rows (frame, track, x, y) equal ``track_multi``'s, with
+    its default presence and with --presence marginal."""
     from eittrack_rs.track.multi import track_multi
 
     mesh, protocol, _ = model
     args = write_inputs(tmp_path, data)["csv"]
     out = tmp_path / "out"
-    assert run(*args, "--contrast", "insulating", "--max-targets", 2, "--out", out) == 0
+    extra = [] if presence is None else ["--presence", presence]
+    assert run(*args, "--contrast", "insulating", "--max-targets", 2, *extra, "--out", out) == 0
     header, rows = positions(out)
     assert header[:4] == ["frame", "track", "x", "y"]
-    ref = track_multi(data["y"], mesh, max_targets=2, protocol=protocol, contrast="insulating")
+    ref = track_multi(
+        data["y"],
+        mesh,
+        max_targets=2,
+        protocol=protocol,
+        contrast="insulating",
+        presence=presence or "path",
+    )
     want = [(t, lab, *xy) for t in range(T) for lab, xy in zip(ref.labels[t], ref.centers[t])]
     np.testing.assert_allclose(rows[:, :4], np.array(want, dtype=float).reshape(-1, 4), atol=2e-6)

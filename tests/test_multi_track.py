@@ -76,6 +76,7 @@ def test_track_multi_bad_input_is_named(mesh):
     raises_named(ValueError, "y", et.track_multi, np.zeros((10, 191)), mesh)
     raises_named(ValueError, "step", et.track_multi, y + 1e-6, mesh, step=-1.0)
     raises_named(ValueError, "target_cost", et.track_multi, y, mesh, target_cost="aic")
+    raises_named(ValueError, "presence", et.track_multi, y, mesh, presence="mpm")
 
 
 @pytest.fixture(scope="module")
@@ -292,6 +293,20 @@ def dense_smoother(le: np.ndarray, p: np.ndarray, log_prior: np.ndarray) -> np.n
     return np.exp(g - logsumexp(g, axis=1, keepdims=True))
 
 
+def dense_chain(state_mesh, step: float):
+    """The slots' (M + 1)-state chain at the default birth and death: the ``_core``
+    transition, the same as a dense array ``p[to, from]``, and its log-prior."""
+    from scipy.sparse import csc_matrix
+
+    from eittrack_rs import _core
+    from eittrack_rs.track import multi
+
+    walk = _core.Transition.gaussian(state_mesh, step, multi.CUTOFF)
+    trans, log_prior = multi.birth_death_transition(walk, multi.BIRTH, multi.DEATH)
+    ptr, idx, data = trans.csc()
+    return trans, csc_matrix((data, idx, ptr), shape=(trans.n_states,) * 2).toarray(), log_prior
+
+
 def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, monkeypatch):
     """``track_multi``'s positions against a dense log-space forward-backward over each slot's
     M + 1 states (the same emissions, given the other slots' paths), conditioned on the
@@ -304,8 +319,6 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     by at most FINE_TAIL times the largest distance between two children of a state (the
     tail's mass is placed by the area prior instead of the frame, both within the
     children's hull)."""
-    from scipy.sparse import csc_matrix
-
     from eittrack_rs import _core
     from eittrack_rs.track import multi
     from eittrack_rs.track.likelihood import LikelihoodEmission
@@ -316,11 +329,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     m = s.model
     states, sigma2, rho2, dof, step, means, spreads, prior = multi.decode(y, m, 0.1, 3)
     assert (states >= 0).sum() > 40  # the case has targets to locate
-    trans, log_prior = multi.birth_death_transition(
-        _core.Transition.gaussian(m.state_mesh, step, multi.CUTOFF), multi.BIRTH, multi.DEATH
-    )
-    ptr, idx, data = trans.csc()
-    p = csc_matrix((data, idx, ptr), shape=(trans.n_states,) * 2).toarray()
+    trans, p, log_prior = dense_chain(m.state_mesh, step)
     fine = m.state_mesh.refined(1)
     scan = _core.TargetScan(LikelihoodEmission(fine, protocol=m.protocol).directions_)
     areas = fine.areas.reshape(-1, 4)
@@ -365,3 +374,31 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     for ti in range(len(y)):
         np.testing.assert_allclose(r.centers[ti], means[on[:, ti], ti], atol=1e-12)
         np.testing.assert_allclose(r.spreads[ti], spreads[on[:, ti], ti], atol=1e-12)
+
+
+def test_presence_is_the_marginal_posterior_given_the_others(small_setup):
+    """With ``presence="marginal"`` each slot is present exactly where its marginal posterior
+    of presence given the other slots' paths exceeds 1/2, against a dense log-space
+    forward-backward over its M + 1 states (the same emissions); on this 20 dB sequence the
+    MAP path's presence (the package's plain Viterbi on those emissions, the default
+    ``presence="path"``) differs from that decision in many frames, so the check tells the
+    two apart. No frame lies within 1e-6 of the threshold, where rounding could decide."""
+    from eittrack_rs import _core
+    from eittrack_rs.track import multi
+
+    s = small_setup
+    cfg = dataclasses.replace(s.cfg, snrs=(20.0,))
+    _, y = sequence(dataclasses.replace(s, cfg=cfg), 3, 0, 0)
+    m = s.model
+    states, sigma2, rho2, dof, step, *_, prior = multi.decode(y, m, 0.1, 3, presence="marginal")
+    trans, p, log_prior = dense_chain(m.state_mesh, step)
+    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior)
+    map_differs = 0
+    for j in range(3):
+        le = emissions(np.delete(states, j, axis=0).T)
+        present = 1.0 - dense_smoother(le, p, log_prior)[:, 0]
+        assert (np.abs(present - 0.5) > 1e-6).all()
+        np.testing.assert_array_equal(states[j] >= 0, present > 0.5)
+        path, _ = _core.viterbi(le, trans, log_prior)
+        map_differs += ((path > 0) != (present > 0.5)).sum()
+    assert map_differs > 50, map_differs

@@ -30,7 +30,12 @@ def write_multi(args, y, mesh, protocol) -> int:
     from .output import staged_output
 
     res = track_multi(
-        y, mesh, max_targets=args.max_targets, protocol=protocol, contrast=args.contrast
+        y,
+        mesh,
+        max_targets=args.max_targets,
+        protocol=protocol,
+        contrast=args.contrast,
+        presence=args.presence or "path",
     )
     rows = multi_rows(res)
     tracks = {f"track {int(k)}": rows[rows[:, 1] == k][:, 2:4] for k in np.unique(rows[:, 1])}

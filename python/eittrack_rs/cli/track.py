@@ -137,6 +137,15 @@ def add_track_parser(sub) -> None:
         "target per frame, with a track column (the target's identity)",
     )
     t.add_argument(
+        "--presence",
+        choices=("path", "marginal"),
+        default=None,
+        help="with --max-targets: a target is present where its track's Viterbi path is "
+        "(path, the default) or where its marginal posterior of presence exceeds 1/2 "
+        "(marginal: finds more weak targets at low SNR, and more spurious ones beside a "
+        "lone target; docs/multi-target.md)",
+    )
+    t.add_argument(
         "--out",
         type=output_dir,
         default="eittrack-track",
@@ -169,6 +178,8 @@ def _check_options(args) -> None:
         raise ValueError(
             "--max-targets: uses et.track_multi; not with --online or another --method"
         )
+    if args.presence is not None and args.max_targets is None:
+        raise ValueError("--presence: where et.track_multi's targets are; only with --max-targets")
     if args.errors != "absolute" and (
         args.method != "track"
         or args.max_targets is not None

@@ -14,8 +14,10 @@ coordinate ascent: each track's Viterbi path in turn, given the others', until n
 changes: every step raises the joint posterior, each costs one HMM on M + 1 states, never
 (M + 1)^K. After each sweep the frames' sets of states are handed to the slots in the
 labelling the prior likes best (:func:`relabel`), which the coordinate ascent cannot reach
-itself (slots that exchanged targets at a crossing). The positions reported are each
-slot's posterior mean given presence (:func:`slot_posteriors`).
+itself (slots that exchanged targets at a crossing). With ``presence="marginal"`` each slot
+is then present where its marginal posterior of presence given the others exceeds 1/2
+(:func:`presence_pass`). The positions reported are each slot's posterior mean given
+presence (:func:`slot_posteriors`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from .multi_model import JointLikelihood, first_states
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
 BIRTH, DEATH = 0.01, 0.005
 MAX_SWEEPS = 6
+#: Passes of :func:`presence_pass` after the coordinate ascent, until none changes a path.
+PRESENCE_PASSES = 2
 #: The walk's step before the tracks refine it, and its range (disk radii per frame).
 INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
 #: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
@@ -50,6 +54,9 @@ PENALTY = 1.5
 #: What a present target costs (``track_multi(target_cost=)``): the BIC penalty, or its
 #: amplitude integrated over an empirical-Bayes prior (docs/multi-target.md).
 TARGET_COSTS = ("bic", "marginal")
+#: Where a track is present (``track_multi(presence=)``): its Viterbi path, or its marginal
+#: posterior above 1/2 (docs/multi-target.md, "Presence by the marginal posterior").
+PRESENCES = ("path", "marginal")
 #: Side (disk radii) of the square cells that group the states for Viterbi's branch and
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
 #: predecessors lie in cells whose best message cannot win.
@@ -271,6 +278,7 @@ def decode(
     death: float = DEATH,
     refine_step: bool = False,
     target_cost: str = "marginal",
+    presence: str = "path",
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
     and spreads (:func:`slot_posteriors`) and the amplitude prior (a0, s) or None, by block
@@ -278,15 +286,18 @@ def decode(
     labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
     from the tracks after each sweep (:func:`path_step`). ``target_cost``: what a present
     target costs against its profiled likelihood, "bic" (PENALTY log n) or "marginal" (its
-    amplitude integrated over the prior measured after the first sweep)."""
+    amplitude integrated over the prior measured after the first sweep). ``presence``: each
+    slot present where its Viterbi path is ("path") or where its marginal posterior of
+    presence exceeds 1/2 ("marginal", :func:`presence_pass`)."""
     t = y.shape[0]
 
     def chain(s):
         walk = _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF)
         trans, log_prior = birth_death_transition(walk, birth, death)
-        return viterbi_blocks(trans, model.centroids), _to_scipy(trans).tocsr(), log_prior, walk
+        blocked = viterbi_blocks(trans, model.centroids)
+        return (blocked, trans), _to_scipy(trans).tocsr(), log_prior, walk
 
-    trans, p, log_prior, walk = chain(step)
+    (trans, full), p, log_prior, walk = chain(step)
     sigma2 = model.noise(y)
     # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
     # every target there is but fits some mismatch with its spare ones: the grid reads low
@@ -310,7 +321,9 @@ def decode(
             if not np.array_equal(new, states[j]):
                 states[j] = new
                 changed = True
-        states = relabel(states, p)
+        relabelled = relabel(states, p)
+        moved = not np.array_equal(relabelled, states)
+        states = relabelled
         if sweep == 0:
             counts = (states >= 0).sum(axis=0)
             tracked = first_states(greedy, counts)
@@ -332,11 +345,48 @@ def decode(
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                trans, p, log_prior, walk = chain(step)
+                (trans, full), p, log_prior, walk = chain(step)
         if not changed:
             break
+    # Each slot's path is its Viterbi path given the others' unless the ascent stopped at
+    # MAX_SWEEPS with a change in its last sweep, or the labelling after it moved a target.
+    fresh = not (changed or moved)
+    for _ in range(PRESENCE_PASSES if presence == "marginal" else 0):
+        states, changed = presence_pass(states, emissions, trans, full, log_prior, fresh)
+        if not changed:
+            break
+        states, fresh = relabel(states, p), False
     means, spreads = slot_posteriors(emissions, states, walk, model)
     return states, sigma2, rho2, dof, step, means, spreads, prior
+
+
+def presence_pass(states: np.ndarray, emissions, blocked, transition, log_prior, fresh: bool):
+    """Each slot in turn present where its marginal posterior of presence given the other
+    slots' paths exceeds 1/2, and on those frames at its Viterbi path given that presence;
+    returns the states (K, T) and whether any changed. The coordinate ascent's paths are the
+    slots' MAP paths, whose presence under-counts weak targets: the mass of a present target
+    is spread over many positions, and no one path of them outweighs absence; the marginal
+    sums over them (one forward-backward on the M + 1 states, ``transition``, the chain
+    ``blocked`` is of) and decides each frame as a per-frame 0-1 loss on presence wants
+    (docs/multi-target.md, "Presence by the marginal posterior"). ``fresh``: each slot's
+    path is its Viterbi path given the others' (the ascent converged), so a slot whose
+    presence the marginal confirms keeps it until another slot changes."""
+    states = states.copy()
+    changed = False
+    for j in range(states.shape[0]):
+        le = emissions(np.delete(states, j, axis=0).T)
+        gamma, _ = _core.forward_backward(le, transition, log_prior)
+        present = gamma[:, 0] < 0.5
+        if fresh and np.array_equal(present, states[j] >= 0):
+            continue  # its Viterbi path has that presence: the constrained optimum too
+        le[present, 0] = -np.inf
+        le[~present, 1:] = -np.inf
+        path, _ = blocked.viterbi(le, log_prior)
+        new = path - 1
+        if not np.array_equal(new, states[j]):
+            states[j] = new
+            changed, fresh = True, False
+    return states, changed
 
 
 def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
@@ -483,6 +533,7 @@ def track_multi(
     birth: float = BIRTH,
     death: float = DEATH,
     target_cost: str = "marginal",
+    presence: str = "path",
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
@@ -491,10 +542,15 @@ def track_multi(
     ``model``: a prebuilt :class:`JointLikelihood` (reused across calls; its state mesh,
     protocol and contrast then apply). ``target_cost``: "marginal" (a present target's
     amplitude integrated over an empirical-Bayes prior; docs/multi-target.md, "The cost of
-    a target") or "bic" (profiled, less (3/2) log n)."""
+    a target") or "bic" (profiled, less (3/2) log n). ``presence``: where a track is present,
+    "path" (its Viterbi path: the slots' MAP paths) or "marginal" (where its marginal
+    posterior of presence given the other tracks exceeds 1/2: more of the weak targets at
+    low SNR, and more spurious ones beside a lone target; docs/multi-target.md, "Presence by
+    the marginal posterior")."""
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))
     choice("target_cost", target_cost, TARGET_COSTS)
+    choice("presence", presence, PRESENCES)
     if model is None:
         sm = (
             auto_state_mesh(mesh)
@@ -526,6 +582,7 @@ def track_multi(
             death=death,
             refine_step=refine,
             target_cost=target_cost,
+            presence=presence,
         )
     return result_from_states(
         states,
