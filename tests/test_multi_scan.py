@@ -97,6 +97,32 @@ def test_capped_gain_and_mixture_match_numpy():
     np.testing.assert_allclose(ll, ref_log_lik(resid2, signal2, 0.7, rho2, 12, 3.0), rtol=1e-10)
 
 
+@pytest.mark.parametrize("k", [0, 3])
+def test_scan_in_the_directions_span_matches_numpy(k):
+    """With ``span`` (the orthonormal rows every direction lies in; ``JointLikelihood`` passes
+    the dictionary's, 76 of 192) the products are taken in its coordinates: the same values
+    as the numpy reference in all n dimensions, whose frames and fitted basis have parts off
+    the span (one target's share of the joint voltages does), to 1e-10 relative as above. A
+    direction off the span, a span that is not orthonormal or not n wide, is refused."""
+    rng = np.random.default_rng(10 + k)
+    n, r, m = 24, 9, 70
+    span = np.linalg.qr(rng.standard_normal((n, r)))[0].T
+    _, y, signal, basis = problem(rng, 300, k, m, n)
+    d = rng.standard_normal((m, r)) @ span
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rho2 = np.array([0.0, 0.01, 0.2])
+    got = _core.TargetScan(d, None, span).scan(y, signal, basis, 0.8, rho2, 9.0)
+    want = ref_one_more(d, y, signal, basis, 0.8, rho2, 9.0)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-10 * np.abs(w).max())
+    err = _core.EitError
+    off = d.copy()
+    off[5] = rng.standard_normal(n) / np.sqrt(n)
+    raises_named(err, "span", _core.TargetScan, off, None, span)
+    raises_named(err, "span", _core.TargetScan, d, None, 2.0 * span)
+    raises_named(err, "span", _core.TargetScan, d, None, span[:, :-1])
+
+
 def test_bad_input_is_named():
     scan = _core.TargetScan(np.eye(3))
     y, b, g = np.ones((2, 3)), np.zeros((2, 1, 3)), np.zeros(1)

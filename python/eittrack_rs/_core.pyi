@@ -141,7 +141,9 @@ class JointModel:
 class TargetScan:
     """Each state's log-likelihood as one more target beside fitted others."""
 
-    def __new__(cls, directions: _F64, scales: _F64 | None = None) -> TargetScan: ...
+    def __new__(
+        cls, directions: _F64, scales: _F64 | None = None, span: _F64 | None = None
+    ) -> TargetScan: ...
     def scan(
         self,
         y: _F64,

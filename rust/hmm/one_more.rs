@@ -9,6 +9,12 @@
 //! mismatch ratio's grid at residual |r|^2 - gain_i and signal |s|^2 + gain_i. One product
 //! [r; Q] D^T per block of frames gives every dot product with a direction; the mixture is
 //! evaluated with the package's branch-free `exp` and `ln` (a few ulp from the C library's).
+//! Given the span that every direction lies in (orthonormal rows B, r of them; the
+//! dictionary's span, 76 of 192 measurements for the paper's protocol), the product is
+//! taken in its coordinates, d_i . x = (B d_i) . (B x) for any row x of [r; Q], as for
+//! `et.track`'s emission (`hmm::emission::Span`): a row's part off the span meets no
+//! direction. (The rows need not lie in it: one target's share of the joint voltages is not
+//! a symmetric transfer matrix's, only their sum is.)
 
 use crate::dense::dot;
 use crate::error::{ensure_finite, Error, Result};
@@ -17,6 +23,9 @@ use crate::ln::ln_normal;
 
 /// Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
 pub const MIN_RESIDUAL_NORM2: f64 = 1e-6;
+/// The largest part of a direction's squared norm that may lie off the span it is said to
+/// be in: the responses lie in it to 1e-12, rounding aside.
+const SPAN_TOL: f64 = 1e-9;
 /// Rows ([r; Q] of consecutive frames) per product: a table of ROWS x M stays in cache.
 const ROWS: usize = 256;
 /// The product's tile: ROW_TILE rows (then single rows) by STATE_TILE states.
@@ -161,17 +170,75 @@ fn mixture_terms(
 }
 
 /// The states' unit directions d_i (M x n), kept transposed (n x M_p, M_p = M rounded up
-/// to a whole STATE_TILE, zero-padded) for [`products`], and optionally their responses per
-/// unit of area (M,), which an amplitude prior is stated in.
+/// to a whole STATE_TILE, zero-padded) for [`products`], or their coordinates in a span
+/// (r_p x M_p) when given one, with the span's rows kept the same way (n x r_p); and
+/// optionally their responses per unit of area (M,), which an amplitude prior is stated in.
 pub struct TargetScan {
     dt: Vec<f64>,
     m: usize,
     n: usize,
+    span_t: Option<Vec<f64>>,
     scales: Option<Vec<f64>>,
 }
 
+/// `rows` (k x w) transposed, its columns padded with zeros to a whole STATE_TILE: the
+/// right-hand side [`products`] takes.
+fn padded_transpose(rows: &[f64], w: usize) -> Vec<f64> {
+    let k = rows.len() / w;
+    let kp = k.div_ceil(STATE_TILE) * STATE_TILE;
+    let mut t = vec![0.0; w * kp];
+    for (i, d) in rows.chunks(w).enumerate() {
+        for (c, &v) in d.iter().enumerate() {
+            t[c * kp + i] = v;
+        }
+    }
+    t
+}
+
+/// `rows` (n wide) in the coordinates of a span kept as `span_t` (n x r_p): r_p wide.
+fn coordinates(rows: &[f64], span_t: &[f64], n: usize) -> Vec<f64> {
+    let mut z = vec![0.0; rows.len() / n * (span_t.len() / n)];
+    products(rows, span_t, n, &mut z);
+    z
+}
+
+/// Whether each of `rows` (n wide) has at most SPAN_TOL of its squared norm off the span
+/// its `coords` (r wide) are taken in.
+fn in_span(rows: &[f64], coords: &[f64], n: usize, r: usize) -> bool {
+    rows.chunks(n)
+        .zip(coords.chunks(r))
+        .all(|(x, z)| dot(x, x) - dot(z, z) <= SPAN_TOL * dot(x, x))
+}
+
+/// `span` (r x n, r >= 1) finite with orthonormal rows (to 1e-9), or an error naming it.
+fn check_span(span: &[f64], n: usize) -> Result<()> {
+    let r = span.len() / n;
+    if r == 0 || span.len() % n != 0 {
+        return Err(Error::arg(
+            "span",
+            format!("expected (r, {n}) rows, r >= 1, got {} values", span.len()),
+        ));
+    }
+    ensure_finite("span", span)?;
+    for (i, a) in span.chunks(n).enumerate() {
+        for (j, b) in span.chunks(n).enumerate().take(i + 1) {
+            let want = if i == j { 1.0 } else { 0.0 };
+            if (dot(a, b) - want).abs() > 1e-9 {
+                return Err(Error::arg("span", "expected orthonormal rows"));
+            }
+        }
+    }
+    Ok(())
+}
+
 impl TargetScan {
-    pub fn new(directions: Vec<f64>, n: usize, scales: Option<Vec<f64>>) -> Result<Self> {
+    /// `span`: orthonormal rows (r x n) that every direction lies in, or None.
+    pub fn new(
+        directions: Vec<f64>,
+        n: usize,
+        scales: Option<Vec<f64>>,
+        span: Option<Vec<f64>>,
+    ) -> Result<Self> {
         if n == 0 || directions.is_empty() || directions.len() % n != 0 {
             return Err(Error::arg(
                 "directions",
@@ -191,14 +258,28 @@ impl TargetScan {
                 ));
             }
         }
-        let mp = m.div_ceil(STATE_TILE) * STATE_TILE;
-        let mut dt = vec![0.0; n * mp];
-        for (i, d) in directions.chunks(n).enumerate() {
-            for (c, &v) in d.iter().enumerate() {
-                dt[c * mp + i] = v;
+        let (coords, span_t) = match &span {
+            None => (directions, None),
+            Some(b) => {
+                check_span(b, n)?;
+                let bt = padded_transpose(b, n);
+                let z = coordinates(&directions, &bt, n);
+                if !in_span(&directions, &z, n, bt.len() / n) {
+                    return Err(Error::arg(
+                        "span",
+                        "the directions do not lie in it (more than 1e-9 of a squared norm off it)",
+                    ));
+                }
+                (z, Some(bt))
             }
-        }
-        Ok(TargetScan { dt, m, n, scales })
+        };
+        Ok(TargetScan {
+            dt: padded_transpose(&coords, coords.len() / m),
+            m,
+            n,
+            span_t,
+            scales,
+        })
     }
 
     /// The scales an amplitude prior needs, or an error naming `prior`.
@@ -215,6 +296,11 @@ impl TargetScan {
 
     pub fn n_states(&self) -> usize {
         self.m
+    }
+
+    /// The products' dimension: n, or the span's r_p.
+    fn width(&self) -> usize {
+        self.span_t.as_ref().map_or(self.n, |bt| bt.len() / self.n)
     }
 
     pub fn n_meas(&self) -> usize {
@@ -254,10 +340,11 @@ impl TargetScan {
         }
         let scales = self.scales_for(prior)?;
         let mut cost = vec![0.0; if prior.is_some() { m } else { 0 }];
-        let mp = self.dt.len() / n;
+        let mp = self.dt.len() / self.width();
         let mut present = vec![0.0; t * m];
         let mut absent = vec![0.0; t];
         let (mut proj, mut sq) = (vec![0.0; m], vec![0.0; m]);
+        let (mut live, mut resid, mut sig, mut lik) = (vec![], vec![], vec![], vec![]);
         let mut t0 = 0;
         while t0 < t {
             // [r_t; live rows of basis_t] for frames t0..t1, whole frames only.
@@ -276,7 +363,13 @@ impl TargetScan {
                 t1 += 1;
             }
             let mut table = vec![0.0; rows.len() / n * mp];
-            products(&rows, &self.dt, n, &mut table);
+            match &self.span_t {
+                None => products(&rows, &self.dt, n, &mut table),
+                Some(bt) => {
+                    let z = coordinates(&rows, bt, n);
+                    products(&z, &self.dt, bt.len() / n, &mut table)
+                }
+            }
             for (ti, span) in (t0..t1).zip(spans) {
                 let row = |j: usize| &rows[j * n..(j + 1) * n];
                 let r = row(span.start);
@@ -298,22 +391,35 @@ impl TargetScan {
                 if let (Some(p), Some(sc)) = (prior, scales) {
                     p.costs(&proj, &sq, sc, mix.amplitude_variance(s2), &mut cost);
                 }
-                // gain 0 gives the others' own likelihood, to the bit (the same operations).
-                let (resid, sig) = (&mut proj, &mut sq);
-                for (p, s) in resid.iter_mut().zip(sig.iter_mut()) {
-                    let gain = (p.max(0.0).powi(2) / (1.0 - *s).max(MIN_RESIDUAL_NORM2)).min(r2);
-                    (*p, *s) = (r2 - gain, s2 + gain);
+                let mut a = [0.0];
+                mix.log_lik(&[r2], &[s2], &mut a);
+                absent[ti] = a[0];
+                // A state whose projection is not positive gains nothing: the others' own
+                // likelihood, to the bit (the mixture is elementwise, the same operations on
+                // the same values). About half the states; the mixture only for the rest.
+                live.clear();
+                resid.clear();
+                sig.clear();
+                for (i, (&p, &q)) in proj.iter().zip(&sq).enumerate() {
+                    if p > 0.0 {
+                        let gain = (p * p / (1.0 - q).max(MIN_RESIDUAL_NORM2)).min(r2);
+                        live.push(i);
+                        resid.push(r2 - gain);
+                        sig.push(s2 + gain);
+                    }
                 }
+                lik.resize(live.len(), 0.0);
+                mix.log_lik(&resid, &sig, &mut lik);
                 let out = &mut present[ti * m..(ti + 1) * m];
-                mix.log_lik(resid, sig, out);
+                out.fill(a[0]);
+                for (&i, &l) in live.iter().zip(&lik) {
+                    out[i] = l;
+                }
                 if prior.is_some() {
                     for (o, c) in out.iter_mut().zip(&cost) {
                         *o -= c;
                     }
                 }
-                let mut a = [0.0];
-                mix.log_lik(&[r2], &[s2], &mut a);
-                absent[ti] = a[0];
             }
             t0 = t1;
         }
@@ -426,11 +532,11 @@ mod tests {
         assert!(Mixture::new(1.0, &[], 4, 4.0).is_err());
         assert!(Mixture::new(1.0, &[-0.1], 4, 4.0).is_err());
         assert!(Mixture::new(1.0, &[0.1], 4, 0.0).is_err());
-        assert!(TargetScan::new(vec![1.0; 5], 2, None).is_err());
-        assert!(TargetScan::new(vec![f64::NAN, 1.0], 2, None).is_err());
-        assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![1.0, 1.0])).is_err());
-        assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![0.0])).is_err());
-        let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, None).unwrap();
+        assert!(TargetScan::new(vec![1.0; 5], 2, None, None).is_err());
+        assert!(TargetScan::new(vec![f64::NAN, 1.0], 2, None, None).is_err());
+        assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![1.0, 1.0]), None).is_err());
+        assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![0.0]), None).is_err());
+        let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, None, None).unwrap();
         let mix = Mixture::new(1.0, &[0.0], 2, 2.0).unwrap();
         assert!(scan
             .scan(&[1.0, 2.0], &[0.0, 0.0], &[1.0], 1, &mix, None)
@@ -453,7 +559,7 @@ mod tests {
     fn prior_costs_are_subtracted_from_the_scan() {
         let (sc, s) = (vec![0.7, 1.3, 2.0], 0.4);
         let d = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.6, 0.8, 0.0];
-        let scan = TargetScan::new(d.to_vec(), 3, Some(sc.clone())).unwrap();
+        let scan = TargetScan::new(d.to_vec(), 3, Some(sc.clone()), None).unwrap();
         let mix = Mixture::new(0.2, &[0.0, 0.05], 3, 2.0).unwrap();
         let prior = AmplitudePrior::new(0.9, s).unwrap();
         let (y, signal) = ([1.5, -0.4, 0.3], [0.2, 0.1, 0.0]);
@@ -473,5 +579,58 @@ mod tests {
                 0.5 * (1.0 + spread / v).ln() + (bhat - 0.9 * sc[i]).powi(2) / (2.0 * (v + spread));
             assert!((plain[i] - priced[i] - want).abs() < 1e-12, "{i}");
         }
+    }
+
+    /// In the coordinates of a span holding every direction the scan is the plain one, with
+    /// a residual and a basis row partly off it (the products in r = 3 of n = 5 dimensions,
+    /// summed in other orders: 1e-12 relative); a direction off the span is refused.
+    #[test]
+    fn scan_in_the_span_is_the_plain_scan() {
+        let n = 5;
+        // An orthonormal basis of 3 of the 5 coordinates, rotated in the plane of the first two.
+        let (c, s) = (0.6, 0.8);
+        let span = vec![
+            c, s, 0.0, 0.0, 0.0, //
+            -s, c, 0.0, 0.0, 0.0, //
+            0.0, 0.0, 0.0, 1.0, 0.0,
+        ];
+        let unit = |v: [f64; 5]| {
+            let norm = dot(&v, &v).sqrt();
+            v.map(|x| x / norm)
+        };
+        let dirs: Vec<f64> = [
+            [1.0, 0.0, 0.0, 0.0, 0.0],
+            [0.3, -0.7, 0.0, 0.2, 0.0],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [-0.5, 0.1, 0.0, 0.9, 0.0],
+        ]
+        .into_iter()
+        .flat_map(unit)
+        .collect();
+        let sc = vec![1.0, 2.0, 0.5, 1.5];
+        let plain = TargetScan::new(dirs.clone(), n, Some(sc.clone()), None).unwrap();
+        let spanned =
+            TargetScan::new(dirs.clone(), n, Some(sc.clone()), Some(span.clone())).unwrap();
+        let mix = Mixture::new(0.3, &[0.0, 0.1], n, 3.0).unwrap();
+        let prior = AmplitudePrior::new(0.8, 0.3).unwrap();
+        // Two frames, the residual and the basis row with parts off the span.
+        let y = [1.0, -2.0, 0.7, 0.4, 3.0, 0.2, 0.5, -1.0, 1.1, -0.3];
+        let signal = [0.1, 0.2, 0.0, 0.1, 0.0, 0.0, 0.3, 0.0, 0.2, 0.0];
+        let q = unit([0.2, 0.4, 0.5, -0.6, 0.1]);
+        let basis: Vec<f64> = q.iter().chain(q.iter()).copied().collect();
+        for prior in [None, Some(&prior)] {
+            let (a, a0) = plain.scan(&y, &signal, &basis, 1, &mix, prior).unwrap();
+            let (b, b0) = spanned.scan(&y, &signal, &basis, 1, &mix, prior).unwrap();
+            for (x, z) in a.iter().zip(&b).chain(a0.iter().zip(&b0)) {
+                assert!((x - z).abs() <= 1e-12 * x.abs().max(1.0), "{x} {z}");
+            }
+        }
+        let mut off_dirs = dirs.clone();
+        off_dirs[2] = 0.1; // the first direction gains a part off the span
+        assert!(TargetScan::new(off_dirs, n, None, Some(span.clone())).is_err());
+        let mut skew = span.clone();
+        skew[0] = 0.7; // no longer orthonormal
+        assert!(TargetScan::new(dirs.clone(), n, None, Some(skew)).is_err());
+        assert!(TargetScan::new(dirs, n, None, Some(vec![1.0; 4])).is_err());
     }
 }

@@ -113,12 +113,15 @@ pub struct PyTargetScan {
 #[pymethods]
 impl PyTargetScan {
     /// `directions` (M, n): the states' unit single-target responses; `scales` (M,), their
-    /// responses per unit of area, which an amplitude prior is stated in.
+    /// responses per unit of area, which an amplitude prior is stated in; `span` (r, n):
+    /// orthonormal rows that the directions (and every basis scanned) lie in, whose
+    /// coordinates the products are then taken in.
     #[new]
-    #[pyo3(signature = (directions, scales=None))]
+    #[pyo3(signature = (directions, scales=None, span=None))]
     fn new(
         directions: PyReadonlyArray2<'_, f64>,
         scales: Option<PyReadonlyArray1<'_, f64>>,
+        span: Option<PyReadonlyArray2<'_, f64>>,
     ) -> PyResult<Self> {
         let n = directions.shape()[1];
         let d = slice2(&directions, "directions")?.into_owned();
@@ -126,8 +129,19 @@ impl PyTargetScan {
             Some(a) => Some(slice1(a, "scales")?.into_owned()),
             None => None,
         };
+        let sp = match &span {
+            Some(b) if b.shape()[1] != n => {
+                return Err(Error::arg(
+                    "span",
+                    format!("expected {n} columns, got {}", b.shape()[1]),
+                )
+                .into())
+            }
+            Some(b) => Some(slice2(b, "span")?.into_owned()),
+            None => None,
+        };
         Ok(PyTargetScan {
-            inner: TargetScan::new(d, n, sc)?,
+            inner: TargetScan::new(d, n, sc, sp)?,
         })
     }
 

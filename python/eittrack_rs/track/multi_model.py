@@ -70,7 +70,10 @@ class JointLikelihood:
         #: amplitude in these units (its area times the contrast's) does not depend on where
         #: it is, so one prior holds for every state (as ``et.track``'s, rust/hmm/amplitude.rs).
         self.scales = self.emission.norms_ / self.state_mesh.areas
-        self.scan = _core.TargetScan(self.directions, self.scales)
+        # The products in the coordinates of the directions' span (76 of 192 for the paper's
+        # protocol): every direction lies in it, so a product with it needs a row's part in it only.
+        span = None if self.emission.span_ is None else self.emission.span_[0]
+        self.scan = _core.TargetScan(self.directions, self.scales, span)
         self.n_meas = self.protocol.n_meas
         #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
         self.noise_basis = self.emission.complement_
