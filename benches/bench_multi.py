@@ -5,7 +5,8 @@ sequence of the multi scenario (rep 0 at 40 dB, up to 3 targets) against ``et.tr
 to one thread so that the figures are one core's. Targets: track_multi <= 2 s and <= 20x
 et.track; online >= 500 frames/s. With ``--survey R``, also every sequence of reps 0..R-1 of the
 scenario at each SNR (the experiment's seed): track_multi's CPU time and its ratio to et.track
-on each, which vary with the sequence (how many targets, how close, how many sweeps).
+on each, which vary with the sequence (how many targets, how close, how many sweeps). Also one
+scan for one more target (``TargetScan``) with and without the products in the span.
 ``--presence marginal`` times ``track_multi(presence="marginal")``.
 
     /work/venv/bin/python benches/bench_multi.py [--survey 5] [--presence marginal]
@@ -31,6 +32,31 @@ def timed(f):
     w, c = time.perf_counter(), time.process_time()
     out = f()
     return out, time.perf_counter() - w, time.process_time() - c
+
+
+def scan_timing(s, y) -> None:
+    """One 500-frame ``TargetScan.scan`` beside the greedy fit of two others (8 basis rows
+    per frame), with and without the products in the directions' span, alternating."""
+    from eittrack_rs import _core
+
+    m = s.model
+    signal, basis = m.fit(y, m.greedy_states(y, 2))
+    rho2 = np.linspace(0.001, 0.02, 8)
+    scans = {
+        "plain": _core.TargetScan(m.directions, m.scales),
+        "span": _core.TargetScan(m.directions, m.scales, m.emission.span_[0]),
+    }
+    best = dict.fromkeys(scans, np.inf)
+    for _ in range(5):
+        for name, sc in scans.items():
+            _, _, c = timed(
+                lambda sc=sc: sc.scan(y, signal, basis, 1e-6, rho2, 20.0, (0.01, 0.002))
+            )
+            best[name] = min(best[name], c)
+    print(
+        "scan, 500 frames beside two others: "
+        + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in best.items())
+    )
 
 
 def survey(reps: int, presence: str) -> None:
@@ -72,6 +98,7 @@ def main() -> None:
     print(f"track_multi: {wm:.2f} s wall, {cm:.2f} s CPU; counts {sorted(set(r.counts.tolist()))}")
     print(f"et.track (single target): {ws:.2f} s wall, {cs:.2f} s CPU")
     print(f"ratio (CPU): {cm / cs:.1f}x")
+    scan_timing(s, y)
     ot = et.OnlineMultiTracker(None, model=s.model, lag=5)
     ot.noise_var, ot.mismatch_ratio, ot.mismatch_dof = r.noise_var, r.mismatch_ratio, r.mismatch_dof
     ot.amplitude_prior = r.amplitude_prior
