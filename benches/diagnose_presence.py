@@ -47,7 +47,7 @@ def spare(model, y, r, others):
     """A spare slot's emissions given ``others`` (T, K - 1), its marginal presence and the
     per-frame calibration statistic."""
     em = multi.SlotEmissions(
-        y, model, r.noise_var, r.mismatch_ratio, r.mismatch_dof, r.amplitude_prior
+        y, model, r.noise_var, r.mismatch_ratio, r.mismatch_dof, r.amplitude_prior, r.ridge_variance
     )
     le = em(others)
     trans, log_prior, log_pi = chain(model, r.step)

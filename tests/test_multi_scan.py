@@ -123,6 +123,55 @@ def test_scan_in_the_directions_span_matches_numpy(k):
     raises_named(err, "span", _core.TargetScan, d, None, span[:, :-1])
 
 
+def test_random_effect_rows_give_the_gaussian_marginal():
+    """Rows of ``basis`` marked ``ridge`` are random effects: directions e (orthonormal, off
+    the free rows Q) whose coefficients are N(0, tau^2), given as sqrt(kappa) e with
+    kappa = tau^2 / (tau^2 + sigma^2). Without mismatch (rho^2 = 0) the scan's absent value
+    is then -r^T C^-1 r / 2 and each state's present value the same with the new target's
+    amplitude b >= 0 and Q's coefficients fitted by generalised least squares in C, for
+    C = sigma^2 I + tau^2 E^T E: against dense solves with C (numpy), 1e-9 relative."""
+    rng = np.random.default_rng(8)
+    n, m, t, sigma2, tau2 = 20, 40, 6, 0.7, 3.0
+    q, _ = np.linalg.qr(rng.standard_normal((n, 4)))
+    free, e = q[:, :2].T, q[:, 2:].T
+    d = rng.standard_normal((m, n))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    signal = rng.standard_normal((t, n))
+    r = rng.standard_normal((t, n)) * 2.0
+    r -= (r @ free.T) @ free  # the free rows' least-squares residual
+    y = signal + r
+    kappa = tau2 / (tau2 + sigma2)
+    basis = np.broadcast_to(np.vstack([free, np.sqrt(kappa) * e]), (t, 4, n)).copy()
+    present, absent = _core.TargetScan(d).scan(y, signal, basis, sigma2, np.zeros(1), n, None, 2)
+    ci = np.linalg.inv(sigma2 * np.eye(n) + tau2 * e.T @ e)
+    for ti in range(t):
+        rt = r[ti]
+        np.testing.assert_allclose(absent[ti], -0.5 * rt @ ci @ rt, rtol=1e-9)
+        for i in range(m):
+            x = np.column_stack([d[i], free.T])  # b, then Q's coefficients
+            coef = np.linalg.solve(x.T @ ci @ x, x.T @ ci @ rt)
+            if coef[0] <= 0:  # b >= 0: the target adds nothing
+                want = absent[ti]
+            else:
+                res = rt - x @ coef
+                want = -0.5 * res @ ci @ res
+            np.testing.assert_allclose(present[ti, i], want, rtol=1e-9)
+    assert (present > absent[:, None]).any()
+    raises_named(
+        _core.EitError,
+        "ridge",
+        _core.TargetScan(d).scan,
+        y,
+        signal,
+        basis,
+        1.0,
+        np.zeros(1),
+        3.0,
+        None,
+        5,
+    )
+
+
 def test_bad_input_is_named():
     scan = _core.TargetScan(np.eye(3))
     y, b, g = np.ones((2, 3)), np.zeros((2, 1, 3)), np.zeros(1)

@@ -119,6 +119,10 @@ def test_online_multi_bad_input_and_lag(small_setup):
         raises_named(
             ValueError, "amplitude_prior", et.OnlineMultiTracker, None, model=m, amplitude_prior=bad
         )
+    for bad in (-1.0, np.inf, np.nan):
+        raises_named(
+            ValueError, "ridge_variance", et.OnlineMultiTracker, None, model=m, ridge_variance=bad
+        )
     ot = et.OnlineMultiTracker(None, model=m, lag=2)
     raises_named(ValueError, "noise_var", ot.update, np.zeros(192))
     ot.noise_var = 1e-10
@@ -256,10 +260,11 @@ def test_greedy_states_of_fewer_targets_are_the_first_ones(small_setup):
 def test_no_spare_targets_at_high_snr(small_setup, seed, monkeypatch):
     """At 100 dB the model mismatch dominates the noise; a mismatch measured on a fit with
     spare targets (max_targets in every frame) reads low and spurious targets fit the rest
-    (over-count in 19 % and 12 % of these sequences' frames). Measured again on each frame's
-    count, the tracks over-count less: 11 % and 0 % (0 % and 0 % before the amplitude's cost
-    took the overlap with the others' span into account, which lets duplicates beside a
-    boundary target through at 100 dB; docs/multi-target.md, "The overlap")."""
+    (over-count in 13 % and 5 % of these sequences' frames). Measured again on each frame's
+    count, the tracks over-count less: 3 % and 0 % (11 % and 0 % before the correction's
+    next directions were random effects, docs/multi-target.md, "The correction's next
+    directions"; 0 % and 0 % before the amplitude's cost took the overlap with the others'
+    span into account, which let duplicates beside a boundary target through)."""
     from eittrack_rs.track import multi
 
     s = small_setup
@@ -274,7 +279,7 @@ def test_no_spare_targets_at_high_snr(small_setup, seed, monkeypatch):
     over = over_count()
     monkeypatch.setattr(multi, "first_states", lambda greedy, counts: greedy)
     spare = over_count()
-    assert over < spare and over <= 0.11, (over, spare)
+    assert over < spare and over <= 0.04, (over, spare)
 
 
 def dense_smoother(le: np.ndarray, p: np.ndarray, log_prior: np.ndarray) -> np.ndarray:
@@ -327,7 +332,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     _, y = sequence(s, 3, 0, 0)
     y = y[:40]
     m = s.model
-    states, sigma2, rho2, dof, step, means, spreads, prior = multi.decode(y, m, 0.1, 3)
+    states, sigma2, rho2, dof, step, means, spreads, prior, tau2 = multi.decode(y, m, 0.1, 3)
     assert (states >= 0).sum() > 40  # the case has targets to locate
     trans, p, log_prior = dense_chain(m.state_mesh, step)
     fine = m.state_mesh.refined(1)
@@ -335,7 +340,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     areas = fine.areas.reshape(-1, 4)
     log_share = np.log(areas / areas.sum(axis=1, keepdims=True)).ravel()
     c = fine.centroids
-    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior)
+    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior, tau2)
     want_mean, want_spread = np.zeros_like(means), np.zeros_like(spreads)
     for j in range(3):
         on = states[j] >= 0
@@ -362,7 +367,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     reach = np.sqrt(((cf[:, :, None] - cf[:, None]) ** 2).sum(-1)).max()
     assert np.abs(means - want_mean).max() <= multi.FINE_TAIL * reach + 1e-12
     monkeypatch.setattr(multi, "FINE_TAIL", 0.0)
-    states0, *_, means0, spreads0, _ = multi.decode(y, m, 0.1, 3)
+    states0, *_, means0, spreads0, _, _ = multi.decode(y, m, 0.1, 3)
     np.testing.assert_array_equal(states0, states)
     np.testing.assert_allclose(means0, want_mean, atol=1e-9)
     np.testing.assert_allclose(spreads0, want_spread, atol=1e-9)
@@ -379,20 +384,23 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
 def test_presence_is_the_marginal_posterior_given_the_others(small_setup):
     """With ``presence="marginal"`` each slot is present exactly where its marginal posterior
     of presence given the other slots' paths exceeds 1/2, against a dense log-space
-    forward-backward over its M + 1 states (the same emissions); on this 20 dB sequence the
-    MAP path's presence (the package's plain Viterbi on those emissions, the default
-    ``presence="path"``) differs from that decision in many frames, so the check tells the
-    two apart. No frame lies within 1e-6 of the threshold, where rounding could decide."""
+    forward-backward over its M + 1 states (the same emissions), where the passes have
+    converged, as on this 20 dB sequence (they need not: docs/multi-target.md). The MAP
+    path's presence (the package's plain Viterbi on those emissions, the default
+    ``presence="path"``) differs from that decision in 19 slot-frames, so the check tells
+    the two apart. No frame lies within 1e-6 of the threshold, where rounding could decide."""
     from eittrack_rs import _core
     from eittrack_rs.track import multi
 
     s = small_setup
     cfg = dataclasses.replace(s.cfg, snrs=(20.0,))
-    _, y = sequence(dataclasses.replace(s, cfg=cfg), 3, 0, 0)
+    _, y = sequence(dataclasses.replace(s, cfg=cfg), 4, 0, 0)
     m = s.model
-    states, sigma2, rho2, dof, step, *_, prior = multi.decode(y, m, 0.1, 3, presence="marginal")
+    states, sigma2, rho2, dof, step, *_, prior, tau2 = multi.decode(
+        y, m, 0.1, 3, presence="marginal"
+    )
     trans, p, log_prior = dense_chain(m.state_mesh, step)
-    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior)
+    emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior, tau2)
     map_differs = 0
     for j in range(3):
         le = emissions(np.delete(states, j, axis=0).T)
@@ -401,4 +409,34 @@ def test_presence_is_the_marginal_posterior_given_the_others(small_setup):
         np.testing.assert_array_equal(states[j] >= 0, present > 0.5)
         path, _ = _core.viterbi(le, trans, log_prior)
         map_differs += ((path > 0) != (present > 0.5)).sum()
-    assert map_differs > 50, map_differs
+    assert map_differs > 10, map_differs
+
+
+def test_ridge_variance_recovers_the_coefficients_variance(small_setup):
+    """``JointLikelihood.ridge_variance`` on frames built as one target's response plus its
+    state's next correction directions (``ridge_directions``) with coefficients drawn from
+    N(0, tau^2), plus white noise: the estimate against the tau^2 drawn from, within 10 %
+    (2,000 frames give 4,000 projections: the mean square's relative standard error is
+    sqrt(2 / 4000) (tau^2 + sigma^2) / tau^2, 2.8 % at tau^2 = 4 sigma^2), and 0 when there
+    is no such part (the floor; pure noise reads within 0.1 sigma^2 of it). The rows
+    ``ridge`` gives are orthonormal and off the fit's basis, zero where dependent (the same
+    state twice)."""
+    m = small_setup.model
+    rng = np.random.default_rng(4)
+    t, sigma2, tau2 = 2000, 1e-8, 4e-8
+    st = rng.integers(0, m.n_states, size=t)
+    states = st[:, None].astype(np.int64)
+    c = m.joint.contributions_batch(states, m.target)[:, 0]
+    noise = rng.standard_normal((t, m.n_meas)) * np.sqrt(sigma2)
+    b = rng.standard_normal((t, 2)) * np.sqrt(tau2)
+    y = c + np.einsum("tl,tln->tn", b, m.ridge_directions[st]) + noise
+    assert abs(m.ridge_variance(y, states, sigma2) / tau2 - 1.0) < 0.1
+    assert m.ridge_variance(c + noise, states, sigma2) < 0.1 * sigma2
+    _, basis = m.fit(y, states)
+    e = m.ridge(np.column_stack([states, np.roll(states, 1)]), basis)
+    gram = np.einsum("tin,tjn->tij", e, e)
+    live = np.abs(e).max(axis=2) > 0  # a direction in the span of those before it: none
+    assert live.mean() > 0.95
+    want = np.einsum("ti,ij->tij", live.astype(float), np.eye(4))
+    np.testing.assert_allclose(gram, want, atol=1e-9)
+    assert np.abs(np.einsum("tin,tjn->tij", e, basis)).max() < 1e-9

@@ -153,6 +153,7 @@ class TargetScan:
         rho2: _F64,
         dof: float,
         prior: tuple[float, float] | None = None,
+        ridge: int = 0,
     ) -> tuple[_F64, _F64]: ...
 
 def mixture_log_lik(

@@ -231,6 +231,21 @@ fn check_span(span: &[f64], n: usize) -> Result<()> {
     Ok(())
 }
 
+/// The others' fitted rows for [`TargetScan::scan`]: `rows` (T x k x n), per frame an
+/// orthonormal basis of what is fitted (all-zero rows unused), of which the last `ridge`
+/// are random effects rather than free: directions e whose coefficients are N(0, tau^2),
+/// each given as sqrt(kappa) e, kappa = tau^2 / (tau^2 + V) (V the frame's
+/// [`Mixture::amplitude_variance`]). With C = V I + tau^2 sum e e^T the frame's covariance,
+/// r^T C^-1 r = (|r|^2 - sum kappa (e . r)^2) / V and u^T C^-1 x = (u . x - sum kappa
+/// (e . u)(e . x)) / V: the scan's residual energy, projections and overlaps with those
+/// weights, the free rows' kappa being 1 (docs/multi-target.md, "The correction's next
+/// directions").
+pub struct Basis<'a> {
+    pub rows: &'a [f64],
+    pub k: usize,
+    pub ridge: usize,
+}
+
 impl TargetScan {
     /// `span`: orthonormal rows (r x n) that every direction lies in, or None.
     pub fn new(
@@ -317,11 +332,17 @@ impl TargetScan {
         &self,
         y: &[f64],
         signal: &[f64],
-        basis: &[f64],
-        k: usize,
+        others: &Basis,
         mix: &Mixture,
         prior: Option<&AmplitudePrior>,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
+        let (basis, k, ridge) = (others.rows, others.k, others.ridge);
+        if ridge > k {
+            return Err(Error::arg(
+                "ridge",
+                format!("expected at most the {k} rows of the basis, got {ridge}"),
+            ));
+        }
         let (n, m) = (self.n, self.n_states());
         let t = y.len() / n;
         if y.len() != t * n || signal.len() != y.len() || basis.len() != t * k * n {
@@ -354,12 +375,16 @@ impl TargetScan {
                 let start = rows.len() / n;
                 let (yt, st) = (&y[t1 * n..(t1 + 1) * n], &signal[t1 * n..(t1 + 1) * n]);
                 rows.extend(yt.iter().zip(st).map(|(a, b)| a - b));
-                for q in basis[t1 * k * n..(t1 + 1) * k * n].chunks(n) {
+                let mut fixed = start + 1;
+                for (j, q) in basis[t1 * k * n..(t1 + 1) * k * n].chunks(n).enumerate() {
                     if q.iter().any(|&v| v != 0.0) {
                         rows.extend_from_slice(q);
+                        if j < k - ridge {
+                            fixed += 1;
+                        }
                     }
                 }
-                spans.push(start..rows.len() / n);
+                spans.push((start..rows.len() / n, fixed));
                 t1 += 1;
             }
             let mut table = vec![0.0; rows.len() / n * mp];
@@ -370,15 +395,18 @@ impl TargetScan {
                     products(&z, &self.dt, bt.len() / n, &mut table)
                 }
             }
-            for (ti, span) in (t0..t1).zip(spans) {
+            for (ti, (span, fixed)) in (t0..t1).zip(spans) {
                 let row = |j: usize| &rows[j * n..(j + 1) * n];
                 let r = row(span.start);
-                let r2 = dot(r, r);
+                let mut r2 = dot(r, r);
                 let s2 = dot(&signal[ti * n..(ti + 1) * n], &signal[ti * n..(ti + 1) * n]);
                 proj.copy_from_slice(&table[span.start * mp..span.start * mp + m]);
                 sq.fill(0.0);
                 for j in span.start + 1..span.end {
                     let br = dot(row(j), r);
+                    if j >= fixed {
+                        r2 -= br * br; // a random effect's share, sqrt(kappa) (q . r)
+                    }
                     for ((p, s), &qu) in proj
                         .iter_mut()
                         .zip(sq.iter_mut())
@@ -503,6 +531,11 @@ fn tiles<const B: usize>(rows: &[f64], dt: &[f64], n: usize, table: &mut [f64]) 
 mod tests {
     use super::*;
 
+    /// `k` free rows per frame.
+    fn basis(rows: &[f64], k: usize) -> Basis<'_> {
+        Basis { rows, k, ridge: 0 }
+    }
+
     /// The grid's mixture by its definition (libm's exp and ln, the mean taken directly).
     #[test]
     fn mixture_is_the_mean_of_the_grids_likelihoods() {
@@ -539,17 +572,17 @@ mod tests {
         let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, None, None).unwrap();
         let mix = Mixture::new(1.0, &[0.0], 2, 2.0).unwrap();
         assert!(scan
-            .scan(&[1.0, 2.0], &[0.0, 0.0], &[1.0], 1, &mix, None)
+            .scan(&[1.0, 2.0], &[0.0, 0.0], &basis(&[1.0], 1), &mix, None)
             .is_err());
         assert!(scan
-            .scan(&[1.0, f64::NAN], &[0.0, 0.0], &[], 0, &mix, None)
+            .scan(&[1.0, f64::NAN], &[0.0, 0.0], &basis(&[], 0), &mix, None)
             .is_err());
         assert!(AmplitudePrior::new(0.0, 1.0).is_err());
         assert!(AmplitudePrior::new(1.0, f64::NAN).is_err());
         let prior = AmplitudePrior::new(1.0, 0.5).unwrap();
         // Without scales a prior cannot be priced.
         assert!(scan
-            .scan(&[1.0, 2.0], &[0.0, 0.0], &[], 0, &mix, Some(&prior))
+            .scan(&[1.0, 2.0], &[0.0, 0.0], &basis(&[], 0), &mix, Some(&prior))
             .is_err());
     }
 
@@ -564,8 +597,10 @@ mod tests {
         let prior = AmplitudePrior::new(0.9, s).unwrap();
         let (y, signal) = ([1.5, -0.4, 0.3], [0.2, 0.1, 0.0]);
         let q = [0.0, 0.6, 0.8];
-        let (plain, _) = scan.scan(&y, &signal, &q, 1, &mix, None).unwrap();
-        let (priced, _) = scan.scan(&y, &signal, &q, 1, &mix, Some(&prior)).unwrap();
+        let (plain, _) = scan.scan(&y, &signal, &basis(&q, 1), &mix, None).unwrap();
+        let (priced, _) = scan
+            .scan(&y, &signal, &basis(&q, 1), &mix, Some(&prior))
+            .unwrap();
         let s2: f64 = signal.iter().map(|v| v * v).sum();
         let var = 0.2 + 0.025 / 2.0 * s2;
         let r: Vec<f64> = y.iter().zip(&signal).map(|(a, b)| a - b).collect();
@@ -617,10 +652,13 @@ mod tests {
         let y = [1.0, -2.0, 0.7, 0.4, 3.0, 0.2, 0.5, -1.0, 1.1, -0.3];
         let signal = [0.1, 0.2, 0.0, 0.1, 0.0, 0.0, 0.3, 0.0, 0.2, 0.0];
         let q = unit([0.2, 0.4, 0.5, -0.6, 0.1]);
-        let basis: Vec<f64> = q.iter().chain(q.iter()).copied().collect();
+        let rows: Vec<f64> = q.iter().chain(q.iter()).copied().collect();
+        let free = |rows| basis(rows, 1);
         for prior in [None, Some(&prior)] {
-            let (a, a0) = plain.scan(&y, &signal, &basis, 1, &mix, prior).unwrap();
-            let (b, b0) = spanned.scan(&y, &signal, &basis, 1, &mix, prior).unwrap();
+            let (a, a0) = plain.scan(&y, &signal, &free(&rows), &mix, prior).unwrap();
+            let (b, b0) = spanned
+                .scan(&y, &signal, &free(&rows), &mix, prior)
+                .unwrap();
             for (x, z) in a.iter().zip(&b).chain(a0.iter().zip(&b0)) {
                 assert!((x - z).abs() <= 1e-12 * x.abs().max(1.0), "{x} {z}");
             }

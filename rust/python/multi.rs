@@ -5,7 +5,7 @@ use super::{c_slice, slice1, slice2, to_array2};
 use crate::error::{checked_count, ensure_finite, ensure_fits, Error};
 use crate::fem::multi::JointModel;
 use crate::hmm::joint_fit::{fit_frames as fit_joint, Shapes};
-use crate::hmm::one_more::{AmplitudePrior, Mixture, TargetScan};
+use crate::hmm::one_more::{AmplitudePrior, Basis, Mixture, TargetScan};
 use numpy::ndarray::Array3;
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
@@ -148,9 +148,11 @@ impl PyTargetScan {
     /// (present (T, M), absent (T,)) for frames `y` (T, n), the others' fitted `signal`
     /// (T, n) and orthonormal `basis` (T, K, n), noise variance `sigma2`, the mismatch
     /// ratio's grid `rho2` (G,) and the mismatch's channels `dof`; with `prior` = (a0, s),
-    /// present less what the target costs under it (`hmm::one_more::AmplitudePrior`).
+    /// present less what the target costs under it (`hmm::one_more::AmplitudePrior`); the
+    /// last `ridge` rows of each frame's basis are random effects, each scaled by the root of
+    /// its shrinkage factor (`hmm::one_more::Basis`).
     #[allow(clippy::too_many_arguments)] // the Python signature's
-    #[pyo3(signature = (y, signal, basis, sigma2, rho2, dof, prior=None))]
+    #[pyo3(signature = (y, signal, basis, sigma2, rho2, dof, prior=None, ridge=0))]
     fn scan<'py>(
         &self,
         py: Python<'py>,
@@ -161,6 +163,7 @@ impl PyTargetScan {
         rho2: PyReadonlyArray1<'py, f64>,
         dof: f64,
         prior: Option<(f64, f64)>,
+        ridge: usize,
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
         let n = self.inner.n_meas();
         let (t, k, nb) = basis.as_array().dim();
@@ -184,7 +187,12 @@ impl PyTargetScan {
             .map(|(a0, s)| AmplitudePrior::new(a0, s))
             .transpose()?;
         let scan = &self.inner;
-        let (present, absent) = py.detach(|| scan.scan(&yv, &sv, &bv, k, &mix, p.as_ref()))?;
+        let others = Basis {
+            rows: &bv,
+            k,
+            ridge,
+        };
+        let (present, absent) = py.detach(|| scan.scan(&yv, &sv, &others, &mix, p.as_ref()))?;
         Ok((
             to_array2(py, present, t, scan.n_states())?,
             PyArray1::from_vec(py, absent),

@@ -88,7 +88,9 @@ class MultiTrackResult:
         (root of the covariance's trace).
     step : the motion model's step; noise_var, mismatch_ratio, mismatch_dof: sigma^2, the
     grid (G,) of rho^2 the likelihood averages over, n_m; amplitude_prior: (a0, s) of a
-    target's amplitude in units of area (``JointLikelihood.amplitude_prior``), or None.
+    target's amplitude in units of area (``JointLikelihood.amplitude_prior``), or None;
+    ridge_variance: tau^2 of a target's next correction directions
+    (``JointLikelihood.ridge_variance``).
     """
 
     counts: np.ndarray
@@ -102,6 +104,7 @@ class MultiTrackResult:
     mismatch_ratio: np.ndarray = field(default_factory=lambda: np.zeros(1))
     mismatch_dof: float = 0.0
     amplitude_prior: tuple | None = None
+    ridge_variance: float = 0.0
     extra: dict = field(default_factory=dict)
 
 
@@ -201,19 +204,25 @@ def viterbi_blocks(transition, centroids: np.ndarray):
     return _core.BlockedTransition(transition, blocks)
 
 
-def slot_emissions(model: JointLikelihood, y, others, sigma2: float, rho2, dof: float, prior=None):
+def slot_emissions(
+    model: JointLikelihood, y, others, sigma2: float, rho2, dof: float, prior=None, tau2=0.0
+):
     """(T, M + 1) log-emissions of one slot given the other slots' states ``others``
     (T, K - 1): column 0 absent, 1 + i a target at i less its cost, -inf where closed
     (within MIN_SEPARATION of another slot's target). The cost: with an amplitude prior
     ``prior`` = (a0, s), the amplitude integrated over it (``JointLikelihood.one_more``);
     without, the BIC penalty."""
-    return fitted_emissions(model, y, others, model.fit(y, others), sigma2, rho2, dof, prior)
+    fit = model.fit(y, others)
+    return fitted_emissions(model, y, others, fit, sigma2, rho2, dof, prior, tau2)
 
 
-def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, prior):
-    """:func:`slot_emissions` given the others' :meth:`JointLikelihood.fit` ``fit``."""
+def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, prior, tau2):
+    """:func:`slot_emissions` given the others' :meth:`JointLikelihood.fit` ``fit``; with
+    ``tau2`` > 0 the others' next correction directions are random effects of that variance
+    (:meth:`JointLikelihood.ridge_rows`)."""
     signal, basis = fit
-    present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof, prior)
+    ridge = model.ridge_rows(others, fit, tau2, sigma2, rho2, dof) if tau2 > 0 else None
+    present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof, prior, ridge)
     le = np.empty((y.shape[0], model.n_states + 1))
     le[:, 0] = absent
     le[:, 1:] = present
@@ -232,8 +241,10 @@ class SlotEmissions:
     CACHE_DEPTH sets of each frame are kept. :meth:`reprice` changes the cost of a
     target."""
 
-    def __init__(self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None):
-        self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior)
+    def __init__(
+        self, y, model: JointLikelihood, sigma2: float, rho2, dof: float, prior=None, tau2=0.0
+    ):
+        self.y, self.model, self.args = y, model, (sigma2, rho2, dof, prior, tau2)
         # per frame: {sorted others' bytes: emission row (M + 1,)}
         self._seen: list[dict] = [{} for _ in range(y.shape[0])]
 
@@ -259,12 +270,13 @@ class SlotEmissions:
                 seen[key[t].tobytes()] = le[t].copy()  # its own memory, freed on eviction
         return le
 
-    def reprice(self, prior) -> None:
-        """A target's cost under amplitude prior ``prior`` from now on: the cached emissions
-        are dropped (the cost needs each direction's overlap with the others' span, which
-        only the scan has)."""
-        sigma2, rho2, dof, _ = self.args
-        self.args = (sigma2, rho2, dof, prior)
+    def reprice(self, prior, tau2: float) -> None:
+        """A target's cost under amplitude prior ``prior``, and the others' next correction
+        directions with variance ``tau2``, from now on: the cached emissions are dropped (the
+        cost needs each direction's overlap with the others' span, which only the scan
+        has)."""
+        sigma2, rho2, dof, _, _ = self.args
+        self.args = (sigma2, rho2, dof, prior, tau2)
         self._seen = [{} for _ in self._seen]
 
 
@@ -310,7 +322,7 @@ def decode(
     greedy = model.greedy_states(y, max_targets)
     rho2, dof = model.mismatch(y, model.fit(y, greedy), sigma2)
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
-    prior = None
+    prior, tau2 = None, 0.0
     states = np.full((max_targets, t), -1, dtype=np.int64)
     for sweep in range(MAX_SWEEPS):
         changed = False
@@ -328,9 +340,10 @@ def decode(
             counts = (states >= 0).sum(axis=0)
             tracked = first_states(greedy, counts)
             rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
-            emissions = SlotEmissions(y, model, sigma2, rho2, dof)
+            tau2 = model.ridge_variance(y, states.T, sigma2)
+            emissions = SlotEmissions(y, model, sigma2, rho2, dof, None, tau2)
             changed = True
-        elif sweep == 1 and target_cost == "marginal":
+        elif sweep == 1:
             # The amplitude prior, from the tracks' own targets once the mismatch has been
             # measured again (until then a target costs the BIC penalty): after the first
             # sweep they include its spurious targets at 100 dB (small amplitudes, which
@@ -338,8 +351,9 @@ def decode(
             # against 31), and the greedy fit's strongest target of a frame is biased high
             # where two targets are close (one state between them explains both: a0 0.017
             # on the d = 0.4 pair against 0.011).
-            prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
-            emissions.reprice(prior)
+            if target_cost == "marginal":
+                prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
+            emissions.reprice(prior, tau2)
             changed = True
         if refine_step:
             new_step = path_step(states, model.centroids, step)
@@ -357,7 +371,7 @@ def decode(
             break
         states, fresh = relabel(states, p), False
     means, spreads = slot_posteriors(emissions, states, walk, model)
-    return states, sigma2, rho2, dof, step, means, spreads, prior
+    return states, sigma2, rho2, dof, step, means, spreads, prior, tau2
 
 
 def presence_pass(states: np.ndarray, emissions, blocked, transition, log_prior, fresh: bool):
@@ -415,7 +429,7 @@ def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
     c = np.einsum("mc,mcd->md", prior_share, ch.centroids)
     c2 = np.einsum("mc,mc->m", prior_share, (ch.centroids**2).sum(axis=2))
     y = emissions.y
-    sigma2, rho2, dof, _ = emissions.args
+    sigma2, rho2, dof, _, _ = emissions.args
     log_pi = np.log(step_transition.stationary())
     for j in range(k):
         on = np.flatnonzero(states[j] >= 0)
@@ -573,7 +587,7 @@ def track_multi(
     with single_threaded():
         if refine:
             s = auto_step(yv, model)
-        states, sigma2, rho2, dof, s, means, spreads, prior = decode(
+        states, sigma2, rho2, dof, s, means, spreads, prior, tau2 = decode(
             yv,
             model,
             s,
@@ -594,4 +608,5 @@ def track_multi(
         mismatch_ratio=rho2,
         mismatch_dof=dof,
         amplitude_prior=prior,
+        ridge_variance=tau2,
     )

@@ -38,6 +38,10 @@ MIN_SEPARATION = 0.25
 #: leading ``correction_dim`` directions, off its own, of the states within
 #: CORRECTION_RADIUS (disk radii) of its state: its sub-element position and shape.
 CORRECTION_RADIUS = 0.15
+#: The correction's next directions (after its ``correction_dim``), whose coefficients are
+#: random effects N(0, tau^2) rather than free (docs/multi-target.md, "The correction's next
+#: directions"): tau^2 from the tracks, so that they weigh as much as the data say.
+RIDGE_DIM = 2
 #: As ``et.track``'s amplitude prior (rust/hmm/amplitude.rs): the least spread relative to
 #: a0 (a deconvolved spread of 0 would pin every frame's amplitude at a0), and 1.4826 MAD,
 #: a normal sample's standard deviation.
@@ -85,9 +89,11 @@ class JointLikelihood:
         #: direction.
         #: Without it a second state fits what of a target's response its own direction
         #: misses, and a spurious target is counted (docs/multi-target.md).
-        self.correction = local_corrections(
-            self.directions, d2 < CORRECTION_RADIUS**2, int(correction_dim)
-        )
+        dim = int(correction_dim)
+        corr = local_corrections(self.directions, d2 < CORRECTION_RADIUS**2, dim + RIDGE_DIM)
+        self.correction = np.ascontiguousarray(corr[:, :dim])
+        #: (M, RIDGE_DIM, n) the next directions of each state's correction (:meth:`ridge`).
+        self.ridge_directions = np.ascontiguousarray(corr[:, dim:])
         #: The state mesh refined once: where in its state element a target is (the
         #: positions reported, ``track.multi.slot_posteriors``).
         self.children = Children.of(self)
@@ -245,7 +251,46 @@ class JointLikelihood:
         noise = float(np.mean(var / n_i**2))
         return a0, float(np.sqrt(max(sd**2 - noise, (MIN_RELATIVE_SPREAD * a0) ** 2)))
 
-    def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float, prior=None):
+    def ridge(self, others: np.ndarray, basis: np.ndarray, scale=None) -> np.ndarray:
+        """(T, K RIDGE_DIM, n) the next correction directions of the targets ``others``
+        (T, K), -1 none, taken off the fit's ``basis`` (T, p, n) and orthonormal (Gram-Schmidt
+        in order; zero rows where a target is absent or a direction lies in what came
+        before), each frame's rows times ``scale`` (T,) if given."""
+        t, k = others.shape
+        e = self.ridge_directions[np.maximum(others, 0)] * (others >= 0)[:, :, None, None]
+        e = e.reshape(t, k * RIDGE_DIM, -1)
+        e = e - np.einsum("tjp,tpn->tjn", np.einsum("tjn,tpn->tjp", e, basis), basis)
+        for j in range(e.shape[1]):
+            e[:, j] -= np.einsum("ti,tin->tn", np.einsum("tin,tn->ti", e[:, :j], e[:, j]), e[:, :j])
+            norm = np.sqrt(np.einsum("tn,tn->t", e[:, j], e[:, j]))
+            # A direction whose part off what came before is rounding: none.
+            ok = norm > 1e-6
+            e[:, j] = np.where(ok[:, None], e[:, j] / np.where(ok, norm, 1.0)[:, None], 0.0)
+        return e if scale is None else e * np.asarray(scale)[:, None, None]
+
+    def ridge_variance(self, y, states: np.ndarray, sigma2: float) -> float:
+        """tau^2, the variance of a target's coefficients on its correction's next directions
+        (:meth:`ridge`), from the targets of ``states`` (T, K) fitted to ``y``: the mean square
+        of the frames' projections on them less the noise's sigma^2 (each projection of
+        white noise on a unit direction has variance sigma^2), at least 0."""
+        _, basis = self.fit(y, states)
+        e = self.ridge(states, basis)
+        c = np.einsum("tjn,tn->tj", e, y)
+        live = np.abs(e).max(axis=2) > 0
+        if not live.any():
+            return 0.0
+        return max(float(np.mean(c[live] ** 2)) - sigma2, 0.0)
+
+    def ridge_rows(self, others, fit, tau2: float, sigma2: float, rho2, dof: float):
+        """The others' next correction directions for the scan (``_core.TargetScan.scan``'s
+        ``ridge``): each times sqrt(kappa_t), kappa_t = tau^2 / (tau^2 + V_t) the shrinkage of
+        a coefficient N(0, tau^2) seen with the frame's variance V_t
+        (:meth:`amplitude_variance`)."""
+        signal, basis = fit
+        v = self.amplitude_variance(np.einsum("tn,tn->t", signal, signal), sigma2, rho2, dof)
+        return self.ridge(others, basis, np.sqrt(tau2 / (tau2 + v)))
+
+    def one_more(self, y, signal, basis, sigma2: float, rho2, dof: float, prior=None, ridge=None):
         """(T, M) log-likelihood of each state as one more target beside the fitted others,
         and (T,) that of the others alone (``_core.TargetScan``, rust/hmm/one_more.rs). The
         new target's amplitude is profiled on its direction off the others' span (first
@@ -261,15 +306,18 @@ class JointLikelihood:
                 + (b^ - a0 n_i)^2 / (2 (V / (1 - sq_i) + s^2 n_i^2)),
 
         the exact log-ratio of the marginal to the profiled likelihood of a Gaussian
-        likelihood in the amplitude."""
+        likelihood in the amplitude. ``ridge`` (T, R, n): the others' random-effect rows
+        (:meth:`ridge_rows`), appended to ``basis``."""
+        rows = basis if ridge is None else np.concatenate([basis, ridge], axis=1)
         return self.scan.scan(
             np.ascontiguousarray(y, dtype=float),
             np.ascontiguousarray(signal, dtype=float),
-            np.ascontiguousarray(basis, dtype=float),
+            np.ascontiguousarray(rows, dtype=float),
             float(sigma2),
             np.atleast_1d(np.asarray(rho2, dtype=float)),
             float(dof),
             prior,
+            0 if ridge is None else ridge.shape[1],
         )
 
 

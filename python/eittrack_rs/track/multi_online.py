@@ -37,7 +37,8 @@ class OnlineMultiTracker:
     """``update(y_t)`` returns None for the first ``lag`` frames, then
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
     fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``,
-    ``amplitude_prior`` (and ``step``), or call :meth:`calibrate` on recorded frames (it
+    ``amplitude_prior``, ``ridge_variance`` (and ``step``), or call :meth:`calibrate` on
+    recorded frames (it
     runs :func:`track_multi` on them). Each
     estimate's states are handed to the identities of the last one in the order the prior
     likes best (:func:`relabel`'s step for one pair of frames), so a crossing or a hand-over
@@ -59,6 +60,7 @@ class OnlineMultiTracker:
         mismatch_ratio=0.0,
         mismatch_dof: float | None = None,
         amplitude_prior: tuple | None = None,
+        ridge_variance: float = 0.0,
         model: JointLikelihood | None = None,
     ):
         self.max_targets = check_max_targets(max_targets)
@@ -78,6 +80,13 @@ class OnlineMultiTracker:
         #: (a0, s) of a target's amplitude (``MultiTrackResult.amplitude_prior``); None: a
         #: target costs the BIC penalty.
         self.amplitude_prior = checked_amplitude_prior(amplitude_prior)
+        tau2 = float(ridge_variance)
+        if not (np.isfinite(tau2) and tau2 >= 0):
+            raise ValueError(
+                f"ridge_variance: expected a finite value >= 0, got {ridge_variance!r}"
+            )
+        #: tau^2 of a target's next correction directions (``MultiTrackResult.ridge_variance``).
+        self.ridge_variance = tau2
         self.set_step(step)
         self.reset()
 
@@ -101,6 +110,7 @@ class OnlineMultiTracker:
         self.noise_var, self.mismatch_ratio = r.noise_var, r.mismatch_ratio
         self.mismatch_dof = r.mismatch_dof
         self.amplitude_prior = r.amplitude_prior
+        self.ridge_variance = r.ridge_variance
         self.set_step(r.step)
 
     def reset(self) -> None:
@@ -148,6 +158,7 @@ class OnlineMultiTracker:
                     self.mismatch_ratio,
                     self.mismatch_dof,
                     self.amplitude_prior,
+                    self.ridge_variance,
                 )[0]
             emis[j] = seen[key]
             alpha = priors[j] + emis[j]
