@@ -343,7 +343,7 @@ def decode(
             tau2 = model.ridge_variance(y, states.T, sigma2)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof, None, tau2)
             changed = True
-        elif sweep == 1:
+        elif sweep == 1 and target_cost == "marginal":
             # The amplitude prior, from the tracks' own targets once the mismatch has been
             # measured again (until then a target costs the BIC penalty): after the first
             # sweep they include its spurious targets at 100 dB (small amplitudes, which
@@ -351,8 +351,7 @@ def decode(
             # against 31), and the greedy fit's strongest target of a frame is biased high
             # where two targets are close (one state between them explains both: a0 0.017
             # on the d = 0.4 pair against 0.011).
-            if target_cost == "marginal":
-                prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
+            prior = model.amplitude_prior(y, states.T, sigma2, rho2, dof)
             emissions.reprice(prior, tau2)
             changed = True
         if refine_step:
