@@ -263,7 +263,7 @@ class JointLikelihood:
         for j in range(e.shape[1]):
             e[:, j] -= np.einsum("ti,tin->tn", np.einsum("tin,tn->ti", e[:, :j], e[:, j]), e[:, :j])
             norm = np.sqrt(np.einsum("tn,tn->t", e[:, j], e[:, j]))
-            # A direction whose part off what came before is rounding: none.
+            # A direction whose part off what came before is below 1e-6 of its unit norm: none.
             ok = norm > 1e-6
             e[:, j] = np.where(ok[:, None], e[:, j] / np.where(ok, norm, 1.0)[:, None], 0.0)
         return e if scale is None else e * np.asarray(scale)[:, None, None]
