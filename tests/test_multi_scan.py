@@ -124,8 +124,8 @@ def test_scan_in_the_directions_span_matches_numpy(k):
 
 
 def test_random_effect_rows_give_the_gaussian_marginal():
-    """Rows of ``basis`` marked ``ridge`` are random effects: directions e (orthonormal, off
-    the free rows Q) whose coefficients are N(0, tau^2), given as sqrt(kappa) e with
+    """The rows ``ridge`` are random effects: directions e (orthonormal, off the free rows Q
+    of ``basis``) whose coefficients are N(0, tau^2), given as sqrt(kappa) e with
     kappa = tau^2 / (tau^2 + sigma^2). Without mismatch (rho^2 = 0) the scan's absent value
     is then -r^T C^-1 r / 2 and each state's present value the same with the new target's
     amplitude b >= 0 and Q's coefficients fitted by generalised least squares in C, for
@@ -141,8 +141,10 @@ def test_random_effect_rows_give_the_gaussian_marginal():
     r -= (r @ free.T) @ free  # the free rows' least-squares residual
     y = signal + r
     kappa = tau2 / (tau2 + sigma2)
-    basis = np.broadcast_to(np.vstack([free, np.sqrt(kappa) * e]), (t, 4, n)).copy()
-    present, absent = _core.TargetScan(d).scan(y, signal, basis, sigma2, np.zeros(1), n, None, 2)
+    basis = np.broadcast_to(free, (t, 2, n)).copy()
+    ridge = np.broadcast_to(np.sqrt(kappa) * e, (t, 2, n)).copy()
+    scan = _core.TargetScan(d)
+    present, absent = scan.scan(y, signal, basis, sigma2, np.zeros(1), n, None, ridge)
     ci = np.linalg.inv(sigma2 * np.eye(n) + tau2 * e.T @ e)
     for ti in range(t):
         rt = r[ti]
@@ -160,7 +162,7 @@ def test_random_effect_rows_give_the_gaussian_marginal():
     raises_named(
         _core.EitError,
         "ridge",
-        _core.TargetScan(d).scan,
+        scan.scan,
         y,
         signal,
         basis,
@@ -168,7 +170,7 @@ def test_random_effect_rows_give_the_gaussian_marginal():
         np.zeros(1),
         3.0,
         None,
-        5,
+        ridge[..., 1:],
     )
 
 

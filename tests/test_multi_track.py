@@ -200,7 +200,7 @@ def test_relabel_undoes_a_swap_and_a_hand_over(mesh):
     """Two targets crossing the disk that the slots exchanged mid-way, and a target that one
     slot dropped where another took it up: the relabelled slots each follow one target
     throughout, and every frame keeps its set of states (the likelihood is unchanged)."""
-    from eittrack_rs.track.multi import relabel
+    from eittrack_rs.track.multi_labels import relabel
 
     t = 20
     a = _walk(mesh, (-0.6, -0.3), (0.6, -0.3), t)

@@ -153,7 +153,7 @@ class TargetScan:
         rho2: _F64,
         dof: float,
         prior: tuple[float, float] | None = None,
-        ridge: int = 0,
+        ridge: _F64 | None = None,
     ) -> tuple[_F64, _F64]: ...
 
 def mixture_log_lik(

@@ -10,6 +10,7 @@ pub mod forward_backward;
 pub mod fused;
 pub mod gaussian;
 pub mod joint_fit;
+pub mod mixture;
 pub mod one_more;
 pub mod online;
 pub mod scaled;

@@ -8,7 +8,7 @@
 //! r the residual of the others' fit, and the frame's likelihood the mixture over the
 //! mismatch ratio's grid at residual |r|^2 - gain_i and signal |s|^2 + gain_i. One product
 //! [r; Q] D^T per block of frames gives every dot product with a direction; the mixture is
-//! evaluated with the package's branch-free `exp` and `ln` (a few ulp from the C library's).
+//! `hmm::mixture`'s.
 //! Given the span that every direction lies in (orthonormal rows B, r of them; the
 //! dictionary's span, 76 of 192 measurements for the paper's protocol), the product is
 //! taken in its coordinates, d_i . x = (B d_i) . (B x) for any row x of [r; Q], as for
@@ -18,7 +18,7 @@
 
 use crate::dense::dot;
 use crate::error::{ensure_finite, Error, Result};
-use crate::exp::exp_nonpositive;
+use crate::hmm::mixture::Mixture;
 use crate::ln::ln_normal;
 
 /// Smallest squared norm of a candidate direction off the others' span (guards 0 / 0).
@@ -31,65 +31,6 @@ const ROWS: usize = 256;
 /// The product's tile: ROW_TILE rows (then single rows) by STATE_TILE states.
 const ROW_TILE: usize = 4;
 const STATE_TILE: usize = 32;
-
-/// The frame's likelihood under the scale mixture of the mismatch ratio rho^2 over a grid:
-/// log (1/G) sum_g w_g (-|r|^2 / (2 v_g) - (n/2) log(v_g / sigma^2)),
-/// v_g = sigma^2 + rho_g^2 |s|^2 / n, w_g = v_g / (sigma^2 + rho_g^2 |s|^2 / n_m).
-pub struct Mixture {
-    sigma2: f64,
-    rho2: Vec<f64>,
-    n: f64,
-    dof: f64,
-    ln_g: f64,
-    mean_rho2: f64,
-}
-
-impl Mixture {
-    pub fn new(sigma2: f64, rho2: &[f64], n_meas: usize, dof: f64) -> Result<Self> {
-        if !(sigma2.is_finite() && sigma2 > 0.0) {
-            return Err(Error::arg(
-                "sigma2",
-                format!("expected a positive finite variance, got {sigma2}"),
-            ));
-        }
-        if rho2.is_empty() || rho2.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
-            return Err(Error::arg(
-                "rho2",
-                format!("expected at least one finite ratio >= 0, got {rho2:?}"),
-            ));
-        }
-        if !(dof.is_finite() && dof > 0.0) {
-            return Err(Error::arg(
-                "dof",
-                format!("expected a positive finite number of channels, got {dof}"),
-            ));
-        }
-        Ok(Mixture {
-            sigma2,
-            rho2: rho2.to_vec(),
-            n: n_meas as f64,
-            dof,
-            ln_g: (rho2.len() as f64).ln(),
-            mean_rho2: rho2.iter().sum::<f64>() / rho2.len() as f64,
-        })
-    }
-
-    /// The variance v / w of one more target's amplitude estimate on its unit direction in a
-    /// frame of fitted signal energy `signal2`: the Gaussian likelihood's variance at the
-    /// grid's mean ratio over the composite weight (the tempered likelihood's curvature is
-    /// w / v). As `JointLikelihood.amplitude_variance`.
-    pub fn amplitude_variance(&self, signal2: f64) -> f64 {
-        self.sigma2 + self.mean_rho2 / self.dof * signal2
-    }
-
-    /// `out[i]`: the mixture's log-likelihood of residual energy `resid2[i]` with signal
-    /// energy `signal2[i]`, grid point by grid point over all i (so that the loops
-    /// vectorise), then log-sum-exp'd.
-    pub fn log_lik(&self, resid2: &[f64], signal2: &[f64], out: &mut [f64]) {
-        let mut terms = vec![0.0; self.rho2.len() * resid2.len()];
-        mixture_kernel(self, resid2, signal2, out, &mut terms);
-    }
-}
 
 /// A target's amplitude prior N(a0, s^2) in units of area (`JointLikelihood.amplitude_prior`).
 pub struct AmplitudePrior {
@@ -125,47 +66,6 @@ impl AmplitudePrior {
             let d = p / keep - self.a0 * ni;
             *o = 0.5 * ln_normal(1.0 + spread / v) + d * d / (2.0 * (v + spread));
         }
-    }
-}
-
-crate::simd::multiversion! {
-    fn mixture_kernel(
-        mix: &Mixture,
-        resid2: &[f64],
-        signal2: &[f64],
-        out: &mut [f64],
-        terms: &mut [f64],
-    ) => mixture_terms
-}
-
-#[inline(always)]
-fn mixture_terms(
-    mix: &Mixture,
-    resid2: &[f64],
-    signal2: &[f64],
-    out: &mut [f64],
-    terms: &mut [f64],
-) {
-    let len = resid2.len();
-    let (sigma2, n, ratio) = (mix.sigma2, mix.n, mix.n / mix.dof);
-    out.fill(f64::NEG_INFINITY);
-    for (x, &r) in terms.chunks_mut(len).zip(&mix.rho2) {
-        for (((x, o), &a), &b) in x.iter_mut().zip(out.iter_mut()).zip(resid2).zip(signal2) {
-            let mu = r * b / n;
-            let v = sigma2 + mu;
-            let w = v / (sigma2 + mu * ratio);
-            *x = w * (-a / (2.0 * v) - 0.5 * n * ln_normal(v / sigma2));
-            *o = o.max(*x);
-        }
-    }
-    let mut sum = vec![0.0; len];
-    for x in terms.chunks(len) {
-        for ((s, &x), &o) in sum.iter_mut().zip(x).zip(out.iter()) {
-            *s += exp_nonpositive(x - o);
-        }
-    }
-    for (o, &s) in out.iter_mut().zip(&sum) {
-        *o += ln_normal(s) - mix.ln_g;
     }
 }
 
@@ -232,10 +132,10 @@ fn check_span(span: &[f64], n: usize) -> Result<()> {
 }
 
 /// The others' fitted rows for [`TargetScan::scan`]: `rows` (T x k x n), per frame an
-/// orthonormal basis of what is fitted (all-zero rows unused), of which the last `ridge`
-/// are random effects rather than free: directions e whose coefficients are N(0, tau^2),
-/// each given as sqrt(kappa) e, kappa = tau^2 / (tau^2 + V) (V the frame's
-/// [`Mixture::amplitude_variance`]). With C = V I + tau^2 sum e e^T the frame's covariance,
+/// orthonormal basis of what is fitted (all-zero rows unused), and `ridge` (T x kr x n),
+/// random effects rather than free rows (orthonormal and off `rows`; all-zero rows
+/// unused): directions e whose coefficients are N(0, tau^2), each given as sqrt(kappa) e,
+/// kappa = tau^2 / (tau^2 + V) (V the frame's [`Mixture::amplitude_variance`]). With C = V I + tau^2 sum e e^T the frame's covariance,
 /// r^T C^-1 r = (|r|^2 - sum kappa (e . r)^2) / V and u^T C^-1 x = (u . x - sum kappa
 /// (e . u)(e . x)) / V: the scan's residual energy, projections and overlaps with those
 /// weights, the free rows' kappa being 1 (docs/multi-target.md, "The correction's next
@@ -243,7 +143,8 @@ fn check_span(span: &[f64], n: usize) -> Result<()> {
 pub struct Basis<'a> {
     pub rows: &'a [f64],
     pub k: usize,
-    pub ridge: usize,
+    pub ridge: &'a [f64],
+    pub kr: usize,
 }
 
 impl TargetScan {
@@ -336,15 +237,15 @@ impl TargetScan {
         mix: &Mixture,
         prior: Option<&AmplitudePrior>,
     ) -> Result<(Vec<f64>, Vec<f64>)> {
-        let (basis, k, ridge) = (others.rows, others.k, others.ridge);
-        if ridge > k {
-            return Err(Error::arg(
-                "ridge",
-                format!("expected at most the {k} rows of the basis, got {ridge}"),
-            ));
-        }
+        let (basis, k, ridge, kr) = (others.rows, others.k, others.ridge, others.kr);
         let (n, m) = (self.n, self.n_states());
         let t = y.len() / n;
+        if ridge.len() != t * kr * n {
+            return Err(Error::arg(
+                "ridge",
+                format!("expected ({t}, {kr}, {n}), got {} values", ridge.len()),
+            ));
+        }
         if y.len() != t * n || signal.len() != y.len() || basis.len() != t * k * n {
             return Err(Error::arg(
                 "basis",
@@ -356,7 +257,12 @@ impl TargetScan {
                 ),
             ));
         }
-        for (arg, v) in [("y", y), ("signal", signal), ("basis", basis)] {
+        for (arg, v) in [
+            ("y", y),
+            ("signal", signal),
+            ("basis", basis),
+            ("ridge", ridge),
+        ] {
             ensure_finite(arg, v)?;
         }
         let scales = self.scales_for(prior)?;
@@ -371,18 +277,17 @@ impl TargetScan {
             // [r_t; live rows of basis_t] for frames t0..t1, whole frames only.
             let (mut rows, mut spans) = (Vec::new(), Vec::new());
             let mut t1 = t0;
-            while t1 < t && (t1 == t0 || rows.len() / n + 1 + k <= ROWS) {
+            while t1 < t && (t1 == t0 || rows.len() / n + 1 + k + kr <= ROWS) {
                 let start = rows.len() / n;
                 let (yt, st) = (&y[t1 * n..(t1 + 1) * n], &signal[t1 * n..(t1 + 1) * n]);
                 rows.extend(yt.iter().zip(st).map(|(a, b)| a - b));
-                let mut fixed = start + 1;
-                for (j, q) in basis[t1 * k * n..(t1 + 1) * k * n].chunks(n).enumerate() {
-                    if q.iter().any(|&v| v != 0.0) {
-                        rows.extend_from_slice(q);
-                        if j < k - ridge {
-                            fixed += 1;
-                        }
-                    }
+                let live = |q: &&[f64]| q.iter().any(|&v| v != 0.0);
+                for q in basis[t1 * k * n..(t1 + 1) * k * n].chunks(n).filter(live) {
+                    rows.extend_from_slice(q);
+                }
+                let fixed = rows.len() / n;
+                for q in ridge[t1 * kr * n..(t1 + 1) * kr * n].chunks(n).filter(live) {
+                    rows.extend_from_slice(q);
                 }
                 spans.push((start..rows.len() / n, fixed));
                 t1 += 1;
@@ -533,38 +438,16 @@ mod tests {
 
     /// `k` free rows per frame.
     fn basis(rows: &[f64], k: usize) -> Basis<'_> {
-        Basis { rows, k, ridge: 0 }
-    }
-
-    /// The grid's mixture by its definition (libm's exp and ln, the mean taken directly).
-    #[test]
-    fn mixture_is_the_mean_of_the_grids_likelihoods() {
-        let (sigma2, rho2, n, dof) = (0.3, [0.0, 0.02, 0.5, 3.0], 40, 7.5);
-        let mix = Mixture::new(sigma2, &rho2, n, dof).unwrap();
-        for (resid2, signal2) in [(12.0, 0.0), (30.0, 400.0), (1e3, 1e4), (0.0, 5.0)] {
-            let mean: f64 = rho2
-                .iter()
-                .map(|&r| {
-                    let mu = r * signal2 / n as f64;
-                    let v = sigma2 + mu;
-                    let w = v / (sigma2 + mu * n as f64 / dof);
-                    (w * (-resid2 / (2.0 * v) - 0.5 * n as f64 * (v / sigma2).ln())).exp()
-                })
-                .sum::<f64>()
-                / rho2.len() as f64;
-            let mut got = [0.0];
-            mix.log_lik(&[resid2], &[signal2], &mut got);
-            let got = got[0];
-            assert!((got - mean.ln()).abs() < 1e-12 * mean.ln().abs().max(1.0));
+        Basis {
+            rows,
+            k,
+            ridge: &[],
+            kr: 0,
         }
     }
 
     #[test]
     fn refuses_bad_arguments() {
-        assert!(Mixture::new(0.0, &[0.0], 4, 4.0).is_err());
-        assert!(Mixture::new(1.0, &[], 4, 4.0).is_err());
-        assert!(Mixture::new(1.0, &[-0.1], 4, 4.0).is_err());
-        assert!(Mixture::new(1.0, &[0.1], 4, 0.0).is_err());
         assert!(TargetScan::new(vec![1.0; 5], 2, None, None).is_err());
         assert!(TargetScan::new(vec![f64::NAN, 1.0], 2, None, None).is_err());
         assert!(TargetScan::new(vec![1.0, 0.0], 2, Some(vec![1.0, 1.0]), None).is_err());

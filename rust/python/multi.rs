@@ -5,7 +5,8 @@ use super::{c_slice, slice1, slice2, to_array2};
 use crate::error::{checked_count, ensure_finite, ensure_fits, Error};
 use crate::fem::multi::JointModel;
 use crate::hmm::joint_fit::{fit_frames as fit_joint, Shapes};
-use crate::hmm::one_more::{AmplitudePrior, Basis, Mixture, TargetScan};
+use crate::hmm::mixture::Mixture;
+use crate::hmm::one_more::{AmplitudePrior, Basis, TargetScan};
 use numpy::ndarray::Array3;
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2,
@@ -148,11 +149,11 @@ impl PyTargetScan {
     /// (present (T, M), absent (T,)) for frames `y` (T, n), the others' fitted `signal`
     /// (T, n) and orthonormal `basis` (T, K, n), noise variance `sigma2`, the mismatch
     /// ratio's grid `rho2` (G,) and the mismatch's channels `dof`; with `prior` = (a0, s),
-    /// present less what the target costs under it (`hmm::one_more::AmplitudePrior`); the
-    /// last `ridge` rows of each frame's basis are random effects, each scaled by the root of
-    /// its shrinkage factor (`hmm::one_more::Basis`).
+    /// present less what the target costs under it (`hmm::one_more::AmplitudePrior`);
+    /// `ridge` (T, R, n): random-effect rows, each scaled by the root of its shrinkage factor
+    /// (`hmm::one_more::Basis`).
     #[allow(clippy::too_many_arguments)] // the Python signature's
-    #[pyo3(signature = (y, signal, basis, sigma2, rho2, dof, prior=None, ridge=0))]
+    #[pyo3(signature = (y, signal, basis, sigma2, rho2, dof, prior=None, ridge=None))]
     fn scan<'py>(
         &self,
         py: Python<'py>,
@@ -163,7 +164,7 @@ impl PyTargetScan {
         rho2: PyReadonlyArray1<'py, f64>,
         dof: f64,
         prior: Option<(f64, f64)>,
-        ridge: usize,
+        ridge: Option<PyReadonlyArray3<'py, f64>>,
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
         let n = self.inner.n_meas();
         let (t, k, nb) = basis.as_array().dim();
@@ -182,6 +183,18 @@ impl PyTargetScan {
             slice2(&signal, "signal")?,
             c_slice(&basis, "basis")?,
         );
+        let (kr, rv) = match &ridge {
+            None => (0, Default::default()),
+            Some(r) => {
+                let (tr, kr, nr) = r.as_array().dim();
+                if (tr, nr) != (t, n) {
+                    let got = (tr, kr, nr);
+                    let want = format!("expected shape ({t}, R, {n}), got {got:?}");
+                    return Err(Error::arg("ridge", want).into());
+                }
+                (kr, c_slice(r, "ridge")?)
+            }
+        };
         let mix = Mixture::new(sigma2, &slice1(&rho2, "rho2")?, n, dof)?;
         let p = prior
             .map(|(a0, s)| AmplitudePrior::new(a0, s))
@@ -190,7 +203,8 @@ impl PyTargetScan {
         let others = Basis {
             rows: &bv,
             k,
-            ridge,
+            ridge: &rv,
+            kr,
         };
         let (present, absent) = py.detach(|| scan.scan(&yv, &sv, &others, &mix, p.as_ref()))?;
         Ok((
@@ -200,7 +214,7 @@ impl PyTargetScan {
     }
 }
 
-/// The mixture's log-likelihood (`hmm::one_more::Mixture`) of residual energies `resid2`
+/// The mixture's log-likelihood (`hmm::mixture::Mixture`) of residual energies `resid2`
 /// with signal energies `signal2` (both (N,)), for frames of `n_meas` measurements.
 #[pyfunction]
 pub fn mixture_log_lik<'py>(

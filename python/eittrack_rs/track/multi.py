@@ -26,13 +26,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linear_sum_assignment
 
 from .. import _core
 from .._blas import single_threaded
 from .._validate import choice, frames
 from ..model.mesh import as_mesh
 from .hmm import _to_scipy, core_transition
+from .multi_labels import identities, relabel
 from .multi_model import JointLikelihood, first_states
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
@@ -45,8 +45,6 @@ INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
 #: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
 #: that cannot follow its target dies and is reborn (a new identity), so not too short.
 CUTOFF = 4.0
-#: The longest gap (frames) over which a track's identity is carried on.
-STITCH_GAP = 10
 #: BIC penalty per target and frame, in units of log n: an amplitude and two coordinates
 #: (``target_cost="bic"``; with "marginal", the default, in the first two sweeps only,
 #: before an amplitude prior is measured).
@@ -64,8 +62,6 @@ VITERBI_CELL = 0.3
 #: The sets of other targets whose emissions :class:`SlotEmissions` keeps per frame: a
 #: sweep and the labelling after it bring back sets a few calls old.
 CACHE_DEPTH = 8
-#: Log-probability standing for an impossible move in :func:`relabel`'s matching.
-IMPOSSIBLE = -1e6
 #: The share of a frame's posterior mass left at its states' area prior in
 #: :func:`slot_posteriors` (the least probable states, whose children's likelihood is not
 #: computed): it moves a mean by at most this times an element's diameter (1e-5 of the
@@ -159,40 +155,6 @@ def birth_death_transition(step_transition, birth: float, death: float):
     on = birth / (birth + death)
     log_prior = np.log(np.concatenate([[1.0 - on], on * pi]))
     return core_transition(aug), log_prior
-
-
-def relabel(states: np.ndarray, transition) -> np.ndarray:
-    """The track slots' states (K, T) with each frame's set of states handed to the slots in
-    the order the prior likes best. The likelihood of a frame depends on the set of its
-    targets only, not on which slot holds which, so the posterior of the slots' paths is
-    maximised over the labellings by the prior alone; it is a sum over consecutive frames
-    of sum_a log P(x_t[q_t(a)] | x_{t-1}[a]) in the matching q_t of frame t - 1's entries to
-    frame t's, and the q_t are free, so the best labelling is the best matching of each
-    pair of frames (Hungarian method), composed along the sequence. The coordinate ascent
-    cannot find it itself: two slots that took each other's targets at a crossing (or a
-    slot that died where another is born) each cannot move alone, the other's target
-    being closed to it. ``transition``: the (M + 1)-state chain of
-    :func:`birth_death_transition` as a scipy sparse matrix or a dense array (to, from)."""
-    k, t = states.shape
-    if k < 2 or t < 2:
-        return states
-    # log P(frame t's entry b | frame t - 1's entry a), (T - 1, K, K); 0 -> a large
-    # penalty, not -inf: the current labelling is feasible, so the best one is too.
-    frm = np.repeat(states[:, :-1].T[:, :, None] + 1, k, axis=2)
-    to = np.repeat(states[:, 1:].T[:, None, :] + 1, k, axis=1)
-    p = np.asarray(transition[to.ravel(), frm.ravel()]).reshape(frm.shape)
-    with np.errstate(divide="ignore"):
-        logp = np.maximum(np.log(p), IMPOSSIBLE)
-    out = np.empty_like(states)
-    perm = np.arange(k)  # slot j holds entry perm[j] of the current frame
-    out[:, 0] = states[:, 0]
-    for ti in range(1, t):
-        rows, cols = linear_sum_assignment(logp[ti - 1], maximize=True)
-        q = np.empty(k, dtype=np.int64)
-        q[rows] = cols
-        perm = q[perm]
-        out[:, ti] = states[perm, ti]
-    return out
 
 
 def viterbi_blocks(transition, centroids: np.ndarray):
@@ -307,9 +269,9 @@ def decode(
         walk = _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF)
         trans, log_prior = birth_death_transition(walk, birth, death)
         blocked = viterbi_blocks(trans, model.centroids)
-        return (blocked, trans), _to_scipy(trans).tocsr(), log_prior, walk
+        return blocked, trans, _to_scipy(trans).tocsr(), log_prior, walk
 
-    (trans, full), p, log_prior, walk = chain(step)
+    blocked, full, p, log_prior, walk = chain(step)
     sigma2 = model.noise(y)
     # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
     # every target there is but fits some mismatch with its spare ones: the grid reads low
@@ -328,7 +290,7 @@ def decode(
         changed = False
         for j in range(max_targets):
             le = emissions(np.delete(states, j, axis=0).T)
-            path, _ = trans.viterbi(le, log_prior)
+            path, _ = blocked.viterbi(le, log_prior)
             new = path - 1
             if not np.array_equal(new, states[j]):
                 states[j] = new
@@ -358,14 +320,14 @@ def decode(
             new_step = path_step(states, model.centroids, step)
             if not np.isclose(new_step, step, rtol=0.1):
                 step, changed = new_step, True
-                (trans, full), p, log_prior, walk = chain(step)
+                blocked, full, p, log_prior, walk = chain(step)
         if not changed:
             break
     # Each slot's path is its Viterbi path given the others' unless the ascent stopped at
     # MAX_SWEEPS with a change in its last sweep, or the labelling after it moved a target.
     fresh = not (changed or moved)
     for _ in range(PRESENCE_PASSES if presence == "marginal" else 0):
-        states, changed = presence_pass(states, emissions, trans, full, log_prior, fresh)
+        states, changed = presence_pass(states, emissions, blocked, full, log_prior, fresh)
         if not changed:
             break
         states, fresh = relabel(states, p), False
@@ -462,43 +424,6 @@ def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
         means[j, on] = m
         spreads[j, on] = np.sqrt(np.maximum(m2 - (m**2).sum(axis=1), 0.0))
     return means, spreads
-
-
-def identities(states: np.ndarray, centroids: np.ndarray, reach: float) -> np.ndarray:
-    """(K, T) identity per slot and frame (-1 absent). A slot's stretch of presence is one
-    identity; a stretch born at frame t continues an identity that ended (in any slot) at
-    most ``STITCH_GAP`` frames before, within ``reach`` sqrt(gap): under the prior a short
-    gap is far likelier a missed detection or a hand-over between slots (which the
-    coordinate ascent cannot undo) than a death and a birth nearby. Pairs are matched by
-    the Hungarian method."""
-    k, t = states.shape
-    ident = np.full((k, t), -1, dtype=np.int64)
-    ended: dict = {}  # identity -> (last frame, element)
-    nxt = 0
-    for ti in range(t):
-        prev = states[:, ti - 1] if ti else np.full(k, -1)
-        cur = states[:, ti]
-        for j in np.flatnonzero((cur >= 0) & (prev >= 0)):
-            ident[j, ti] = ident[j, ti - 1]
-        for j in np.flatnonzero((cur < 0) & (prev >= 0)):
-            ended[int(ident[j, ti - 1])] = (ti - 1, int(prev[j]))
-        ended = {i: v for i, v in ended.items() if ti - v[0] <= STITCH_GAP}
-        born = np.flatnonzero((cur >= 0) & (prev < 0))
-        if born.size and ended:
-            ids = list(ended)
-            gap = np.array([ti - ended[i][0] for i in ids])
-            last = centroids[[ended[i][1] for i in ids]]
-            d = np.linalg.norm(centroids[cur[born]][:, None] - last[None], axis=-1)
-            d = d / np.sqrt(gap)[None]
-            for a, b in zip(*linear_sum_assignment(d)):
-                if d[a, b] <= reach:
-                    ident[born[a], ti] = ids[b]
-                    del ended[ids[b]]
-        for j in born:
-            if ident[j, ti] < 0:
-                ident[j, ti] = nxt
-                nxt += 1
-    return ident
 
 
 def result_from_states(

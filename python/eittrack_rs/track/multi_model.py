@@ -307,17 +307,16 @@ class JointLikelihood:
 
         the exact log-ratio of the marginal to the profiled likelihood of a Gaussian
         likelihood in the amplitude. ``ridge`` (T, R, n): the others' random-effect rows
-        (:meth:`ridge_rows`), appended to ``basis``."""
-        rows = basis if ridge is None else np.concatenate([basis, ridge], axis=1)
+        (:meth:`ridge_rows`)."""
         return self.scan.scan(
             np.ascontiguousarray(y, dtype=float),
             np.ascontiguousarray(signal, dtype=float),
-            np.ascontiguousarray(rows, dtype=float),
+            np.ascontiguousarray(basis, dtype=float),
             float(sigma2),
             np.atleast_1d(np.asarray(rho2, dtype=float)),
             float(dof),
             prior,
-            0 if ridge is None else ridge.shape[1],
+            ridge,
         )
 
 

@@ -25,11 +25,11 @@ from .multi import (
     auto_state_mesh,
     birth_death_transition,
     check_max_targets,
-    relabel,
     slot_emissions,
     track_multi,
     viterbi_blocks,
 )
+from .multi_labels import relabel
 from .multi_model import JointLikelihood
 
 
@@ -38,11 +38,10 @@ class OnlineMultiTracker:
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
     fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``,
     ``amplitude_prior``, ``ridge_variance`` (and ``step``), or call :meth:`calibrate` on
-    recorded frames (it
-    runs :func:`track_multi` on them). Each
-    estimate's states are handed to the identities of the last one in the order the prior
-    likes best (:func:`relabel`'s step for one pair of frames), so a crossing or a hand-over
-    between slots keeps each target's identity; a stretch of presence is one identity."""
+    recorded frames (it runs :func:`track_multi` on them). Each estimate's states are handed
+    to the identities of the last one in the order the prior likes best (:func:`relabel`'s
+    step for one pair of frames), so a crossing or a hand-over between slots keeps each
+    target's identity; a stretch of presence is one identity."""
 
     def __init__(
         self,
