@@ -7,9 +7,10 @@ et.track; online >= 500 frames/s. With ``--survey R``, also every sequence of re
 scenario at each SNR (the experiment's seed): track_multi's CPU time and its ratio to et.track
 on each, which vary with the sequence (how many targets, how close, how many sweeps). Also one
 scan for one more target (``TargetScan``) with and without the products in the span.
-``--presence marginal`` times ``track_multi(presence="marginal")``.
+``--presence path`` times ``track_multi(presence="path")`` (the default is the package's,
+"marginal").
 
-    /work/venv/bin/python benches/bench_multi.py [--survey 5] [--presence marginal]
+    /work/venv/bin/python benches/bench_multi.py [--survey 5] [--presence path]
 """
 
 from __future__ import annotations
@@ -87,7 +88,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--survey", type=int, default=0, metavar="R", help="reps per SNR to survey")
     ap.add_argument(
-        "--presence", default="path", choices=("path", "marginal"), help="track_multi(presence=)"
+        "--presence",
+        default="marginal",
+        choices=("path", "marginal"),
+        help="track_multi(presence=)",
     )
     args = ap.parse_args()
     cfg = Config(reps=1, frames=500, snrs=(40.0,))

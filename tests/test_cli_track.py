@@ -200,7 +200,7 @@ def _bad_inputs(d, data) -> dict:
         "--animate with --online": (["-", "--online", "--animate", *ref], "--animate"),
         "--max-targets with hmm": ([d / "frames.csv", "--max-targets", "2", "--method", "hmm",
                                     *ref], "--max-targets"),
-        "--presence without --max-targets": ([d / "frames.csv", "--presence", "marginal",
+        "--presence without --max-targets": ([d / "frames.csv", "--presence", "path",
                                              *ref], "--presence"),
         "--errors with hmm": ([d / "frames.csv", "--errors", "relative", "--method", "hmm",
                                *ref], "--errors"),
@@ -431,10 +431,10 @@ def test_relative_errors_are_et_tracks(tmp_path, data, model):
 
 
 @pytest.mark.skipif(not HAS_MULTI, reason="et.track_multi (track/multi.py) is not merged yet")
-@pytest.mark.parametrize("presence", [None, "marginal"])
+@pytest.mark.parametrize("presence", [None, "path"])
 def test_max_targets_writes_one_row_per_target(tmp_path, data, model, presence):
     """--max-targets 2 on one target: rows (frame, track, x, y) equal ``track_multi``'s, with
-    its default presence and with --presence marginal."""
+    its default presence (the marginal) and with --presence path."""
     from eittrack_rs.track.multi import track_multi
 
     mesh, protocol, _ = model
@@ -450,7 +450,7 @@ def test_max_targets_writes_one_row_per_target(tmp_path, data, model, presence):
         max_targets=2,
         protocol=protocol,
         contrast="insulating",
-        presence=presence or "path",
+        presence=presence or "marginal",
     )
     want = [(t, lab, *xy) for t in range(T) for lab, xy in zip(ref.labels[t], ref.centers[t])]
     np.testing.assert_allclose(rows[:, :4], np.array(want, dtype=float).reshape(-1, 4), atol=2e-6)

@@ -170,6 +170,32 @@ def test_local_correction_is_orthonormal_and_absorbs_a_neighbour():
     assert with_corr < 0.5 * alone
 
 
+def test_mismatch_grid_takes_out_the_ratios_estimation_noise():
+    """``deconvolved_grid`` on ratios drawn as a true ratio N(0.02, 0.01^2) plus an
+    independent estimation error N(0, 0.02^2): its grid spans what the true distribution's
+    mid-quantiles span, +-1.534 sd for the grid of 8 (within 10 %: 20,000 draws give the MAD
+    a relative standard error of ~1 %, which the variance difference amplifies ~5x), where
+    the raw quantiles span sqrt(5) times more; without error it is the raw quantiles; with
+    an error that explains the whole spread (the true ratio a constant) it collapses onto
+    the median."""
+    from scipy.stats import norm
+
+    from eittrack_rs.track.multi_model import deconvolved_grid
+
+    rng = np.random.default_rng(11)
+    true = 0.02 + 0.01 * rng.standard_normal(20_000)
+    noisy = true + 0.02 * rng.standard_normal(true.size)
+    grid = deconvolved_grid(noisy, np.full(true.size, 0.02**2), 8)
+    want = 0.01 * (norm.ppf(15 / 16) - norm.ppf(1 / 16))
+    assert abs((grid[-1] - grid[0]) / want - 1) < 0.1
+    raw = deconvolved_grid(noisy, np.zeros(true.size), 8)
+    np.testing.assert_allclose(raw, np.quantile(noisy, (np.arange(8) + 0.5) / 8), rtol=1e-12)
+    assert (raw[-1] - raw[0]) / want > 2.0
+    alike = 0.02 + 0.02 * rng.standard_normal(20_000)
+    flat = deconvolved_grid(alike, np.full(alike.size, 0.03**2), 8)
+    np.testing.assert_allclose(flat, np.median(alike), rtol=1e-12)
+
+
 def mesh_directions(mesh):
     fwd = et.ForwardModel(mesh)
     dd = fwd.dictionary(1.0, 1000.0) - fwd.solve(1.0)

@@ -264,7 +264,9 @@ def test_no_spare_targets_at_high_snr(small_setup, seed, monkeypatch):
     count, the tracks over-count less: 3 % and 0 % (11 % and 0 % before the correction's
     next directions were random effects, docs/multi-target.md, "The correction's next
     directions"; 0 % and 0 % before the amplitude's cost took the overlap with the others'
-    span into account, which let duplicates beside a boundary target through)."""
+    span into account, which let duplicates beside a boundary target through). The slots'
+    Viterbi paths decide presence here, the subject being the mismatch's measurement (the
+    default marginal presence adds one more spurious frame in 30 on the first)."""
     from eittrack_rs.track import multi
 
     s = small_setup
@@ -273,7 +275,7 @@ def test_no_spare_targets_at_high_snr(small_setup, seed, monkeypatch):
     pos, _ = sc.truth(s.forward_mesh.centroids)
 
     def over_count():
-        r = et.track_multi(y, None, model=s.model)
+        r = et.track_multi(y, None, model=s.model, presence="path")
         return np.mean([len(c) > len(p) for c, p in zip(r.centers, pos)])
 
     over = over_count()
@@ -382,34 +384,33 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
 
 
 def test_presence_is_the_marginal_posterior_given_the_others(small_setup):
-    """With ``presence="marginal"`` each slot is present exactly where its marginal posterior
-    of presence given the other slots' paths exceeds 1/2, against a dense log-space
-    forward-backward over its M + 1 states (the same emissions), where the passes have
-    converged, as on this 20 dB sequence (they need not: docs/multi-target.md). The MAP
-    path's presence (the package's plain Viterbi on those emissions, the default
-    ``presence="path"``) differs from that decision in 19 slot-frames, so the check tells
-    the two apart. No frame lies within 1e-6 of the threshold, where rounding could decide."""
-    from eittrack_rs import _core
+    """One ``presence_pass`` (as ``presence="marginal"`` runs it after the ascent) sets each
+    slot present exactly where its marginal posterior of presence given the other slots'
+    paths exceeds 1/2, against a dense log-space forward-backward over its M + 1 states (the
+    same emissions): the first slot given the others as they came in, the last given the
+    others as the pass left them (the slots in between see some of each). On this 20 dB
+    sequence the slots' Viterbi paths, which the pass starts from, differ from that decision
+    in 28 of these slot-frames, so the check tells the two apart. No frame lies within 1e-6
+    of the threshold, where rounding could decide."""
     from eittrack_rs.track import multi
 
     s = small_setup
     cfg = dataclasses.replace(s.cfg, snrs=(20.0,))
     _, y = sequence(dataclasses.replace(s, cfg=cfg), 4, 0, 0)
     m = s.model
-    states, sigma2, rho2, dof, step, *_, prior, tau2 = multi.decode(
-        y, m, 0.1, 3, presence="marginal"
-    )
+    before, sigma2, rho2, dof, step, *_, prior, tau2 = multi.decode(y, m, 0.1, 3, presence="path")
     trans, p, log_prior = dense_chain(m.state_mesh, step)
     emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior, tau2)
-    map_differs = 0
-    for j in range(3):
-        le = emissions(np.delete(states, j, axis=0).T)
+    blocked = multi.viterbi_blocks(trans, m.centroids)
+    after, _ = multi.presence_pass(before, emissions, blocked, trans, log_prior, False)
+    path_differs = 0
+    for j, others in ((0, before), (2, after)):
+        le = emissions(np.delete(others, j, axis=0).T)
         present = 1.0 - dense_smoother(le, p, log_prior)[:, 0]
         assert (np.abs(present - 0.5) > 1e-6).all()
-        np.testing.assert_array_equal(states[j] >= 0, present > 0.5)
-        path, _ = _core.viterbi(le, trans, log_prior)
-        map_differs += ((path > 0) != (present > 0.5)).sum()
-    assert map_differs > 10, map_differs
+        np.testing.assert_array_equal(after[j] >= 0, present > 0.5)
+        path_differs += ((before[j] >= 0) != (present > 0.5)).sum()
+    assert path_differs > 10, path_differs
 
 
 def test_ridge_variance_recovers_the_coefficients_variance(small_setup):
@@ -440,3 +441,39 @@ def test_ridge_variance_recovers_the_coefficients_variance(small_setup):
     want = np.einsum("ti,ij->tij", live.astype(float), np.eye(4))
     np.testing.assert_allclose(gram, want, atol=1e-9)
     assert np.abs(np.einsum("tin,tjn->tij", e, basis)).max() < 1e-9
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_mismatch_grid_is_the_true_ratios_not_the_noise(small_setup, noisy):
+    """``JointLikelihood.mismatch`` on frames built as one target's unit response plus a
+    mismatch off everything the fit spans, of known energy ratio to the response, plus white
+    noise. Without noise (sigma^2 = 1e-14, 1e-9 of the smallest ratio) the grid is the
+    mid-quantiles of the ratios drawn (log-normal about 0.01; rtol 1e-3). With noise whose
+    estimation error of a ratio (sd ~0.05) is five times the ratio itself, all equal to 0.01,
+    the raw quantiles spread over +-0.08; the grid stays within a third of that spread of
+    0.01 (2,000 frames: the MAD's sampling error leaves k at most ~0.3), and its median
+    within 3 standard errors (1.25 x 0.05 / sqrt(2000))."""
+    m = small_setup.model
+    rng = np.random.default_rng(7)
+    t = 2000
+    states = rng.integers(0, m.n_states, size=(t, 1))
+    c = m.joint.contributions_batch(states, m.target)[:, 0]
+    c /= np.linalg.norm(c, axis=1)[:, None]
+    _, basis = m.fit(c, states)
+    off = rng.standard_normal((t, m.n_meas))
+    off -= np.einsum("tp,tpn->tn", np.einsum("tpn,tn->tp", basis, off), basis)
+    off /= np.linalg.norm(off, axis=1)[:, None]
+    ratio = np.full(t, 0.01) if noisy else 0.01 * np.exp(0.8 * rng.standard_normal(t))
+    sigma2 = 0.05 / np.sqrt(2 * m.n_meas) if noisy else 1e-14
+    y = c + np.sqrt(ratio)[:, None] * off + np.sqrt(sigma2) * rng.standard_normal(c.shape)
+    grid, _ = m.mismatch(y, m.fit(y, states), sigma2)
+    mid = (np.arange(len(grid)) + 0.5) / len(grid)
+    if not noisy:
+        np.testing.assert_allclose(grid, np.quantile(ratio, mid), rtol=1e-3)
+        return
+    r = y - m.fit(y, states)[0]
+    raw = ((r**2).sum(1) - (m.n_meas - 4) * sigma2) / (m.fit(y, states)[0] ** 2).sum(1)
+    spread = np.quantile(raw, mid[-1]) - np.quantile(raw, mid[0])
+    assert spread > 0.1
+    assert np.abs(grid - 0.01).max() < spread / 3
+    assert abs(np.median(grid) - 0.01) < 3 * 1.25 * 0.05 / np.sqrt(t)

@@ -35,7 +35,7 @@ def write_multi(args, y, mesh, protocol) -> int:
         max_targets=args.max_targets,
         protocol=protocol,
         contrast=args.contrast,
-        presence=args.presence or "path",
+        presence=args.presence or "marginal",
     )
     rows = multi_rows(res)
     tracks = {f"track {int(k)}": rows[rows[:, 1] == k][:, 2:4] for k in np.unique(rows[:, 1])}

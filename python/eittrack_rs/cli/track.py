@@ -140,10 +140,10 @@ def add_track_parser(sub) -> None:
         "--presence",
         choices=("path", "marginal"),
         default=None,
-        help="with --max-targets: a target is present where its track's Viterbi path is "
-        "(path, the default) or where its marginal posterior of presence exceeds 1/2 "
-        "(marginal: finds more weak targets at low SNR, and more spurious ones beside a "
-        "lone target; docs/multi-target.md)",
+        help="with --max-targets: a target is present where its marginal posterior of "
+        "presence exceeds 1/2 (marginal, the default: the Bayes decision for counting "
+        "frames right) or where its track's Viterbi path is (path: fewer of the weak "
+        "targets at low SNR; docs/multi-target.md)",
     )
     t.add_argument(
         "--out",

@@ -14,9 +14,9 @@ coordinate ascent: each track's Viterbi path in turn, given the others', until n
 changes: every step raises the joint posterior, each costs one HMM on M + 1 states, never
 (M + 1)^K. After each sweep the frames' sets of states are handed to the slots in the
 labelling the prior likes best (:func:`relabel`), which the coordinate ascent cannot reach
-itself (slots that exchanged targets at a crossing). With ``presence="marginal"`` each slot
-is then present where its marginal posterior of presence given the others exceeds 1/2
-(:func:`presence_pass`). The positions reported are each slot's posterior mean given
+itself (slots that exchanged targets at a crossing). Then (``presence="marginal"``, the
+default) each slot is present where its marginal posterior of presence given the others
+exceeds 1/2 (:func:`presence_pass`). The positions reported are each slot's posterior mean given
 presence (:func:`slot_posteriors`).
 """
 
@@ -37,9 +37,13 @@ from .multi_model import JointLikelihood, first_states
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
 BIRTH, DEATH = 0.01, 0.005
-MAX_SWEEPS = 6
+#: Sweeps of the coordinate ascent at most, by ``presence``: the marginal's presence pass
+#: is one more sweep of its own (each slot given the others), and the ascent can stop two
+#: sweeps earlier for the same counts and errors (docs/multi-target.md, "Presence by the
+#: marginal posterior"), 0.3-0.5 s sooner.
+MAX_SWEEPS = {"path": 6, "marginal": 4}
 #: Passes of :func:`presence_pass` after the coordinate ascent, until none changes a path.
-PRESENCE_PASSES = 2
+PRESENCE_PASSES = 1
 #: The walk's step before the tracks refine it, and its range (disk radii per frame).
 INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
 #: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
@@ -53,7 +57,8 @@ PENALTY = 1.5
 #: amplitude integrated over an empirical-Bayes prior (docs/multi-target.md).
 TARGET_COSTS = ("bic", "marginal")
 #: Where a track is present (``track_multi(presence=)``): its Viterbi path, or its marginal
-#: posterior above 1/2 (docs/multi-target.md, "Presence by the marginal posterior").
+#: posterior above 1/2 (the default; docs/multi-target.md, "Presence by the marginal
+#: posterior").
 PRESENCES = ("path", "marginal")
 #: Side (disk radii) of the square cells that group the states for Viterbi's branch and
 #: bound (``_core.BlockedTransition``): a few per kernel radius, so that most of a state's
@@ -252,7 +257,7 @@ def decode(
     death: float = DEATH,
     refine_step: bool = False,
     target_cost: str = "marginal",
-    presence: str = "path",
+    presence: str = "marginal",
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
     and spreads (:func:`slot_posteriors`) and the amplitude prior (a0, s) or None, by block
@@ -286,7 +291,7 @@ def decode(
     emissions = SlotEmissions(y, model, sigma2, rho2, dof)
     prior, tau2 = None, 0.0
     states = np.full((max_targets, t), -1, dtype=np.int64)
-    for sweep in range(MAX_SWEEPS):
+    for sweep in range(MAX_SWEEPS[presence]):
         changed = False
         for j in range(max_targets):
             le = emissions(np.delete(states, j, axis=0).T)
@@ -471,7 +476,7 @@ def track_multi(
     birth: float = BIRTH,
     death: float = DEATH,
     target_cost: str = "marginal",
-    presence: str = "path",
+    presence: str = "marginal",
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
@@ -481,9 +486,9 @@ def track_multi(
     protocol and contrast then apply). ``target_cost``: "marginal" (a present target's
     amplitude integrated over an empirical-Bayes prior; docs/multi-target.md, "The cost of
     a target") or "bic" (profiled, less (3/2) log n). ``presence``: where a track is present,
-    "path" (its Viterbi path: the slots' MAP paths) or "marginal" (where its marginal
-    posterior of presence given the other tracks exceeds 1/2: more of the weak targets at
-    low SNR, and more spurious ones beside a lone target; docs/multi-target.md, "Presence by
+    "marginal" (where its marginal posterior of presence given the other tracks exceeds 1/2:
+    the Bayes decision for counting frames right) or "path" (its Viterbi path: the slots'
+    MAP paths, which leave out weak targets at low SNR; docs/multi-target.md, "Presence by
     the marginal posterior")."""
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))

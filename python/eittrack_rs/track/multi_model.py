@@ -169,7 +169,9 @@ class JointLikelihood:
         fraction depends on where in its state element, and of what shape, each target is,
         which no frame tells, so the likelihood averages over its empirical distribution
         (a frame whose mismatch is large is then explained by a large ratio, not by a
-        spurious target fitting it; one median under-states it for half the frames). n_m,
+        spurious target fitting it; one median under-states it for half the frames), with
+        the spread the ratios' own estimation noise adds taken out (:func:`deconvolved_grid`:
+        at low SNR that noise, not the mismatch, made the grid's upper end). n_m,
         the mismatch's effective number of independent channels, is the participation
         ratio (sum lambda)^2 / sum lambda^2 of the residual covariance (each frame scaled by
         its signal) less the noise floor: a target's mismatch is a smooth pattern in a few
@@ -181,8 +183,12 @@ class JointLikelihood:
             return np.zeros(1), float(self.n_meas)
         r = y[on] - signal[on]
         p = (np.abs(basis[on]).max(axis=2) > 0).sum(axis=1)
-        ratio = (np.einsum("ij,ij->i", r, r) - (self.n_meas - p) * sigma2) / s2[on]
-        rho2 = np.maximum(np.quantile(ratio, (np.arange(MISMATCH_GRID) + 0.5) / MISMATCH_GRID), 0)
+        noise = (self.n_meas - p) * sigma2
+        excess = np.einsum("ij,ij->i", r, r) - noise
+        # |m + e|^2 with e ~ N(0, sigma^2) on the n - p free channels has variance
+        # 2 (n - p) sigma^4 + 4 sigma^2 |m|^2.
+        error2 = (2.0 * noise * sigma2 + 4.0 * sigma2 * np.maximum(excess, 0.0)) / s2[on] ** 2
+        rho2 = np.maximum(deconvolved_grid(excess / s2[on], error2, MISMATCH_GRID), 0.0)
         return rho2, self.mismatch_dof(r, s2[on], sigma2)
 
     def mismatch_dof(self, r: np.ndarray, s2: np.ndarray, sigma2: float) -> float:
@@ -318,6 +324,24 @@ class JointLikelihood:
             prior,
             ridge,
         )
+
+
+def deconvolved_grid(ratio: np.ndarray, error2: np.ndarray, size: int) -> np.ndarray:
+    """The ``size`` mid-quantiles (g + 1/2) / size of the frames' mismatch ratios ``ratio``,
+    drawn toward their median by the share of their spread that the ratios' estimation
+    errors (variances ``error2``) do not explain: k = sqrt(1 - e^2 / d^2), d = 1.4826 MAD of
+    the ratios, e^2 the median of ``error2`` (both robust: the frames of least signal have
+    the largest errors, which the MAD discounts), so that the grid's spread is the true
+    ratios' (a ratio is the true one plus an independent error, and variances add), not the
+    noise's. Measured on the scenario (reps 0-2, both measurements of ``decode``): k = 1 at
+    100 dB, 0.59-0.95 at 40 dB, 0-0.62 at 20 dB, where the raw grid's upper end was noise
+    that flattened the likelihood of the frames it was averaged over (docs/multi-target.md,
+    "The mismatch grid and its estimation noise")."""
+    q = np.quantile(ratio, (np.arange(size) + 0.5) / size)
+    mid = float(np.median(ratio))
+    d2 = (MAD_TO_SD * float(np.median(np.abs(ratio - mid)))) ** 2
+    k = np.sqrt(max(1.0 - float(np.median(error2)) / d2, 0.0)) if d2 > 0 else 0.0
+    return mid + k * (q - mid)
 
 
 def first_states(states: np.ndarray, counts: np.ndarray) -> np.ndarray:
