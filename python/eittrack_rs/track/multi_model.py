@@ -336,7 +336,7 @@ def deconvolved_grid(ratio: np.ndarray, error2: np.ndarray, size: int) -> np.nda
     noise's. Measured on the scenario (reps 0-2, both measurements of ``decode``): k = 1 at
     100 dB, 0.59-0.95 at 40 dB, 0-0.62 at 20 dB, where the raw grid's upper end was noise
     that flattened the likelihood of the frames it was averaged over (docs/multi-target.md,
-    "The mismatch grid and its estimation noise")."""
+    "Likelihood, noise and mismatch": "The grid and its estimation noise")."""
     q = np.quantile(ratio, (np.arange(size) + 0.5) / size)
     mid = float(np.median(ratio))
     d2 = (MAD_TO_SD * float(np.median(np.abs(ratio - mid)))) ** 2
