@@ -59,6 +59,19 @@ pub fn ensure_finite(arg: &str, values: &[f64]) -> Result<()> {
     }
 }
 
+/// Checks that `value` is positive and finite; the error names the argument and calls the
+/// value `what` (a variance, a step, ...).
+pub fn ensure_positive(arg: &str, value: f64, what: &str) -> Result<()> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::arg(
+            arg,
+            format!("expected a positive finite {what}, got {value}"),
+        ))
+    }
+}
+
 /// The bytes of `count` values of `elem_bytes` each, if the allocator would grant them now:
 /// refuses, naming `arg`, a size whose product overflows or that cannot be allocated, before
 /// anything is built from it. For buffers another library allocates (faer's matrices) or

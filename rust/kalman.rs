@@ -10,7 +10,7 @@
 //! sequences are filtered in groups of `SEQS_PER_TASK` on the package's threads.
 
 use crate::dense::llt_solve_in_place;
-use crate::error::{checked_count, ensure_finite, ensure_fits, Error, Result};
+use crate::error::{checked_count, ensure_finite, ensure_fits, ensure_positive, Error, Result};
 use crate::hmm::transition::Transition;
 use crate::threads;
 use faer::linalg::matmul::matmul;
@@ -46,14 +46,8 @@ impl KalmanFilter {
         r: f64,
         max_steps: usize,
     ) -> Result<Self> {
-        for (name, v) in [("q", q), ("r", r)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Error::arg(
-                    name,
-                    format!("expected a positive finite variance, got {v}"),
-                ));
-            }
-        }
+        ensure_positive("q", q, "variance")?;
+        ensure_positive("r", r, "variance")?;
         let (m, n) = (j.nrows(), j.ncols());
         if a.nrows() != n || a.ncols() != n {
             return Err(Error::arg(

@@ -1,7 +1,7 @@
 //! The regularised one-step reconstruction H = (J^T J + lam diag(J^T J)^p)^-1 J^T.
 
 use crate::dense::llt_solve_in_place;
-use crate::error::{ensure_finite, Error, Result};
+use crate::error::{ensure_finite, ensure_positive, Error, Result};
 use faer::{Mat, MatRef, Par};
 
 /// The element estimate of JAC and of the Kalman filter: the index of the largest `sign * x`
@@ -22,12 +22,7 @@ pub fn peak(x: &[f64], sign: f64) -> usize {
 /// which is the smaller system whenever E > n_meas; otherwise the E x E system is solved.
 /// `par`: for the product and the Cholesky solve (see [`par_for`]).
 pub fn jac_matrix(j: MatRef<'_, f64>, lam: f64, p: f64, par: Par) -> Result<Mat<f64>> {
-    if !(lam.is_finite() && lam > 0.0) {
-        return Err(Error::arg(
-            "lam",
-            format!("expected a positive finite value, got {lam}"),
-        ));
-    }
+    ensure_positive("lam", lam, "value")?;
     if !p.is_finite() {
         return Err(Error::arg(
             "p",

@@ -14,8 +14,7 @@
 //! keeps a state from explaining, with a far larger or smaller target, a frame that the
 //! true state explains with the sequence's own.
 
-use crate::error::{Error, Result};
-use crate::hmm::emission::check_variance;
+use crate::error::{ensure_positive, Error, Result};
 
 /// The least amplitude spread, relative to a0: a deconvolved spread of 0 (every frame's
 /// amplitude scatter explained by the noise) would pin each frame's amplitude at a0.
@@ -41,15 +40,9 @@ pub struct AmplitudePrior {
 impl AmplitudePrior {
     /// `scales` (M,): n_k = |d_k| / area_k of each child; `a0 > 0`, `spread > 0`.
     pub fn new(scales: &[f64], a0: f64, spread: f64, variance: f64) -> Result<Self> {
-        check_variance("variance", variance)?;
-        for (arg, v) in [("amplitude", a0), ("amplitude_spread", spread)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Error::arg(
-                    arg,
-                    format!("expected a positive finite number, got {v}"),
-                ));
-            }
-        }
+        ensure_positive("variance", variance, "variance")?;
+        ensure_positive("amplitude", a0, "number")?;
+        ensure_positive("amplitude_spread", spread, "number")?;
         check_scales(scales)?;
         let var: Vec<f64> = scales
             .iter()
@@ -157,7 +150,7 @@ pub struct StateEmission {
 
 impl StateEmission {
     pub fn new(variance: f64, amplitude: Option<AmplitudePrior>, weight: f64) -> Result<Self> {
-        check_variance("variance", variance)?;
+        ensure_positive("variance", variance, "variance")?;
         if !(weight > 0.0 && weight <= 1.0) {
             return Err(Error::arg(
                 "weight",

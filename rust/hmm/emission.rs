@@ -3,7 +3,7 @@
 //! The p_Z(y_t) factor of the paper is the same for every state at time t; it is left out
 //! here (it changes the sequence likelihood, never the path) and added by the caller.
 
-use crate::error::{ensure_finite, Error, Result};
+use crate::error::{ensure_finite, ensure_positive, Error, Result};
 use crate::ln::ln_normal;
 use rayon::prelude::*;
 
@@ -97,17 +97,6 @@ fn log_frame_kernel(row: &[f64], out: &mut [f64], log_pi: &[f64], floor: f64, si
 pub fn profiled(x: f64, inv_two_var: f64) -> f64 {
     let p = x.max(0.0);
     p * p * inv_two_var
-}
-
-pub(crate) fn check_variance(arg: &str, var: f64) -> Result<()> {
-    if var.is_finite() && var > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::arg(
-            arg,
-            format!("expected a positive finite variance, got {var}"),
-        ))
-    }
 }
 
 /// The row space of a dictionary d (M x n) whose rows span only r < n dimensions (a
@@ -215,7 +204,7 @@ pub fn profiled_log_likelihood(
     var: f64,
     par: faer::Par,
 ) -> Result<Vec<f64>> {
-    check_variance("variance", var)?;
+    ensure_positive("variance", var, "variance")?;
     let mut s = projections(y, d, par)?;
     table(&mut s, 0.5 / var);
     Ok(s)

@@ -3,7 +3,7 @@
 //! whose truncation radius `cutoff * step` fits in that radius is then a filter and an
 //! exponential per pair, with no new neighbour search (the step search builds many).
 
-use crate::error::{Error, Result};
+use crate::error::{ensure_positive, Error, Result};
 use crate::hmm::transition::Transition;
 use crate::mesh::Mesh;
 
@@ -24,12 +24,7 @@ impl GaussianKernel {
 
     /// `arg` names the argument the radius came from in errors (e.g. a transition's cutoff).
     pub(crate) fn build(c: &[[f64; 2]], radius: f64, arg: &str) -> Result<Self> {
-        if !(radius.is_finite() && radius > 0.0) {
-            return Err(Error::arg(
-                arg,
-                format!("expected a positive finite radius, got {radius}"),
-            ));
-        }
+        ensure_positive(arg, radius, "radius")?;
         if let Some(k) = c
             .iter()
             .position(|p| !(p[0].is_finite() && p[1].is_finite()))
@@ -78,18 +73,8 @@ impl GaussianKernel {
     /// The truncation radius `cutoff * step`, checked: both positive and finite, and within
     /// the kernel's radius.
     fn reach(&self, step: f64, cutoff: f64) -> Result<f64> {
-        if !(step.is_finite() && step > 0.0) {
-            return Err(Error::arg(
-                "step",
-                format!("expected a positive length, got {step}"),
-            ));
-        }
-        if !(cutoff.is_finite() && cutoff > 0.0) {
-            return Err(Error::arg(
-                "cutoff",
-                format!("expected a positive number of steps, got {cutoff}"),
-            ));
-        }
+        ensure_positive("step", step, "length")?;
+        ensure_positive("cutoff", cutoff, "number of steps")?;
         let r = cutoff * step;
         // A relative slack: the kernel built for exactly this radius must serve it.
         if r > self.radius * (1.0 + 1e-12) {

@@ -4,7 +4,7 @@
 //! branch-free `exp` and `ln` (a few ulp from the C library's), one grid point across all
 //! values at a time so that the loops vectorise.
 
-use crate::error::{Error, Result};
+use crate::error::{ensure_positive, Error, Result};
 use crate::exp::exp_nonpositive;
 use crate::ln::ln_normal;
 
@@ -22,24 +22,14 @@ pub struct Mixture {
 
 impl Mixture {
     pub fn new(sigma2: f64, rho2: &[f64], n_meas: usize, dof: f64) -> Result<Self> {
-        if !(sigma2.is_finite() && sigma2 > 0.0) {
-            return Err(Error::arg(
-                "sigma2",
-                format!("expected a positive finite variance, got {sigma2}"),
-            ));
-        }
+        ensure_positive("sigma2", sigma2, "variance")?;
         if rho2.is_empty() || rho2.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
             return Err(Error::arg(
                 "rho2",
                 format!("expected at least one finite ratio >= 0, got {rho2:?}"),
             ));
         }
-        if !(dof.is_finite() && dof > 0.0) {
-            return Err(Error::arg(
-                "dof",
-                format!("expected a positive finite number of channels, got {dof}"),
-            ));
-        }
+        ensure_positive("dof", dof, "number of channels")?;
         Ok(Mixture {
             sigma2,
             rho2: rho2.to_vec(),

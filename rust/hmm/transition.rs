@@ -1,6 +1,6 @@
 //! Sparse column-stochastic transition matrices: P[i, j] = P(next = i | now = j).
 
-use crate::error::{Error, Result};
+use crate::error::{ensure_positive, Error, Result};
 use crate::hmm::gaussian::GaussianKernel;
 use crate::mesh::Mesh;
 use std::sync::OnceLock;
@@ -162,18 +162,8 @@ impl Transition {
     /// A motion model in physical units: P(i | j) proportional to
     /// exp(-|c_i - c_j|^2 / (2 step^2)) for centroid distances up to `cutoff * step`.
     pub fn gaussian(mesh: &Mesh, step: f64, cutoff: f64) -> Result<Self> {
-        if !(step.is_finite() && step > 0.0) {
-            return Err(Error::arg(
-                "step",
-                format!("expected a positive finite step, got {step}"),
-            ));
-        }
-        if !(cutoff.is_finite() && cutoff > 0.0) {
-            return Err(Error::arg(
-                "cutoff",
-                format!("expected a positive number of steps, got {cutoff}"),
-            ));
-        }
+        ensure_positive("step", step, "step")?;
+        ensure_positive("cutoff", cutoff, "number of steps")?;
         GaussianKernel::build(&mesh.centroids(), cutoff * step, "cutoff")?.transition(step, cutoff)
     }
 

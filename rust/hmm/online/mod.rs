@@ -6,10 +6,10 @@
 //! window's filtered mass (`hmm::sparse`'s step and check; over every state when a check
 //! refuses, as at a jump the filter did not foresee).
 
-use crate::error::{ensure_finite, Error, Result};
+use crate::error::{ensure_finite, ensure_positive, Error, Result};
 use crate::hmm::amplitude::StateEmission;
 use crate::hmm::cells::Cells;
-use crate::hmm::emission::{self, check_floor, check_variance};
+use crate::hmm::emission::{self, check_floor};
 use crate::hmm::forward_backward::check_log_prior;
 use crate::hmm::scaled::{
     absorb, combine, first_frame, from_log, mean_and_spread, predict, retreat, scaled_emission,
@@ -181,7 +181,7 @@ impl OnlineHmm {
                 }
             }
             EmissionModel::Likelihood(em) => {
-                check_variance("variance", em.variance)?;
+                ensure_positive("variance", em.variance, "variance")?;
                 if let Some(a) = &em.amplitude {
                     if a.n_states() != m {
                         return Err(Error::arg(
