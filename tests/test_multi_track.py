@@ -109,6 +109,25 @@ def test_track_multi_counts_targets_and_noise(small_setup):
     assert (r0.counts == 0).mean() >= 0.95
 
 
+def test_one_slot_tracks_one_target(small_setup):
+    """``max_targets=1`` (a slot with no others, so no other target's fit or random effects
+    to score beside), offline and online, on a 60 dB sequence of the scenario that holds one
+    target throughout: one target reported in every frame, within 0.1 of the truth in at
+    least 90 % of them (95 % measured; the median error is 0.03), and online at most one."""
+    s = small_setup
+    sc, y = sequence(s, 6, 0, 0)
+    pos, _ = sc.truth(s.forward_mesh.centroids)
+    assert all(len(p) == 1 for p in pos)  # the case: one target in every frame
+    r = et.track_multi(y, None, max_targets=1, model=s.model)
+    assert r.states.shape == (1, len(y)) and (r.counts == 1).all()
+    err = np.array([np.linalg.norm(p[0] - c[0]) for c, p in zip(r.centers, pos)])
+    assert np.mean(err < 0.1) >= 0.9, np.mean(err < 0.1)
+    ot = et.OnlineMultiTracker(None, model=s.model, max_targets=1, lag=2)
+    ot.calibrate(y)
+    outs = [o for o in (ot.update(f) for f in y[:20]) if o is not None]
+    assert len(outs) == 18 and all(len(o[2]) <= 1 for o in outs)
+
+
 def test_online_multi_bad_input_and_lag(small_setup):
     """The online tracker names bad input, needs its variances before the first frame, and
     with lag L returns nothing for L frames, then frame t - L (its count within max_targets)."""
@@ -320,7 +339,8 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     slot's presence in every frame (each frame's absent state closed: -inf), and within each
     state its children's shares from the Rust scan over every child of the
     refined state mesh (area share times the child's likelihood as one more target beside
-    the others): the mean and spread of the children's centroids. 1e-9 with every state
+    the others, their random-effect rows included): the mean and spread of the children's
+    centroids. 1e-9 with every state
     split (FINE_TAIL = 0): the scaled linear recursions against log space, and the scan
     against the numpy one, differ by rounding only. With the default tail the mean moves
     by at most FINE_TAIL times the largest distance between two children of a state (the
@@ -336,6 +356,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     m = s.model
     states, sigma2, rho2, dof, step, means, spreads, prior, tau2 = multi.decode(y, m, 0.1, 3)
     assert (states >= 0).sum() > 40  # the case has targets to locate
+    assert tau2 > 0  # and random effects beside them
     trans, p, log_prior = dense_chain(m.state_mesh, step)
     fine = m.state_mesh.refined(1)
     scan = _core.TargetScan(LikelihoodEmission(fine, protocol=m.protocol).directions_)
@@ -356,8 +377,9 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
         le[~on, 1:] = -np.inf
         gamma = dense_smoother(le, p, log_prior)
         w = gamma[on, 1:] / gamma[on, 1:].sum(axis=1, keepdims=True)
-        signal, basis = m.fit(y[on], others[on])
-        lf, _ = scan.scan(y[on], signal, basis, sigma2, np.atleast_1d(rho2), dof)
+        fit = m.fit(y[on], others[on])
+        ridge = m.ridge_rows(others[on], fit, tau2, sigma2, rho2, dof)
+        lf, _ = scan.scan(y[on], *fit, sigma2, np.atleast_1d(rho2), dof, None, ridge)
         lf = (lf + log_share).reshape(on.sum(), -1, 4)
         share = np.exp(lf - lf.max(axis=2, keepdims=True))
         wf = (w[:, :, None] * share / share.sum(axis=2, keepdims=True)).reshape(on.sum(), -1)

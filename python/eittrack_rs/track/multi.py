@@ -395,7 +395,7 @@ def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
     c = np.einsum("mc,mcd->md", prior_share, ch.centroids)
     c2 = np.einsum("mc,mc->m", prior_share, (ch.centroids**2).sum(axis=2))
     y = emissions.y
-    sigma2, rho2, dof, _, _ = emissions.args
+    sigma2, rho2, dof, _, tau2 = emissions.args
     log_pi = np.log(step_transition.stationary())
     for j in range(k):
         on = np.flatnonzero(states[j] >= 0)
@@ -420,8 +420,9 @@ def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
         keep = np.cumsum(mass, axis=1) - mass < 1.0 - FINE_TAIL
         fr, rank = np.nonzero(keep)
         st = order[fr, rank]
-        signal, basis = model.fit(y[on], others[on])
-        share = ch.shares(model, y[on], signal, basis, fr, st, sigma2, rho2, dof)
+        fit = model.fit(y[on], others[on])
+        ridge = model.ridge_rows(others[on], fit, tau2, sigma2, rho2, dof) if tau2 > 0 else None
+        share = ch.shares(model, y[on], *fit, fr, st, sigma2, rho2, dof, ridge)
         d = share - prior_share[st]
         wp = w[fr, st]
         np.add.at(m, fr, wp[:, None] * np.einsum("pc,pcd->pd", d, ch.centroids[st]))

@@ -264,7 +264,7 @@ class JointLikelihood:
         before), each frame's rows times ``scale`` (T,) if given."""
         t, k = others.shape
         e = self.ridge_directions[np.maximum(others, 0)] * (others >= 0)[:, :, None, None]
-        e = e.reshape(t, k * RIDGE_DIM, -1)
+        e = e.reshape(t, k * RIDGE_DIM, self.n_meas)  # no other target (K = 0): no row
         e = e - np.einsum("tjp,tpn->tjn", np.einsum("tjn,tpn->tjp", e, basis), basis)
         for j in range(e.shape[1]):
             e[:, j] -= np.einsum("ti,tin->tn", np.einsum("tin,tn->ti", e[:, :j], e[:, j]), e[:, :j])
@@ -393,16 +393,24 @@ class Children:
             fine.centroids.reshape(m, 4, 2),
         )
 
-    def shares(self, model, y, signal, basis, frames, states, sigma2: float, rho2, dof: float):
+    def shares(
+        self, model, y, signal, basis, frames, states, sigma2: float, rho2, dof: float, ridge=None
+    ):
         """(P, 4) the posterior shares of state ``states[p]``'s children in frame
         ``frames[p]`` (indices into ``y``, ``signal``, ``basis``: frames and the others'
         :meth:`JointLikelihood.fit`), given that one more target is in that state: each
         child's prior share times its likelihood as that target, scored as the scan scores
-        a state (amplitude profiled off the others' span, rust/hmm/one_more.rs; what a
-        target costs is the same for the four)."""
+        a state (amplitude profiled off the others' span, and with the others' random-effect
+        rows ``ridge`` (frames, R, n), :meth:`JointLikelihood.ridge_rows`, if given: their
+        share of the residual and of each projection, rust/hmm/one_more.rs; what a target
+        costs is the same for the four)."""
         n = y.shape[1]
         proj = np.empty((len(states), 4))
         qu2 = np.empty((len(states), 4))
+        r2 = np.einsum("tn,tn->t", y - signal, y - signal)
+        if ridge is not None:
+            r2 = r2 - (np.einsum("trn,tn->tr", ridge, y - signal) ** 2).sum(axis=1)
+            basis = np.concatenate([basis, ridge], axis=1)
         # Frame by frame: where the posterior is broad (20 dB) a frame has hundreds of
         # states, and gathering each pair's basis (P, width, n) took gigabytes.
         order = np.argsort(frames, kind="stable")
@@ -415,8 +423,7 @@ class Children:
             ur, uq = u @ r, u @ q.T
             proj[part] = (ur - uq @ (q @ r)).reshape(-1, 4)
             qu2[part] = (uq**2).sum(axis=1).reshape(-1, 4)
-        res = y - signal
-        r2 = np.einsum("tn,tn->t", res, res)[frames, None]
+        r2 = r2[frames, None]
         s2 = np.einsum("tn,tn->t", signal, signal)[frames, None]
         denom = np.maximum(1.0 - qu2, MIN_RESIDUAL_NORM2)
         gain = np.minimum(np.maximum(proj, 0.0) ** 2 / denom, r2)
