@@ -77,6 +77,8 @@ def test_track_multi_bad_input_is_named(mesh):
     raises_named(ValueError, "step", et.track_multi, y + 1e-6, mesh, step=-1.0)
     raises_named(ValueError, "target_cost", et.track_multi, y, mesh, target_cost="aic")
     raises_named(ValueError, "presence", et.track_multi, y, mesh, presence="mpm")
+    # Frames of zeros: no noise to measure (the scan once panicked there, no state gaining).
+    raises_named(ValueError, "y", et.track_multi, y, mesh)
 
 
 @pytest.fixture(scope="module")

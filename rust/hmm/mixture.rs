@@ -52,6 +52,9 @@ impl Mixture {
     /// energy `signal2[i]`, grid point by grid point over all i (so that the loops
     /// vectorise), then log-sum-exp'd.
     pub fn log_lik(&self, resid2: &[f64], signal2: &[f64], out: &mut [f64]) {
+        if resid2.is_empty() {
+            return; // a scan's frame where no state gains: nothing to score
+        }
         let mut terms = vec![0.0; self.rho2.len() * resid2.len()];
         mixture_kernel(self, resid2, signal2, out, &mut terms);
     }

@@ -469,6 +469,21 @@ mod tests {
             .is_err());
     }
 
+    /// A frame whose residual is zero (no state gains, e.g. frames of zeros) scores every
+    /// state at the others' own likelihood, which the mixture gives for a zero residual.
+    #[test]
+    fn a_frame_where_no_state_gains_scores_the_others() {
+        let scan = TargetScan::new(vec![1.0, 0.0, 0.0, 1.0], 2, None, None).unwrap();
+        let mix = Mixture::new(0.5, &[0.0, 0.1], 2, 2.0).unwrap();
+        let (present, absent) = scan
+            .scan(&[0.0; 4], &[0.0; 4], &basis(&[], 0), &mix, None)
+            .unwrap();
+        let mut want = [0.0];
+        mix.log_lik(&[0.0], &[0.0], &mut want);
+        assert_eq!(absent, vec![want[0]; 2]);
+        assert_eq!(present, vec![want[0]; 4]);
+    }
+
     /// The scan with a prior is the scan without less the costs, which are the formula's
     /// with the overlap of each direction with the others' span (one basis row here).
     #[test]

@@ -124,10 +124,16 @@ class JointLikelihood:
         (the spectrum's lower quantiles, ``likelihood.noise_variance``, are lifted by targets
         that move over the whole domain); relative standard error sqrt(2 / (T (n - r))).
         Without such a complement (a protocol with no redundant measurement) the spectrum's
-        estimate is all there is."""
+        estimate is all there is. A ValueError naming ``y`` when it is 0."""
         if len(self.noise_basis) == 0:
             return noise_variance(y)
-        return float(np.mean((y @ self.noise_basis.T) ** 2))
+        sigma2 = float(np.mean((y @ self.noise_basis.T) ** 2))
+        if not sigma2 > 0:  # frames of zeros, or of one constant that no target changes
+            raise ValueError(
+                "y: the frames carry no noise (nothing outside the span of the targets' "
+                "responses): no noise variance to use"
+            )
+        return sigma2
 
     def greedy_states(self, y: np.ndarray, k: int) -> np.ndarray:
         """(T, k) states of ``k`` targets per frame, added one at a time, each the state that
