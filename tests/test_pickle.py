@@ -296,3 +296,34 @@ def test_objects_sent_to_joblib_workers_give_the_in_process_results(mesh, frames
     assert [job[3].frames_seen for job in jobs] == [8, 8]
     here = [_use_in_worker(*job) for job in jobs]
     assert _equal(list(there), here)
+
+
+def test_multi_target_objects_round_trip_and_continue_identically():
+    """``JointLikelihood`` (rebuilt from its arguments on unpickling) gives ``track_multi``
+    the same result to the bit; an ``OnlineMultiTracker`` pickled mid-sequence (its window
+    part-filled) gives the same estimates as the original from there on."""
+    from eittrack_rs.experiment.config import Config
+    from eittrack_rs.experiment.multi import build_multi_setup, sequence
+
+    s = build_multi_setup(Config(reps=1, frames=60, snrs=(40.0,), state_h0=0.15))
+    _, y = sequence(s, 4, 0, 0)
+    model2 = roundtrip(s.model)
+    a = et.track_multi(y, None, model=s.model)
+    b = et.track_multi(y, None, model=model2)
+    np.testing.assert_array_equal(a.states, b.states)
+    for ca, cb in zip(a.centers, b.centers):
+        np.testing.assert_array_equal(ca, cb)
+    assert roundtrip(a).tracks.keys() == a.tracks.keys()
+    ot = et.OnlineMultiTracker(None, model=s.model, lag=3)
+    ot.calibrate(y)
+    for yt in y[:20]:
+        ot.update(yt)
+    ot2 = roundtrip(ot)
+
+    def rest(tracker):
+        return [
+            None if o is None else (o[0], o[1].tolist(), o[2].tolist())
+            for o in (tracker.update(yt) for yt in y[20:])
+        ]
+
+    assert rest(ot2) == rest(ot)

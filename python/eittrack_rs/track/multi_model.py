@@ -58,6 +58,17 @@ class JointLikelihood:
     def __init__(
         self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0, correction_dim=3
     ):
+        # What a pickle carries: the model is rebuilt from it (its kernels hold factorised
+        # systems and tables that are cheaper to rebuild than to send).
+        self._args = (
+            state_mesh,
+            {
+                "protocol": protocol,
+                "contrast": contrast,
+                "sigma0": sigma0,
+                "correction_dim": correction_dim,
+            },
+        )
         self.emission = LikelihoodEmission(
             state_mesh, protocol=protocol, contrast=contrast, sigma0=sigma0
         )
@@ -97,6 +108,13 @@ class JointLikelihood:
         #: The state mesh refined once: where in its state element a target is (the
         #: positions reported, ``track.multi.slot_posteriors``).
         self.children = Children.of(self)
+
+    def __getstate__(self):
+        return self._args
+
+    def __setstate__(self, args) -> None:
+        state_mesh, kwargs = args
+        self.__init__(state_mesh, **kwargs)
 
     def fit(self, y: np.ndarray, states: np.ndarray, amplitudes: np.ndarray | None = None):
         """The joint model of ``states`` (T, K), -1 = no target, fitted to frames ``y``

@@ -89,6 +89,17 @@ class OnlineMultiTracker:
         self.set_step(step)
         self.reset()
 
+    def __getstate__(self):
+        # The step's chain is rebuilt on unpickling (its blocked Viterbi does not pickle).
+        state = self.__dict__.copy()
+        for name in ("_trans", "_log_prior", "_blocked", "_p"):
+            del state[name]
+        return state
+
+    def __setstate__(self, state) -> None:
+        self.__dict__.update(state)
+        self.set_step(self.step)
+
     def set_step(self, step: float) -> None:
         s = float(step)
         if not np.isfinite(s) or s <= 0:
