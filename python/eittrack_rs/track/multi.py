@@ -188,7 +188,7 @@ def fitted_emissions(model, y, others, fit, sigma2: float, rho2, dof: float, pri
     ``tau2`` > 0 the others' next correction directions are random effects of that variance
     (:meth:`JointLikelihood.ridge_rows`)."""
     signal, basis = fit
-    ridge = model.ridge_rows(others, fit, tau2, sigma2, rho2, dof) if tau2 > 0 else None
+    ridge = model.ridge_rows(others, fit, tau2, sigma2, rho2, dof)
     present, absent = model.one_more(y, signal, basis, sigma2, rho2, dof, prior, ridge)
     le = np.empty((y.shape[0], model.n_states + 1))
     le[:, 0] = absent
@@ -421,7 +421,7 @@ def slot_posteriors(emissions, states: np.ndarray, step_transition, model):
         fr, rank = np.nonzero(keep)
         st = order[fr, rank]
         fit = model.fit(y[on], others[on])
-        ridge = model.ridge_rows(others[on], fit, tau2, sigma2, rho2, dof) if tau2 > 0 else None
+        ridge = model.ridge_rows(others[on], fit, tau2, sigma2, rho2, dof)
         share = ch.shares(model, y[on], *fit, fr, st, sigma2, rho2, dof, ridge)
         d = share - prior_share[st]
         wp = w[fr, st]

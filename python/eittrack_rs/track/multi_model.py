@@ -315,7 +315,9 @@ class JointLikelihood:
         """The others' next correction directions for the scan (``_core.TargetScan.scan``'s
         ``ridge``): each times sqrt(kappa_t), kappa_t = tau^2 / (tau^2 + V_t) the shrinkage of
         a coefficient N(0, tau^2) seen with the frame's variance V_t
-        (:meth:`amplitude_variance`)."""
+        (:meth:`amplitude_variance`). None when tau^2 is 0 (no random effects)."""
+        if not tau2 > 0:
+            return None
         signal, basis = fit
         v = self.amplitude_variance(np.einsum("tn,tn->t", signal, signal), sigma2, rho2, dof)
         return self.ridge(others, basis, np.sqrt(tau2 / (tau2 + v)))
