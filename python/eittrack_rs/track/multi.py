@@ -42,8 +42,6 @@ BIRTH, DEATH = 0.01, 0.005
 #: sweeps earlier for the same counts and errors (docs/multi-target.md, "Presence by the
 #: marginal posterior"), 0.3-0.5 s sooner.
 MAX_SWEEPS = {"path": 6, "marginal": 4}
-#: Passes of :func:`presence_pass` after the coordinate ascent, until none changes a path.
-PRESENCE_PASSES = 1
 #: The walk's step before the tracks refine it, and its range (disk radii per frame).
 INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
 #: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
@@ -330,12 +328,12 @@ def decode(
             break
     # Each slot's path is its Viterbi path given the others' unless the ascent stopped at
     # MAX_SWEEPS with a change in its last sweep, or the labelling after it moved a target.
-    fresh = not (changed or moved)
-    for _ in range(PRESENCE_PASSES if presence == "marginal" else 0):
+    if presence == "marginal":
+        # One pass, a sweep of its own (a second changed the counts by noise only).
+        fresh = not (changed or moved)
         states, changed = presence_pass(states, emissions, blocked, full, log_prior, fresh)
-        if not changed:
-            break
-        states, fresh = relabel(states, p), False
+        if changed:
+            states = relabel(states, p)
     means, spreads = slot_posteriors(emissions, states, walk, model)
     return states, sigma2, rho2, dof, step, means, spreads, prior, tau2
 

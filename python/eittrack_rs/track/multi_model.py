@@ -433,9 +433,10 @@ class Children:
         n = y.shape[1]
         proj = np.empty((len(states), 4))
         qu2 = np.empty((len(states), 4))
-        r2 = np.einsum("tn,tn->t", y - signal, y - signal)
+        res = y - signal
+        r2 = np.einsum("tn,tn->t", res, res)
         if ridge is not None:
-            r2 = r2 - (np.einsum("trn,tn->tr", ridge, y - signal) ** 2).sum(axis=1)
+            r2 = r2 - (np.einsum("trn,tn->tr", ridge, res) ** 2).sum(axis=1)
             basis = np.concatenate([basis, ridge], axis=1)
         # Frame by frame: where the posterior is broad (20 dB) a frame has hundreds of
         # states, and gathering each pair's basis (P, width, n) took gigabytes.
@@ -443,7 +444,7 @@ class Children:
         cuts = np.flatnonzero(np.diff(frames[order])) + 1
         for part in np.split(order, cuts) if len(order) else ():
             f = frames[part[0]]
-            r = y[f] - signal[f]
+            r = res[f]
             q = basis[f]  # (width, n); rows of zeros where the frame fits fewer
             u = self.directions[states[part]].reshape(-1, n)  # (4 p, n)
             ur, uq = u @ r, u @ q.T
