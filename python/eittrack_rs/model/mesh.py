@@ -138,7 +138,9 @@ def disk_mesh(
     ``electrode_width=None`` gives point electrodes (pyEIT's ``el_pos``); a width (arc length
     on the unit circle, i.e. radians) gives complete-electrode-model electrodes, each the
     boundary nodes on its arc (fixed points along the arc, spaced at most ``h0``).
-    distmesh draws random numbers; ``seed`` fixes them, leaving numpy's global state as it was.
+    distmesh draws random numbers; ``seed`` fixes them, leaving numpy's global state as it was
+    (the disk's uniform size function rejects no point, so the mesh itself is the same for
+    every seed: checked at h0 0.09-0.212, with and without CEM electrodes).
     """
     import pyeit.mesh as pm
 

@@ -42,7 +42,8 @@ BIRTH, DEATH = 0.01, 0.005
 #: sweeps earlier for the same counts and errors (docs/multi-target.md, "Presence by the
 #: marginal posterior"), 0.3-0.5 s sooner.
 MAX_SWEEPS = {"path": 6, "marginal": 4}
-#: The walk's step before the tracks refine it, and its range (disk radii per frame).
+#: The walk's step before the tracks refine it, and its range (domain radii per frame,
+#: ``JointLikelihood.radius``).
 INITIAL_STEP, MIN_STEP, MAX_STEP = 0.08, 0.02, 0.3
 #: The walk's kernel is truncated at CUTOFF steps: a longer hop is impossible, and a track
 #: that cannot follow its target dies and is reborn (a new identity), so not too short.
@@ -115,10 +116,14 @@ def check_max_targets(max_targets) -> int:
     return int(max_targets)
 
 
-def auto_state_mesh(mesh):
-    """The state mesh for ``state_mesh="auto"``: the given mesh refined once (as
-    ``track/auto.py`` chooses it for one target; point this at it when both are merged)."""
-    return as_mesh(mesh).refined(1)
+def multi_state_mesh(mesh, state_mesh):
+    """The state mesh of ``state_mesh``: "auto", ``mesh`` refined once (each slot's
+    likelihood is a scan over every state in every sweep, so not ``et.track``'s finer rule
+    of about 2,000 states); None, ``mesh`` itself (as for ``et.track``); or a mesh."""
+    if isinstance(state_mesh, str):
+        choice("state_mesh", state_mesh, ("auto",))
+        return as_mesh(mesh).refined(1)
+    return as_mesh(mesh if state_mesh is None else state_mesh)
 
 
 def auto_step(y: np.ndarray, model: JointLikelihood) -> float:
@@ -126,19 +131,22 @@ def auto_step(y: np.ndarray, model: JointLikelihood) -> float:
     from the tracks (``track/auto.py``'s single-target step search can replace this start;
     a single-target likelihood on frames with several targets would prefer steps long
     enough to jump between them, so it is not used here)."""
-    return INITIAL_STEP
+    return INITIAL_STEP * model.radius
 
 
-def path_step(states: np.ndarray, centroids: np.ndarray, fallback: float) -> float:
+def path_step(states: np.ndarray, model: JointLikelihood, fallback: float) -> float:
     """The maximum-likelihood per-axis step of a Gaussian walk given the tracks (K, T):
     s^2 = mean |c(t+1) - c(t)|^2 / 2 over the consecutive frames a track is present in
-    (hard EM: the Viterbi paths stand in for the posterior). ``fallback`` if none."""
+    (hard EM: the Viterbi paths stand in for the posterior), within MIN_STEP .. MAX_STEP
+    domain radii. ``fallback`` if none."""
     a, b = states[:, :-1], states[:, 1:]
     on = (a >= 0) & (b >= 0)
     if not on.any():
         return fallback
-    d2 = ((centroids[a[on]] - centroids[b[on]]) ** 2).sum(-1)
-    return float(np.clip(np.sqrt(d2.mean() / 2.0), MIN_STEP, MAX_STEP))
+    c = model.centroids
+    d2 = ((c[a[on]] - c[b[on]]) ** 2).sum(-1)
+    lo, hi = MIN_STEP * model.radius, MAX_STEP * model.radius
+    return float(np.clip(np.sqrt(d2.mean() / 2.0), lo, hi))
 
 
 def birth_death_transition(step_transition, birth: float, death: float):
@@ -160,10 +168,11 @@ def birth_death_transition(step_transition, birth: float, death: float):
     return core_transition(aug), log_prior
 
 
-def viterbi_blocks(transition, centroids: np.ndarray):
+def viterbi_blocks(transition, centroids: np.ndarray, radius: float):
     """``transition`` on the (M + 1) states above as a ``_core.BlockedTransition``: the
-    absent state one block, the others by the VITERBI_CELL square their centroid is in."""
-    cell = np.floor(centroids / VITERBI_CELL).astype(np.int64)
+    absent state one block, the others by the square of side VITERBI_CELL ``radius`` (the
+    domain's, ``JointLikelihood.radius``) their centroid is in."""
+    cell = np.floor(centroids / (VITERBI_CELL * radius)).astype(np.int64)
     _, labels = np.unique(cell, axis=0, return_inverse=True)
     blocks = np.concatenate([[0], 1 + labels.ravel()]).astype(np.int64)
     return _core.BlockedTransition(transition, blocks)
@@ -271,7 +280,7 @@ def decode(
     def chain(s):
         walk = _core.Transition.gaussian(model.state_mesh, float(s), CUTOFF)
         trans, log_prior = birth_death_transition(walk, birth, death)
-        blocked = viterbi_blocks(trans, model.centroids)
+        blocked = viterbi_blocks(trans, model.centroids, model.radius)
         return blocked, trans, _to_scipy(trans).tocsr(), log_prior, walk
 
     blocked, full, p, log_prior, walk = chain(step)
@@ -320,8 +329,8 @@ def decode(
             emissions.reprice(prior, tau2)
             changed = True
         if refine_step:
-            new_step = path_step(states, model.centroids, step)
-            if not np.isclose(new_step, step, rtol=0.1):
+            new_step = path_step(states, model, step)
+            if not np.isclose(new_step, step, rtol=0.1, atol=0.0):
                 step, changed = new_step, True
                 blocked, full, p, log_prior, walk = chain(step)
         if not changed:
@@ -479,8 +488,9 @@ def track_multi(
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
-    (T, n_meas). ``state_mesh``: "auto" (``auto_state_mesh(mesh)``) or a mesh; ``step``:
-    "auto" (maximum likelihood) or the motion model's per-axis step in disk radii.
+    (T, n_meas). ``state_mesh``: "auto", None or a mesh (:func:`multi_state_mesh`); ``step``:
+    "auto" (maximum likelihood) or the motion model's per-axis step in the mesh's length
+    unit.
     ``model``: a prebuilt :class:`JointLikelihood` (reused across calls; its state mesh,
     protocol and contrast then apply). ``target_cost``: "marginal" (a present target's
     amplitude integrated over an empirical-Bayes prior; docs/multi-target.md, "The cost of
@@ -494,11 +504,7 @@ def track_multi(
     choice("target_cost", target_cost, TARGET_COSTS)
     choice("presence", presence, PRESENCES)
     if model is None:
-        sm = (
-            auto_state_mesh(mesh)
-            if isinstance(state_mesh, str) and state_mesh == "auto"
-            else state_mesh
-        )
+        sm = multi_state_mesh(mesh, state_mesh)
         model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
     yv = frames("y", y, model.n_meas)
     refine = isinstance(step, str)

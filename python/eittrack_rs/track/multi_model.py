@@ -26,17 +26,21 @@ import numpy as np
 from .. import _core
 from ..model.forward import ForwardModel
 from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
+from .motion import domain_diameter
 
 #: The mismatch ratio's grid: the G mid-quantiles (g + 1/2) / G of the frames' relative
 #: residuals, over which each frame's likelihood is averaged (docs/multi-target.md). Eight
 #: resolve a spread of ~30x (0.4-13 % of the response energy) by factors of ~1.6.
 MISMATCH_GRID = 8
-#: Two targets closer than this (disk radii) are one: the states around another track's are
-#: closed to it, so that no second track fits the first's model mismatch.
+#: Two targets closer than this (domain radii, :attr:`JointLikelihood.radius`) are one: the
+#: states around another track's are closed to it, so that no second track fits the first's
+#: model mismatch.
 MIN_SEPARATION = 0.25
 #: A target's local correction (docs/multi-target.md, "A target's local correction"): the
 #: leading ``correction_dim`` directions, off its own, of the states within
-#: CORRECTION_RADIUS (disk radii) of its state: its sub-element position and shape.
+#: CORRECTION_RADIUS (domain radii) of its state: its sub-element position and shape. (A
+#: larger radius helps two close targets at high SNR and hurts one at low SNR:
+#: docs/multi-target.md, "Fifth pass".)
 CORRECTION_RADIUS = 0.15
 #: The correction's next directions (after its ``correction_dim``), whose coefficients are
 #: random effects N(0, tau^2) rather than free (docs/multi-target.md, "The correction's next
@@ -93,7 +97,12 @@ class JointLikelihood:
         #: (n - r, n) orthonormal basis of the measurements no conductivity change reaches.
         self.noise_basis = self.emission.complement_
         self.n_states = m
+        #: The domain's radius, half its largest node distance (1 for the unit disk): the
+        #: unit of this module's lengths and of ``track.multi``'s, so that a mesh in metres
+        #: tracks as the same mesh in any other unit.
+        self.radius = domain_diameter(self.state_mesh) / 2.0
         d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
+        d2 /= self.radius**2
         #: (M, M) states closer than MIN_SEPARATION: two targets there would be one.
         self.near = d2 < MIN_SEPARATION**2
         #: (M, correction_dim, n) each state's local correction, orthonormal and off its own
@@ -168,7 +177,10 @@ class JointLikelihood:
                 signal, basis = self.fit(y, states[:, :j])
             present, _ = self.one_more(y, signal, basis, 1.0, 0.0, float(self.n_meas))
             present[self.blocked(states[:, :j])] = -np.inf
-            states[:, j] = present.argmax(axis=1)
+            best = present.argmax(axis=1)
+            # None where the others close every state (more targets than the domain holds).
+            open_ = np.isfinite(present[np.arange(t), best])
+            states[:, j] = np.where(open_, best, -1)
         return states
 
     def greedy_fit(self, y: np.ndarray, k: int):

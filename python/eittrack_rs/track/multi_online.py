@@ -22,9 +22,9 @@ from .multi import (
     CUTOFF,
     DEATH,
     INITIAL_STEP,
-    auto_state_mesh,
     birth_death_transition,
     check_max_targets,
+    multi_state_mesh,
     slot_emissions,
     track_multi,
     viterbi_blocks,
@@ -37,7 +37,8 @@ class OnlineMultiTracker:
     """``update(y_t)`` returns None for the first ``lag`` frames, then
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
     fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``,
-    ``amplitude_prior``, ``ridge_variance`` (and ``step``), or call :meth:`calibrate` on
+    ``amplitude_prior``, ``ridge_variance`` (and ``step``: by default ``INITIAL_STEP``
+    domain radii, ``JointLikelihood.radius``), or call :meth:`calibrate` on
     recorded frames (it runs :func:`track_multi` on them). Each estimate's states are handed
     to the identities of the last one in the order the prior likes best (:func:`relabel`'s
     step for one pair of frames), so a crossing or a hand-over between slots keeps each
@@ -52,7 +53,7 @@ class OnlineMultiTracker:
         protocol=None,
         contrast: str = "conductive",
         state_mesh="auto",
-        step: float = INITIAL_STEP,
+        step: float | None = None,
         birth: float = BIRTH,
         death: float = DEATH,
         noise_var: float | None = None,
@@ -68,7 +69,7 @@ class OnlineMultiTracker:
         self.lag = int(lag)
         choice("contrast", contrast, ("conductive", "insulating"))
         if model is None:
-            sm = auto_state_mesh(mesh) if isinstance(state_mesh, str) else state_mesh
+            sm = multi_state_mesh(mesh, state_mesh)
             model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
         self.model = model
         self.birth, self.death = birth, death
@@ -86,7 +87,7 @@ class OnlineMultiTracker:
             )
         #: tau^2 of a target's next correction directions (``MultiTrackResult.ridge_variance``).
         self.ridge_variance = tau2
-        self.set_step(step)
+        self.set_step(INITIAL_STEP * model.radius if step is None else step)
         self.reset()
 
     def __getstate__(self):
@@ -109,7 +110,7 @@ class OnlineMultiTracker:
             _core.Transition.gaussian(self.model.state_mesh, s, CUTOFF), self.birth, self.death
         )
         self._trans = trans
-        self._blocked = viterbi_blocks(trans, self.model.centroids)
+        self._blocked = viterbi_blocks(trans, self.model.centroids, self.model.radius)
         # Dense (to, from) for relabel's look-ups of a few pairs per frame, where scipy's
         # sparse indexing costs more than the rest of a frame's relabelling.
         self._p = _to_scipy(trans).toarray()
