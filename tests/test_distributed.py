@@ -183,6 +183,20 @@ def test_a_script_that_imports_the_package_first_still_gets_one_thread_per_worke
     assert p.stdout.strip().splitlines()[-1] == "[1]"
 
 
+def test_the_local_workers_keep_glibc_s_adaptive_malloc(client):
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in every worker it spawns, which
+    freezes glibc's mmap threshold: each temporary array over 128 KiB is then mapped and
+    unmapped anew (``track_multi`` 1.39 s -> 1.93 s per sequence, measured). The local
+    cluster of ``connect`` leaves it out of the workers' environment, and keeps the rest of
+    the nanny's (one BLAS thread)."""
+    env = client.run(
+        lambda: {k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS")}
+    )
+    assert len(env) == 2
+    for e in env.values():
+        assert e == {"MALLOC_TRIM_THRESHOLD_": None, "OPENBLAS_NUM_THREADS": "1"}
+
+
 def test_an_unreachable_scheduler_is_one_line_and_an_error_not_a_hang(tmp_path):
     """The timeout only guards against a hang; the connection gives up after 5 s."""
     p = _shell(

@@ -16,6 +16,13 @@ from .config import Config
 RETRIES = 2
 #: Seconds to wait for an existing scheduler before giving up with an error.
 CONNECT_TIMEOUT = 5
+#: What Dask's nanny puts into a worker's environment and a local cluster of ours leaves out.
+#: MALLOC_TRIM_THRESHOLD_ (65536 by default) fixes glibc's trim threshold, which stops its
+#: mmap threshold from adapting: every temporary array larger than 128 KiB is then mapped
+#: and unmapped, its pages faulted and zeroed each time. Measured: ``track_multi`` on one
+#: sequence 1.39 s in a plain process, 1.93 s with that variable set, and the multi
+#: experiment on two workers 3.1-3.6 s per sequence against 1.5-1.7 s in-process.
+UNSET_WORKER_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
 
 
 def _dask():
@@ -84,8 +91,15 @@ def connect(scheduler: str | None = None, workers: int | None = None):
         with client:
             yield client
         return
-    # One thread per worker, Rust's pool included: the workers are the parallelism.
+    # One thread per worker, Rust's pool included: the workers are the parallelism. The
+    # nanny's environment is read when a worker spawns; a key removed before distributed was
+    # imported would come back with its defaults (dask/distributed#8143), hence here.
+    import dask
+
+    environ = dask.config.get("distributed.nanny.pre-spawn-environ", default={})
+    kept = {k: v for k, v in environ.items() if k not in UNSET_WORKER_ENVIRON}
     with (
+        dask.config.set({"distributed.nanny.pre-spawn-environ": kept}),
         dd.LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
