@@ -143,7 +143,8 @@ def test_tracks_do_not_depend_on_the_length_unit(small_setup, scale):
     instead, the refined step 0.3 % apart and positions within 7e-4); the bounds, 2 % and
     0.01, are far below what wrong lengths do (before the tenth session they were absolute:
     a mesh of radius 0.05 raised an error from the joint model, every state being closed to
-    every other, and one of radius 20 reported a target in many places at once)."""
+    every other, and on one of radius 20 three targets in 27 of these 60 frames for two, the
+    walk's step pinned at its absolute floor, 0.001 domain radii)."""
     from eittrack_rs.track import multi
 
     s = small_setup
