@@ -447,6 +447,33 @@ def test_the_model_is_built_once_per_mesh(small):
     assert other.info["seconds"]["state mesh and dictionary"] > 0
 
 
+@pytest.mark.parametrize("scale", [0.05, 20.0])
+def test_the_length_unit_changes_nothing_but_the_lengths(small, scale):
+    """The same mesh in another length unit (metres of a 5 cm tank, or twentieths): the 2-D
+    FEM is invariant under scaling the nodes, so the frames are the same, and every choice
+    ``et.track`` makes (the step search's range in element sizes and domain diameters, the
+    walk, the state mesh) scales with the mesh: positions, spreads and step scaled, to
+    rounding (measured 1e-13 of the scale on the experiment's sequences; 1e-9 here). The
+    online tracker, calibrated on the same frames, the same way. (The multi-target tracker's
+    lengths were absolute until the tenth session: tests/test_multi_track.py.)"""
+    mesh, y, _ = small
+    scaled = et.Mesh(mesh.nodes * scale, mesh.elements, mesh.electrodes)
+    ref, got = et.track(y, mesh), et.track(y, scaled)
+    np.testing.assert_allclose(got.centers, ref.centers * scale, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(got.spread, ref.spread * scale, rtol=0, atol=1e-9 * scale)
+    assert got.info["step"] == pytest.approx(ref.info["step"] * scale, rel=1e-9)
+    out = []
+    for m in (mesh, scaled):
+        ot = et.OnlineTracker(m, emission="likelihood", lag=3)
+        ot.calibrate(y)
+        out.append([ot.update(f) for f in y[:20]])
+    for (fa, sa), (fb, sb) in zip(out[1], out[0]):
+        for a, b in ((fa, fb), (sa, sb)) if sb is not None else ((fa, fb),):
+            assert a.frame == b.frame and a.state == b.state
+            np.testing.assert_allclose(a.center, b.center * scale, rtol=0, atol=1e-9 * scale)
+            assert a.spread == pytest.approx(b.spread * scale, rel=1e-6)
+
+
 def test_bad_input_is_named(small):
     mesh, y, _ = small
     raises_named(ValueError, "y", et.track, y[:, :10], mesh)
