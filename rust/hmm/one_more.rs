@@ -18,6 +18,7 @@
 
 use crate::dense::dot;
 use crate::error::{ensure_finite, Error, Result};
+use crate::hmm::amplitude::check_scales;
 use crate::hmm::mixture::Mixture;
 use crate::ln::ln_normal;
 
@@ -167,12 +168,13 @@ impl TargetScan {
         ensure_finite("directions", &directions)?;
         let m = directions.len() / n;
         if let Some(sc) = &scales {
-            if sc.len() != m || sc.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            if sc.len() != m {
                 return Err(Error::arg(
                     "scales",
-                    format!("expected {m} positive finite values, one per state"),
+                    format!("expected {m} values, one per state, got {}", sc.len()),
                 ));
             }
+            check_scales(sc)?;
         }
         let (coords, span_t) = match &span {
             None => (directions, None),
