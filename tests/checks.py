@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+import eittrack_rs as et
+from eittrack_rs.experiment.simulation import neighbour_table, random_walk
+
 
 def rel(a, b) -> float:
     """max |a - b| / max |b|: the relative error the tests' tolerances refer to."""
@@ -60,3 +63,18 @@ def incidence_adjacency(mesh) -> np.ndarray:
     s = (b @ b.T).toarray() > 0
     np.fill_diagonal(s, False)
     return s
+
+
+def walk_frames(fwd_mesh, snr: float, reps: int, frames: int, seed: int, protocol=None):
+    """The experiment's target (a random walk over the forward mesh's elements, 1000x
+    conductive) with noise at ``snr``: frames (R, T, n) and the true positions (R, T, 2)."""
+    rng = np.random.default_rng(seed)
+    table, deg = neighbour_table(fwd_mesh)
+    paths = random_walk(table, deg, rng.integers(fwd_mesh.n_elements, size=reps),
+                        rng.random((reps, frames - 1)))  # fmt: skip
+    fwd = et.ForwardModel(fwd_mesh, protocol)
+    v = fwd.dictionary(1.0, 1000.0)[paths]
+    v0 = fwd.solve(1.0)
+    std = np.sqrt((v**2).mean(axis=-1, keepdims=True)) / 10 ** (snr / 20)
+    y = v + std * rng.standard_normal(v.shape) - v0
+    return y, fwd_mesh.centroids[paths]

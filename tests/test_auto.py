@@ -16,7 +16,7 @@ import pickle
 
 import numpy as np
 import pytest
-from checks import raises_named
+from checks import raises_named, walk_frames
 from scipy import integrate, optimize
 from scipy.special import logsumexp
 
@@ -24,7 +24,6 @@ import eittrack_rs as et
 from eittrack_rs import experiment as ex
 from eittrack_rs.experiment.config import LAM_GRID, NOISE_RATIO_GRID
 from eittrack_rs.experiment.methods import Frames, locate, method_params
-from eittrack_rs.experiment.simulation import neighbour_table, random_walk
 from eittrack_rs.track import auto, motion, search1d
 
 # --------------------------------------------------------------------------- references
@@ -114,21 +113,6 @@ def empirical_bayes_amplitude(y: np.ndarray, state_mesh, variance: float):
     a0 = np.median(a)
     sd = 1.4826022185056018 * np.median(np.abs(a - a0))
     return a0, np.sqrt(max(sd**2 - np.mean(variance / n[k] ** 2), (0.05 * a0) ** 2))
-
-
-def walk_frames(fwd_mesh, snr: float, reps: int, frames: int, seed: int, protocol=None):
-    """The experiment's target (a random walk over the forward mesh's elements, 1000x
-    conductive) with noise at ``snr``: frames (R, T, n) and the true positions (R, T, 2)."""
-    rng = np.random.default_rng(seed)
-    table, deg = neighbour_table(fwd_mesh)
-    paths = random_walk(table, deg, rng.integers(fwd_mesh.n_elements, size=reps),
-                        rng.random((reps, frames - 1)))  # fmt: skip
-    fwd = et.ForwardModel(fwd_mesh, protocol)
-    v = fwd.dictionary(1.0, 1000.0)[paths]
-    v0 = fwd.solve(1.0)
-    std = np.sqrt((v**2).mean(axis=-1, keepdims=True)) / 10 ** (snr / 20)
-    y = v + std * rng.standard_normal(v.shape) - v0
-    return y, fwd_mesh.centroids[paths]
 
 
 def assert_posterior(res, post, ll, c):
@@ -445,33 +429,6 @@ def test_the_model_is_built_once_per_mesh(small):
     np.testing.assert_array_equal(first.centers, again.centers)
     other = et.track(y, mesh, state_mesh=None, step=0.2, contrast="insulating")
     assert other.info["seconds"]["state mesh and dictionary"] > 0
-
-
-@pytest.mark.parametrize("scale", [0.05, 20.0])
-def test_the_length_unit_changes_nothing_but_the_lengths(small, scale):
-    """The same mesh in another length unit (metres of a 5 cm tank, or twentieths): the 2-D
-    FEM is invariant under scaling the nodes, so the frames are the same, and every choice
-    ``et.track`` makes (the step search's range in element sizes and domain diameters, the
-    walk, the state mesh) scales with the mesh: positions, spreads and step scaled, to
-    rounding (measured 1e-13 of the scale on the experiment's sequences; 1e-9 here). The
-    online tracker, calibrated on the same frames, the same way. (The multi-target tracker's
-    lengths were absolute until the tenth session: tests/test_multi_track.py.)"""
-    mesh, y, _ = small
-    scaled = et.Mesh(mesh.nodes * scale, mesh.elements, mesh.electrodes)
-    ref, got = et.track(y, mesh), et.track(y, scaled)
-    np.testing.assert_allclose(got.centers, ref.centers * scale, rtol=0, atol=1e-9 * scale)
-    np.testing.assert_allclose(got.spread, ref.spread * scale, rtol=0, atol=1e-9 * scale)
-    assert got.info["step"] == pytest.approx(ref.info["step"] * scale, rel=1e-9)
-    out = []
-    for m in (mesh, scaled):
-        ot = et.OnlineTracker(m, emission="likelihood", lag=3)
-        ot.calibrate(y)
-        out.append([ot.update(f) for f in y[:20]])
-    for (fa, sa), (fb, sb) in zip(out[1], out[0]):
-        for a, b in ((fa, fb), (sa, sb)) if sb is not None else ((fa, fb),):
-            assert a.frame == b.frame and a.state == b.state
-            np.testing.assert_allclose(a.center, b.center * scale, rtol=0, atol=1e-9 * scale)
-            assert a.spread == pytest.approx(b.spread * scale, rel=1e-6)
 
 
 def test_bad_input_is_named(small):

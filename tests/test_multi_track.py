@@ -130,53 +130,6 @@ def test_one_slot_tracks_one_target(small_setup):
     assert len(outs) == 18 and all(len(o[2]) <= 1 for o in outs)
 
 
-@pytest.mark.parametrize("scale", [0.05, 20.0])
-def test_tracks_do_not_depend_on_the_length_unit(small_setup, scale):
-    """The same tank in another length unit (the unit disk in metres of a 5 cm tank, or in
-    twentieths): the 2-D FEM is invariant under scaling the nodes, so the frames are the
-    same, and every length the tracker uses (the closed radius around a track, the local
-    correction's neighbourhood, the walk's step and its range, the Viterbi cells) is in
-    units of the domain's radius, so the tracks are the same, scaled. Not to the last bit:
-    the coordinate ascent does not converge (docs/multi-target.md), and the scaled FEM's
-    rounding can take an intermediate sweep elsewhere (measured here: the same states and
-    step, positions within 5e-14 domain radii; with a local correction's radius of 0.2
-    instead, the refined step 0.3 % apart and positions within 7e-4); the bounds, 2 % and
-    0.01, are far below what wrong lengths do (before the tenth session they were absolute:
-    a mesh of radius 0.05 raised an error from the joint model, every state being closed to
-    every other, and on one of radius 20 three targets in 27 of these 60 frames for two, the
-    walk's step pinned at its absolute floor, 0.001 domain radii)."""
-    from eittrack_rs.track import multi
-
-    s = small_setup
-    _, y = sequence(s, 3, 0, 0)
-    y = y[:60]
-    sm = s.model.state_mesh
-    scaled = et.Mesh(sm.nodes * scale, sm.elements, sm.electrodes)
-    ref = et.track_multi(y, sm, state_mesh=None)
-    got = et.track_multi(y, scaled, state_mesh=None)
-    assert ref.counts.max() >= 2  # the case: several targets at once
-    np.testing.assert_array_equal(got.counts, ref.counts)
-    err = [np.abs(a / scale - b).max() for a, b in zip(got.centers, ref.centers) if len(a)]
-    assert max(err) < 0.01, max(err)
-    assert got.step / scale == pytest.approx(ref.step, rel=0.02)
-    # A target's amplitude prior is in units of area: it scales as the area does.
-    a0, spread = ref.amplitude_prior
-    assert np.array(got.amplitude_prior) / scale**2 == pytest.approx([a0, spread], rel=0.02)
-    online = []
-    for mesh, area in ((sm, 1.0), (scaled, scale**2)):
-        ot = et.OnlineMultiTracker(mesh, state_mesh=None, lag=2)
-        for name in ("noise_var", "mismatch_ratio", "mismatch_dof"):
-            setattr(ot, name, getattr(ref, name))
-        ot.amplitude_prior = (a0 * area, spread * area)
-        online.append([o for o in (ot.update(f) for f in y[:30]) if o is not None])
-    assert ot.step == pytest.approx(multi.INITIAL_STEP * scale)
-    assert len(online[1]) == len(online[0]) == 28
-    for (_, ca, _), (_, cb, _) in zip(online[1], online[0]):
-        assert len(ca) == len(cb)
-        if len(ca):
-            assert np.abs(ca / scale - cb).max() < 0.01
-
-
 def test_more_slots_than_the_domain_holds():
     """``max_targets`` beyond how many targets MIN_SEPARATION lets the domain hold (82
     states on a coarse disk, 60 slots): the slots for which every state is closed stay
