@@ -94,3 +94,13 @@ def client():
 
     with connect(workers=2) as c:
         yield c
+
+
+@pytest.fixture(scope="module")
+def small_setup():
+    """The multi-target scenario, short (150 frames) at 60 dB on a coarse state mesh (h0
+    0.12): the several-target tests' sequences and model, built once per module."""
+    from eittrack_rs.experiment.config import Config
+    from eittrack_rs.experiment.multi import build_multi_setup
+
+    return build_multi_setup(Config(reps=1, frames=150, snrs=(60.0,), state_h0=0.12))

@@ -8,8 +8,7 @@ import pytest
 from checks import walk_frames
 
 import eittrack_rs as et
-from eittrack_rs.experiment.config import Config
-from eittrack_rs.experiment.multi import build_multi_setup, sequence
+from eittrack_rs.experiment.multi import sequence
 
 
 @pytest.fixture(scope="module")
@@ -17,12 +16,6 @@ def single():
     """A 96-element ring disk, frames from a 600-element one (60 frames at 40 dB)."""
     y, _ = walk_frames(et.ring_disk_mesh(10), 40.0, 1, 60, seed=3)
     return et.ring_disk_mesh(4), y[0]
-
-
-@pytest.fixture(scope="module")
-def small_setup():
-    """The multi scenario at 60 dB on a coarse state mesh (as tests/test_multi_track.py's)."""
-    return build_multi_setup(Config(reps=1, frames=150, snrs=(60.0,), state_h0=0.12))
 
 
 @pytest.mark.parametrize("scale", [0.05, 20.0])

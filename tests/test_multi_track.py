@@ -8,8 +8,7 @@ from checks import raises_named
 from scipy.special import logsumexp
 
 import eittrack_rs as et
-from eittrack_rs.experiment.config import Config
-from eittrack_rs.experiment.multi import build_multi_setup, sequence
+from eittrack_rs.experiment.multi import sequence
 from eittrack_rs.experiment.multi_scenario import simulate_multi, simulate_pair
 from eittrack_rs.experiment.simulation import neighbour_table
 from eittrack_rs.track.multi_model import JointLikelihood
@@ -79,12 +78,6 @@ def test_track_multi_bad_input_is_named(mesh):
     raises_named(ValueError, "presence", et.track_multi, y, mesh, presence="mpm")
     # Frames of zeros: no noise to measure (the scan once panicked there, no state gaining).
     raises_named(ValueError, "y", et.track_multi, y, mesh)
-
-
-@pytest.fixture(scope="module")
-def small_setup():
-    cfg = Config(reps=1, frames=150, snrs=(60.0,), state_h0=0.12)
-    return build_multi_setup(cfg)
 
 
 @pytest.mark.slow
