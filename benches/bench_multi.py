@@ -2,7 +2,8 @@
 sequence of the multi scenario (rep 0 at 40 dB, up to 3 targets) against ``et.track(y, mesh)``
 (the single-target tracker, on the scenario's forward mesh) on the same frames, and
 ``et.OnlineMultiTracker`` (lag 5) frames per second. Wall and process (CPU) time; BLAS pinned
-to one thread so that the figures are one core's. Targets: track_multi <= 2 s and <= 20x
+to one thread so that the figures are one core's; three runs, each tracker warm (its model
+built before). Targets: track_multi <= 2 s and <= 20x
 et.track; online >= 500 frames/s. With ``--survey R``, also every sequence of reps 0..R-1 of the
 scenario at each SNR (the experiment's seed): track_multi's CPU time and its ratio to et.track
 on each, which vary with the sequence (how many targets, how close, how many sweeps). Also one
@@ -63,6 +64,7 @@ def scan_timing(s, y) -> None:
 def survey(reps: int, presence: str) -> None:
     cfg = Config(reps=reps)
     s = build_multi_setup(cfg)
+    et.track(sequence(s, cfg.seed, 0, 0)[1], s.forward_mesh)  # warm, as in main()
     rows = []
     for si, snr in enumerate(cfg.snrs):
         for rep in range(reps):
@@ -97,11 +99,18 @@ def main() -> None:
     cfg = Config(reps=1, frames=500, snrs=(40.0,))
     s = build_multi_setup(cfg)
     _, y = sequence(s, 0, 0, 0)
-    r, wm, cm = timed(lambda: et.track_multi(y, None, model=s.model, presence=args.presence))
-    _, ws, cs = timed(lambda: et.track(y, s.forward_mesh))
-    print(f"track_multi: {wm:.2f} s wall, {cm:.2f} s CPU; counts {sorted(set(r.counts.tolist()))}")
-    print(f"et.track (single target): {ws:.2f} s wall, {cs:.2f} s CPU")
-    print(f"ratio (CPU): {cm / cs:.1f}x")
+    # Both warm: et.track keeps the model its first call builds (state mesh, dictionary:
+    # 0.04-0.06 s, which a first call against a prebuilt JointLikelihood would count).
+    r = et.track_multi(y, None, model=s.model, presence=args.presence)
+    et.track(y, s.forward_mesh)
+    for _ in range(3):
+        _, wm, cm = timed(lambda: et.track_multi(y, None, model=s.model, presence=args.presence))
+        _, ws, cs = timed(lambda: et.track(y, s.forward_mesh))
+        print(
+            f"track_multi {wm:.2f} s wall, {cm:.2f} s CPU; et.track {ws:.3f} s wall, "
+            f"{cs:.3f} s CPU; ratio (CPU) {cm / cs:.1f}x"
+        )
+    print(f"track_multi's counts: {sorted(set(r.counts.tolist()))}")
     scan_timing(s, y)
     ot = et.OnlineMultiTracker(None, model=s.model, lag=5)
     ot.noise_var, ot.mismatch_ratio, ot.mismatch_dof = r.noise_var, r.mismatch_ratio, r.mismatch_dof

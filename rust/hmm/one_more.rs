@@ -29,9 +29,12 @@ pub const MIN_RESIDUAL_NORM2: f64 = 1e-6;
 const SPAN_TOL: f64 = 1e-9;
 /// Rows ([r; Q] of consecutive frames) per product: a table of ROWS x M stays in cache.
 const ROWS: usize = 256;
-/// The product's tile: ROW_TILE rows (then single rows) by STATE_TILE states.
-const ROW_TILE: usize = 4;
-const STATE_TILE: usize = 32;
+/// The product's tile: ROW_TILE rows (then single rows) by STATE_TILE states, 64
+/// accumulators: sixteen AVX2 registers (eight AVX-512). Measured on an AVX2 machine (one
+/// 500-frame scan beside two others): 8 x 8 55-64 ms, 4 x 32 (twice the registers, spilled)
+/// 73-79 ms; the sums are the same in every tiling, so are the bits.
+const ROW_TILE: usize = 8;
+const STATE_TILE: usize = 8;
 
 /// A target's amplitude prior N(a0, s^2) in units of area (`JointLikelihood.amplitude_prior`).
 pub struct AmplitudePrior {
