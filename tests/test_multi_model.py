@@ -170,6 +170,57 @@ def test_local_correction_is_orthonormal_and_absorbs_a_neighbour():
     assert with_corr < 0.5 * alone
 
 
+def test_a_model_with_another_correction_radius_is_the_model_built_with_it():
+    """``with_correction_radius`` gives the tables a model built with that radius has (the
+    same ``local_corrections``, to the bit), leaves the original's as they were, shares each
+    radius's tables between the two, and pickles with its radius."""
+    import pickle
+
+    from eittrack_rs.track import multi_model as mm
+
+    mesh = et.disk_mesh(16, h0=0.25, seed=0)
+    m = JointLikelihood(mesh)
+    wide = m.with_correction_radius(mm.WIDE_CORRECTION_RADIUS)
+    ref = JointLikelihood(mesh, correction_radius=mm.WIDE_CORRECTION_RADIUS)
+    assert wide.correction_radius == mm.WIDE_CORRECTION_RADIUS
+    assert m.correction_radius == mm.CORRECTION_RADIUS
+    # The case: the two radii give different corrections.
+    assert not np.array_equal(m.correction, ref.correction)
+    for a, b in ((wide, ref), (pickle.loads(pickle.dumps(wide)), ref), (m, JointLikelihood(mesh))):
+        np.testing.assert_array_equal(a.correction, b.correction)
+        np.testing.assert_array_equal(a.ridge_directions, b.ridge_directions)
+    assert wide.with_correction_radius(mm.CORRECTION_RADIUS).correction is m.correction
+    assert m.with_correction_radius(mm.CORRECTION_RADIUS) is m
+    for bad in (0.0, -0.2, np.inf):
+        raises_named(ValueError, "correction_radius", m.with_correction_radius, bad)
+    raises_named(TypeError, "correction_radius", JointLikelihood, mesh, correction_radius="0.2")
+
+
+def test_the_correction_radius_rule_compares_the_mismatch_with_the_noise(small_model_and_frames):
+    """``correction_radius_for``: the wide radius exactly where median(rho^2)
+    median(|s_t|^2) / n reaches MISMATCH_TO_NOISE sigma^2 (over the frames whose signal
+    is above n sigma^2), the default below it and with fewer than two such frames."""
+    from eittrack_rs.track import multi_model as mm
+
+    m, _ = small_model_and_frames
+    n = m.n_meas
+    signal = np.zeros((5, n))
+    signal[:, 0] = [10.0, 20.0, 30.0, 0.0, 0.0]  # |s|^2 100, 400, 900; median 400
+    fit = (signal, np.zeros((5, 1, n)))
+    sigma2 = 1e-3
+    at = mm.MISMATCH_TO_NOISE * n * sigma2 / 400.0  # the median rho^2 at the threshold
+    rule = m.correction_radius_for
+    assert rule(fit, sigma2, np.array([0.0, at, 1.0])) == mm.WIDE_CORRECTION_RADIUS
+    assert rule(fit, sigma2, np.array([0.0, 0.99 * at, 1.0])) == mm.CORRECTION_RADIUS
+    # A frame's signal below n sigma^2 is not counted: 100 < n sigma^2 at sigma^2 = 1
+    # leaves two frames (|s|^2 400 and 900, median 650).
+    big = mm.MISMATCH_TO_NOISE * n * 1.0 / 650.0
+    assert rule(fit, 0.5, np.array([big])) == mm.WIDE_CORRECTION_RADIUS
+    assert rule(fit, 1.0, np.array([0.99 * big])) == mm.CORRECTION_RADIUS
+    lone = (signal * (np.arange(5) == 2)[:, None], fit[1])
+    assert rule(lone, sigma2, np.array([1.0])) == mm.CORRECTION_RADIUS
+
+
 def test_mismatch_grid_takes_out_the_ratios_estimation_noise():
     """``deconvolved_grid`` on ratios drawn as a true ratio N(0.02, 0.01^2) plus an
     independent estimation error N(0, 0.02^2): its grid spans what the true distribution's

@@ -78,6 +78,10 @@ def test_track_multi_bad_input_is_named(mesh):
     raises_named(ValueError, "presence", et.track_multi, y, mesh, presence="mpm")
     # Frames of zeros: no noise to measure (the scan once panicked there, no state gaining).
     raises_named(ValueError, "y", et.track_multi, y, mesh)
+    # A state mesh on other electrodes (it named y's width, 32 columns for 8 electrodes).
+    eight = et.disk_mesh(8, h0=0.3)
+    raises_named(ValueError, "state_mesh", et.track_multi, y + 1e-6, mesh, state_mesh=eight)
+    raises_named(ValueError, "state_mesh", et.OnlineMultiTracker, mesh, state_mesh=eight)
 
 
 @pytest.mark.slow
@@ -121,6 +125,47 @@ def test_one_slot_tracks_one_target(small_setup):
     ot.calibrate(y)
     outs = [o for o in (ot.update(f) for f in y[:20]) if o is not None]
     assert len(outs) == 18 and all(len(o[2]) <= 1 for o in outs)
+
+
+@pytest.mark.slow
+def test_the_correction_radius_is_chosen_from_the_frames(small_setup):
+    """``correction_radius="auto"``: at 100 dB, where the model mismatch is far above the
+    noise, the wide correction after the first sweep (the mismatch then measured with it:
+    not the default radius's); at 60 dB on this coarse state mesh the default, with the
+    result of giving it; the same whatever radius the model was built with; a radius given
+    is used; ``calibrate`` hands the online tracker the radius chosen."""
+    from eittrack_rs.track import multi_model as mm
+
+    s, m = small_setup, small_setup.model
+    loud = dataclasses.replace(s, cfg=dataclasses.replace(s.cfg, snrs=(100.0,)))
+    _, y = sequence(loud, 3, 0, 0)
+    y = y[:80]
+    auto = et.track_multi(y, None, model=m)
+    assert auto.correction_radius == mm.WIDE_CORRECTION_RADIUS
+    narrow = et.track_multi(y, None, model=m, correction_radius=mm.CORRECTION_RADIUS)
+    assert narrow.correction_radius == mm.CORRECTION_RADIUS
+    assert not np.array_equal(narrow.mismatch_ratio, auto.mismatch_ratio)
+    wide_model = m.with_correction_radius(mm.WIDE_CORRECTION_RADIUS)
+    again = et.track_multi(y, None, model=wide_model)
+    np.testing.assert_array_equal(again.states, auto.states)
+    _, quiet = sequence(s, 3, 0, 0)
+    quiet = quiet[:80]
+    a = et.track_multi(quiet, None, model=m)
+    b = et.track_multi(quiet, None, model=m, correction_radius=mm.CORRECTION_RADIUS)
+    assert a.correction_radius == mm.CORRECTION_RADIUS
+    np.testing.assert_array_equal(a.states, b.states)
+    ot = et.OnlineMultiTracker(None, model=m, lag=2)
+    assert ot.model.correction_radius == mm.CORRECTION_RADIUS
+    ot.calibrate(y)
+    assert ot.model.correction_radius == mm.WIDE_CORRECTION_RADIUS
+    assert m.correction_radius == mm.CORRECTION_RADIUS  # the shared model unchanged
+    for bad in (0.0, -1.0):
+        raises_named(
+            ValueError, "correction_radius", et.track_multi, y, None, model=m, correction_radius=bad
+        )
+    raises_named(
+        ValueError, "correction_radius", et.track_multi, y, None, model=m, correction_radius="wide"
+    )
 
 
 def test_more_slots_than_the_domain_holds():
@@ -368,7 +413,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     _, y = sequence(s, 3, 0, 0)
     y = y[:40]
     m = s.model
-    states, sigma2, rho2, dof, step, means, spreads, prior, tau2 = multi.decode(y, m, 0.1, 3)
+    states, sigma2, rho2, dof, step, means, spreads, prior, tau2, _ = multi.decode(y, m, 0.1, 3)
     assert (states >= 0).sum() > 40  # the case has targets to locate
     assert tau2 > 0  # and random effects beside them
     trans, p, log_prior = dense_chain(m.state_mesh, step)
@@ -405,7 +450,7 @@ def test_positions_are_the_smoothed_posterior_mean_given_presence(small_setup, m
     reach = np.sqrt(((cf[:, :, None] - cf[:, None]) ** 2).sum(-1)).max()
     assert np.abs(means - want_mean).max() <= multi.FINE_TAIL * reach + 1e-12
     monkeypatch.setattr(multi, "FINE_TAIL", 0.0)
-    states0, *_, means0, spreads0, _, _ = multi.decode(y, m, 0.1, 3)
+    states0, *_, means0, spreads0, _, _, _ = multi.decode(y, m, 0.1, 3)
     np.testing.assert_array_equal(states0, states)
     np.testing.assert_allclose(means0, want_mean, atol=1e-9)
     np.testing.assert_allclose(spreads0, want_spread, atol=1e-9)
@@ -434,7 +479,9 @@ def test_presence_is_the_marginal_posterior_given_the_others(small_setup):
     cfg = dataclasses.replace(s.cfg, snrs=(20.0,))
     _, y = sequence(dataclasses.replace(s, cfg=cfg), 4, 0, 0)
     m = s.model
-    before, sigma2, rho2, dof, step, *_, prior, tau2 = multi.decode(y, m, 0.1, 3, presence="path")
+    before, sigma2, rho2, dof, step, *_, prior, tau2, _ = multi.decode(
+        y, m, 0.1, 3, presence="path"
+    )
     trans, p, log_prior = dense_chain(m.state_mesh, step)
     emissions = multi.SlotEmissions(y, m, sigma2, rho2, dof, prior, tau2)
     blocked = multi.viterbi_blocks(trans, m.centroids, m.radius)

@@ -120,6 +120,18 @@ def as_mesh(mesh) -> Mesh:
     return Mesh.from_pyeit(mesh)
 
 
+def as_state_mesh(state_mesh, mesh: Mesh) -> Mesh:
+    """``state_mesh`` as a :class:`Mesh` whose electrodes are ``mesh``'s: the frames are
+    measured on ``mesh``'s, so a state mesh with another count would read them with another
+    protocol (its error named, not a frame width that does not match)."""
+    sm = as_mesh(state_mesh)
+    if sm.n_electrodes != mesh.n_electrodes:
+        raise ValueError(
+            f"state_mesh: expected {mesh.n_electrodes} electrodes (as mesh), got {sm.n_electrodes}"
+        )
+    return sm
+
+
 def electrode_angles(n_electrodes: int) -> np.ndarray:
     """pyEIT's electrode angles on the unit circle: electrode 0 at (-1, 0), then clockwise."""
     return np.pi - 2.0 * np.pi * np.arange(n_electrodes) / n_electrodes

@@ -47,7 +47,7 @@ from scipy.spatial import cKDTree
 
 from .. import _core
 from .._validate import choice, positive_scalar, real_array
-from ..model.mesh import Mesh, as_mesh
+from ..model.mesh import Mesh, as_mesh, as_state_mesh
 from ..model.protocol import as_protocol
 from .hmm import first_state_prior
 from .likelihood import LikelihoodEmission, noise_variance
@@ -170,12 +170,7 @@ class AutoTracker:
         elif state_mesh is None:
             sm, levels = m, 0
         else:
-            sm, levels = as_mesh(state_mesh), None
-            if sm.n_electrodes != m.n_electrodes:
-                raise ValueError(
-                    f"state_mesh: expected {m.n_electrodes} electrodes (as mesh), "
-                    f"got {sm.n_electrodes}"
-                )
+            sm, levels = as_state_mesh(state_mesh, m), None
         lik = LikelihoodEmission(sm, protocol=prot, contrast=contrast, errors=errors)
         if isinstance(state_mesh, str) and levels >= 1:
             chain, size = (m.refined(levels - 1) if levels > 1 else m), 4

@@ -29,11 +29,11 @@ import scipy.sparse as sp
 
 from .. import _core
 from .._blas import single_threaded
-from .._validate import choice, frames
-from ..model.mesh import as_mesh
+from .._validate import choice, frames, positive_scalar
+from ..model.mesh import as_mesh, as_state_mesh
 from .hmm import _to_scipy, core_transition
 from .multi_labels import identities, relabel
-from .multi_model import JointLikelihood, first_states
+from .multi_model import CORRECTION_RADIUS, JointLikelihood, first_states
 
 #: Default birth and death probabilities per frame and track (the prior of the chain above).
 BIRTH, DEATH = 0.01, 0.005
@@ -90,7 +90,8 @@ class MultiTrackResult:
     grid (G,) of rho^2 the likelihood averages over, n_m; amplitude_prior: (a0, s) of a
     target's amplitude in units of area (``JointLikelihood.amplitude_prior``), or None;
     ridge_variance: tau^2 of a target's next correction directions
-    (``JointLikelihood.ridge_variance``).
+    (``JointLikelihood.ridge_variance``); correction_radius: its local correction's radius
+    (domain radii, ``track_multi(correction_radius=)``).
     """
 
     counts: np.ndarray
@@ -105,6 +106,7 @@ class MultiTrackResult:
     mismatch_dof: float = 0.0
     amplitude_prior: tuple | None = None
     ridge_variance: float = 0.0
+    correction_radius: float = 0.0
     extra: dict = field(default_factory=dict)
 
 
@@ -120,10 +122,11 @@ def multi_state_mesh(mesh, state_mesh):
     """The state mesh of ``state_mesh``: "auto", ``mesh`` refined once (each slot's
     likelihood is a scan over every state in every sweep, so not ``et.track``'s finer rule
     of about 2,000 states); None, ``mesh`` itself (as for ``et.track``); or a mesh."""
+    m = as_mesh(mesh)
     if isinstance(state_mesh, str):
         choice("state_mesh", state_mesh, ("auto",))
-        return as_mesh(mesh).refined(1)
-    return as_mesh(mesh if state_mesh is None else state_mesh)
+        return m.refined(1)
+    return m if state_mesh is None else as_state_mesh(state_mesh, m)
 
 
 def auto_step(y: np.ndarray, model: JointLikelihood) -> float:
@@ -265,9 +268,12 @@ def decode(
     refine_step: bool = False,
     target_cost: str = "marginal",
     presence: str = "marginal",
+    correction_radius="auto",
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
-    and spreads (:func:`slot_posteriors`) and the amplitude prior (a0, s) or None, by block
+    and spreads (:func:`slot_posteriors`), the amplitude prior (a0, s) or None, tau^2 and
+    the local correction's radius (``correction_radius``: "auto",
+    :meth:`JointLikelihood.correction_radius_for` the frames, or domain radii), by block
     coordinate ascent over the tracks (module docstring), each sweep followed by the best
     labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
     from the tracks after each sweep (:func:`path_step`). ``target_cost``: what a present
@@ -285,6 +291,11 @@ def decode(
 
     blocked, full, p, log_prior, walk = chain(step)
     sigma2 = model.noise(y)
+    # "auto" starts from the default radius whatever the model's, and chooses after the
+    # first sweep, from the mismatch of the tracks' count (which, unlike the greedy fit of
+    # max_targets, does not depend on how many slots there are).
+    auto = isinstance(correction_radius, str)
+    model = model.with_correction_radius(CORRECTION_RADIUS if auto else correction_radius)
     # The mismatch is first measured on the per-frame fit of max_targets targets, which holds
     # every target there is but fits some mismatch with its spare ones: the grid reads low
     # (3-4x at 100 dB) and the first sweep over-counts. It is measured once more, after the
@@ -313,7 +324,12 @@ def decode(
         if sweep == 0:
             counts = (states >= 0).sum(axis=0)
             tracked = first_states(greedy, counts)
-            rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
+            fit = model.fit(y, tracked)
+            rho2, dof = model.mismatch(y, fit, sigma2)
+            chosen = model.correction_radius_for(fit, sigma2, rho2)
+            if auto and chosen != model.correction_radius:
+                model = model.with_correction_radius(chosen)
+                rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
             tau2 = model.ridge_variance(y, states.T, sigma2)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof, None, tau2)
             changed = True
@@ -344,7 +360,7 @@ def decode(
         if changed:
             states = relabel(states, p)
     means, spreads = slot_posteriors(emissions, states, walk, model)
-    return states, sigma2, rho2, dof, step, means, spreads, prior, tau2
+    return states, sigma2, rho2, dof, step, means, spreads, prior, tau2, model.correction_radius
 
 
 def presence_pass(states: np.ndarray, emissions, blocked, transition, log_prior, fresh: bool):
@@ -485,6 +501,7 @@ def track_multi(
     death: float = DEATH,
     target_cost: str = "marginal",
     presence: str = "marginal",
+    correction_radius="auto",
     model: JointLikelihood | None = None,
 ) -> MultiTrackResult:
     """Track an unknown, changing number of targets (0 to ``max_targets``) in frames ``y``
@@ -498,7 +515,9 @@ def track_multi(
     "marginal" (where its marginal posterior of presence given the other tracks exceeds 1/2:
     the Bayes decision for counting frames right) or "path" (its Viterbi path: the slots'
     MAP paths, which leave out weak targets at low SNR; docs/multi-target.md, "Presence by
-    the marginal posterior")."""
+    the marginal posterior"). ``correction_radius``: of a target's local correction, "auto"
+    (after the first sweep, wider where the model mismatch is far above the noise,
+    :meth:`JointLikelihood.correction_radius_for`) or a length in domain radii."""
     k = check_max_targets(max_targets)
     choice("contrast", contrast, ("conductive", "insulating"))
     choice("target_cost", target_cost, TARGET_COSTS)
@@ -517,11 +536,15 @@ def track_multi(
     for name, p in (("birth", birth), ("death", death)):
         if not 0.0 < p < 1.0:
             raise ValueError(f"{name}: expected a probability in (0, 1), got {p!r}")
+    if isinstance(correction_radius, str):
+        choice("correction_radius", correction_radius, ("auto",))
+    else:
+        correction_radius = positive_scalar("correction_radius", correction_radius)
     # The fits are many small least-squares problems: BLAS's thread team only spins.
     with single_threaded():
         if refine:
             s = auto_step(yv, model)
-        states, sigma2, rho2, dof, s, means, spreads, prior, tau2 = decode(
+        states, sigma2, rho2, dof, s, means, spreads, prior, tau2, radius = decode(
             yv,
             model,
             s,
@@ -531,6 +554,7 @@ def track_multi(
             refine_step=refine,
             target_cost=target_cost,
             presence=presence,
+            correction_radius=correction_radius,
         )
     return result_from_states(
         states,
@@ -543,4 +567,5 @@ def track_multi(
         mismatch_dof=dof,
         amplitude_prior=prior,
         ridge_variance=tau2,
+        correction_radius=radius,
     )

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _core
+from .._validate import positive_scalar
 from ..model.forward import ForwardModel
 from .likelihood import TARGET_CONTRAST, LikelihoodEmission, noise_variance
 from .motion import domain_diameter
@@ -38,10 +39,15 @@ MISMATCH_GRID = 8
 MIN_SEPARATION = 0.25
 #: A target's local correction (docs/multi-target.md, "A target's local correction"): the
 #: leading ``correction_dim`` directions, off its own, of the states within
-#: CORRECTION_RADIUS (domain radii) of its state: its sub-element position and shape. (A
-#: larger radius helps two close targets at high SNR and hurts one at low SNR:
-#: docs/multi-target.md, "Fifth pass".)
+#: CORRECTION_RADIUS (domain radii) of its state: its sub-element position and shape.
 CORRECTION_RADIUS = 0.15
+#: The wider correction where the model mismatch is MISMATCH_TO_NOISE times the noise or
+#: more (:meth:`JointLikelihood.correction_radius_for`): it holds more of a target's
+#: mismatch, which otherwise a third target beside two close ones fits; where the noise is
+#: comparable it leaves a spurious second target beside a lone one room instead
+#: (docs/multi-target.md, "Sixth pass": measured, 80-100 dB against 60 dB and below).
+WIDE_CORRECTION_RADIUS = 0.2
+MISMATCH_TO_NOISE = 100.0
 #: The correction's next directions (after its ``correction_dim``), whose coefficients are
 #: random effects N(0, tau^2) rather than free (docs/multi-target.md, "The correction's next
 #: directions"): tau^2 from the tracks, so that they weigh as much as the data say.
@@ -60,7 +66,14 @@ class JointLikelihood:
     states for one more target) and the joint model (to fit a set exactly)."""
 
     def __init__(
-        self, state_mesh, *, protocol=None, contrast="conductive", sigma0=1.0, correction_dim=3
+        self,
+        state_mesh,
+        *,
+        protocol=None,
+        contrast="conductive",
+        sigma0=1.0,
+        correction_dim=3,
+        correction_radius=CORRECTION_RADIUS,
     ):
         # What a pickle carries: the model is rebuilt from it (its kernels hold factorised
         # systems and tables that are cheaper to rebuild than to send).
@@ -71,6 +84,7 @@ class JointLikelihood:
                 "contrast": contrast,
                 "sigma0": sigma0,
                 "correction_dim": correction_dim,
+                "correction_radius": correction_radius,
             },
         )
         self.emission = LikelihoodEmission(
@@ -101,22 +115,50 @@ class JointLikelihood:
         #: unit of this module's lengths and of ``track.multi``'s, so that a mesh in metres
         #: tracks as the same mesh in any other unit.
         self.radius = domain_diameter(self.state_mesh) / 2.0
-        d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
-        d2 /= self.radius**2
         #: (M, M) states closer than MIN_SEPARATION: two targets there would be one.
-        self.near = d2 < MIN_SEPARATION**2
-        #: (M, correction_dim, n) each state's local correction, orthonormal and off its own
-        #: direction.
-        #: Without it a second state fits what of a target's response its own direction
-        #: misses, and a spurious target is counted (docs/multi-target.md).
-        dim = int(correction_dim)
-        corr = local_corrections(self.directions, d2 < CORRECTION_RADIUS**2, dim + RIDGE_DIM)
-        self.correction = np.ascontiguousarray(corr[:, :dim])
-        #: (M, RIDGE_DIM, n) the next directions of each state's correction (:meth:`ridge`).
-        self.ridge_directions = np.ascontiguousarray(corr[:, dim:])
+        self.near = self.within(MIN_SEPARATION)
+        # Each radius's correction tables, shared with :meth:`with_correction_radius`'s copies.
+        self._corrections: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._use_correction(positive_scalar("correction_radius", correction_radius))
         #: The state mesh refined once: where in its state element a target is (the
         #: positions reported, ``track.multi.slot_posteriors``).
         self.children = Children.of(self)
+
+    def within(self, radius: float) -> np.ndarray:
+        """(M, M) the pairs of states whose centroids are closer than ``radius`` (domain
+        radii)."""
+        d2 = ((self.centroids[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
+        return d2 / self.radius**2 < radius**2
+
+    def _use_correction(self, radius: float) -> None:
+        if radius not in self._corrections:
+            dim = int(self._args[1]["correction_dim"])
+            corr = local_corrections(self.directions, self.within(radius), dim + RIDGE_DIM)
+            self._corrections[radius] = (
+                np.ascontiguousarray(corr[:, :dim]),
+                np.ascontiguousarray(corr[:, dim:]),
+            )
+        #: The local correction's radius (domain radii).
+        self.correction_radius = radius
+        #: (M, correction_dim, n) each state's local correction, orthonormal and off its own
+        #: direction; (M, RIDGE_DIM, n) its next directions (:meth:`ridge`). Without it a
+        #: second state fits what of a target's response its own direction misses, and a
+        #: spurious target is counted (docs/multi-target.md).
+        self.correction, self.ridge_directions = self._corrections[radius]
+
+    def with_correction_radius(self, radius: float) -> JointLikelihood:
+        """This model with its local corrections taken within ``radius`` (domain radii): a
+        copy sharing everything else (each radius's tables built once, kept by both)."""
+        radius = positive_scalar("correction_radius", radius)
+        if radius == self.correction_radius:
+            return self
+        # Not copy.copy, which goes through the pickle state and would rebuild the model.
+        other = object.__new__(type(self))
+        other.__dict__.update(self.__dict__)
+        mesh, kwargs = self._args
+        other._args = (mesh, {**kwargs, "correction_radius": radius})
+        other._use_correction(radius)
+        return other
 
     def __getstate__(self):
         return self._args
@@ -226,6 +268,19 @@ class JointLikelihood:
         error2 = (2.0 * noise * sigma2 + 4.0 * sigma2 * np.maximum(excess, 0.0)) / s2[on] ** 2
         rho2 = np.maximum(deconvolved_grid(excess / s2[on], error2, MISMATCH_GRID), 0.0)
         return rho2, self.mismatch_dof(r, s2[on], sigma2)
+
+    def correction_radius_for(self, fit, sigma2: float, rho2) -> float:
+        """The correction's radius for frames whose :meth:`fit` is ``fit`` and whose noise
+        and mismatch are ``sigma2`` and ``rho2`` (:meth:`mismatch`): WIDE_CORRECTION_RADIUS
+        where the median mismatch variance of the frames with a signal, median(rho^2)
+        median(|s_t|^2) / n, is at least MISMATCH_TO_NOISE times sigma^2; else
+        CORRECTION_RADIUS (also with fewer than two such frames)."""
+        s2 = np.einsum("ij,ij->i", fit[0], fit[0])
+        on = s2[s2 > self.n_meas * sigma2]
+        if on.size < 2:
+            return CORRECTION_RADIUS
+        ratio = float(np.median(rho2)) * float(np.median(on)) / (self.n_meas * sigma2)
+        return WIDE_CORRECTION_RADIUS if ratio >= MISMATCH_TO_NOISE else CORRECTION_RADIUS
 
     def mismatch_dof(self, r: np.ndarray, s2: np.ndarray, sigma2: float) -> float:
         """n_m from residuals ``r`` (F, n) of frames with signal energies ``s2`` (F,): the

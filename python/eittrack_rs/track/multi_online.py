@@ -38,7 +38,8 @@ class OnlineMultiTracker:
     ``(frame, centers (k, 2), labels (k,))`` for frame t - lag. The variances and the step are
     fixed online: give ``noise_var``, ``mismatch_ratio``, ``mismatch_dof``,
     ``amplitude_prior``, ``ridge_variance`` (and ``step``: by default ``INITIAL_STEP``
-    domain radii, ``JointLikelihood.radius``), or call :meth:`calibrate` on
+    domain radii, ``JointLikelihood.radius``; ``correction_radius``, of the local
+    correction, by default the model's), or call :meth:`calibrate` on
     recorded frames (it runs :func:`track_multi` on them). Each estimate's states are handed
     to the identities of the last one in the order the prior likes best (:func:`relabel`'s
     step for one pair of frames), so a crossing or a hand-over between slots keeps each
@@ -61,6 +62,7 @@ class OnlineMultiTracker:
         mismatch_dof: float | None = None,
         amplitude_prior: tuple | None = None,
         ridge_variance: float = 0.0,
+        correction_radius: float | None = None,
         model: JointLikelihood | None = None,
     ):
         self.max_targets = check_max_targets(max_targets)
@@ -71,6 +73,8 @@ class OnlineMultiTracker:
         if model is None:
             sm = multi_state_mesh(mesh, state_mesh)
             model = JointLikelihood(sm, protocol=protocol, contrast=contrast)
+        if correction_radius is not None:
+            model = model.with_correction_radius(correction_radius)
         self.model = model
         self.birth, self.death = birth, death
         self.noise_var = noise_var
@@ -116,8 +120,10 @@ class OnlineMultiTracker:
         self._p = _to_scipy(trans).toarray()
 
     def calibrate(self, y) -> None:
-        """Noise, mismatch and step from recorded frames (``track_multi`` on them)."""
+        """Noise, mismatch, the local correction's radius and the step from recorded frames
+        (``track_multi`` on them)."""
         r = track_multi(y, None, max_targets=self.max_targets, model=self.model)
+        self.model = self.model.with_correction_radius(r.correction_radius)
         self.noise_var, self.mismatch_ratio = r.noise_var, r.mismatch_ratio
         self.mismatch_dof = r.mismatch_dof
         self.amplitude_prior = r.amplitude_prior
