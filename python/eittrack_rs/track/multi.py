@@ -272,8 +272,8 @@ def decode(
 ):
     """Track slots' states (K, T), -1 absent, sigma^2, rho^2, n_m, the step, the positions
     and spreads (:func:`slot_posteriors`), the amplitude prior (a0, s) or None, tau^2 and
-    the local correction's radius (``correction_radius``: "auto",
-    :meth:`JointLikelihood.correction_radius_for` the frames, or domain radii), by block
+    the local correction's radius (``correction_radius``: "auto", chosen from the frames by
+    :meth:`JointLikelihood.correction_radius_for`, or domain radii), by block
     coordinate ascent over the tracks (module docstring), each sweep followed by the best
     labelling of its sets (:func:`relabel`); with ``refine_step`` the step is re-estimated
     from the tracks after each sweep (:func:`path_step`). ``target_cost``: what a present
@@ -326,10 +326,11 @@ def decode(
             tracked = first_states(greedy, counts)
             fit = model.fit(y, tracked)
             rho2, dof = model.mismatch(y, fit, sigma2)
-            chosen = model.correction_radius_for(fit, sigma2, rho2)
-            if auto and chosen != model.correction_radius:
-                model = model.with_correction_radius(chosen)
-                rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
+            if auto:
+                chosen = model.correction_radius_for(fit, sigma2, rho2)
+                if chosen != model.correction_radius:
+                    model = model.with_correction_radius(chosen)
+                    rho2, dof = model.mismatch(y, model.fit(y, tracked), sigma2)
             tau2 = model.ridge_variance(y, states.T, sigma2)
             emissions = SlotEmissions(y, model, sigma2, rho2, dof, None, tau2)
             changed = True
