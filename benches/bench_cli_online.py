@@ -13,6 +13,7 @@ another. Reports
 
     python benches/bench_cli_online.py [--frames 20000] [--rate 1000] [--h0 0.1] [--lag 0]
         [--calibrated 500]   # the likelihood tracker, calibrated on the first 500 frames
+        [--max-targets 3]    # with --calibrated: the several-target tracker
 """
 
 from __future__ import annotations
@@ -64,7 +65,16 @@ def main(argv=None):
         metavar="N",
         help="the likelihood tracker, --calibration on the first N frames (default: hmm)",
     )
+    ap.add_argument(
+        "--max-targets",
+        type=int,
+        default=None,
+        metavar="K",
+        help="with --calibrated: OnlineMultiTracker, up to K targets (the frames hold one)",
+    )
     args = ap.parse_args(argv)
+    if args.max_targets is not None and not args.calibrated:
+        ap.error("--max-targets: needs --calibrated N (the tracker's calibration frames)")
     f, r = frames(args.frames, args.h0)
     lines = ["".join(f"{v:.7g}," for v in row)[:-1] + "\n" for row in f]
     with tempfile.TemporaryDirectory() as d:
@@ -77,6 +87,8 @@ def main(argv=None):
             np.savetxt(cal, f[: args.calibrated], delimiter=",")
             cmd[cmd.index("hmm")] = "track"
             cmd += ["--calibration", cal]
+        if args.max_targets is not None:
+            cmd += ["--max-targets", str(args.max_targets)]
         cmd += ["--lag", str(args.lag)]
         t_start = time.perf_counter()
         proc = subprocess.Popen(
@@ -84,7 +96,8 @@ def main(argv=None):
         )
         header = proc.stdout.readline()
         t_ready = time.perf_counter()
-        assert header.strip() == "frame,x,y,element", header
+        want = "frame,x,y,element" if args.max_targets is None else "frame,track,x,y"
+        assert header.strip() == want, header
         sent = np.zeros(len(lines))
 
         def write():
@@ -101,16 +114,19 @@ def main(argv=None):
 
         writer = threading.Thread(target=write)
         writer.start()
+        # A frame's time: when its first line arrives (several targets: one line each).
         got = np.zeros(len(lines))
-        n = 0
-        for _line in proc.stdout:
-            got[n] = time.perf_counter()
-            n += 1
+        for line in proc.stdout:
+            frame = int(line.split(",", 1)[0])
+            if got[frame] == 0:
+                got[frame] = time.perf_counter()
+        n = int((got > 0).sum())
         writer.join()
         proc.wait()
     assert n == len(lines) and proc.returncode == 0, (n, proc.returncode)
     span = got[-1] - sent[0]
-    print(f"start-up (imports, model, tracker) {t_ready - t_start:.2f} s; h0 {args.h0}")
+    kind = "" if args.max_targets is None else f"; up to {args.max_targets} targets"
+    print(f"start-up (imports, model, tracker) {t_ready - t_start:.2f} s; h0 {args.h0}{kind}")
     print(f"{n} frames through the pipe in {span:.3f} s = {n / span:,.0f} frames/s")
     if args.rate:
         print(

@@ -202,6 +202,10 @@ def _bad_inputs(d, data) -> dict:
                                     *ref], "--max-targets"),
         "--presence without --max-targets": ([d / "frames.csv", "--presence", "path",
                                              *ref], "--presence"),
+        "--max-targets online without --calibration": (["-", "--online", "--max-targets", "2",
+                                                       *ref], "--calibration"),
+        "--presence online": (["-", "--online", "--max-targets", "2", "--presence", "path",
+                               "--calibration", d / "frames.csv", *ref], "--presence"),
         "--errors with hmm": ([d / "frames.csv", "--errors", "relative", "--method", "hmm",
                                *ref], "--errors"),
         "--errors with --online": (["-", "--online", "--errors", "relative", *ref], "--errors"),
@@ -334,6 +338,35 @@ def test_online_with_calibration_is_et_track_at_full_lag(tmp_path, data, model, 
     np.testing.assert_allclose(rows[:, 1:3], ref.centers, atol=1e-6)
     assert rows[:, 3].max() < ref.state_mesh.n_elements
     assert ref.state_mesh.n_elements > mesh.n_elements
+
+
+@pytest.mark.skipif(not HAS_MULTI, reason="et.track_multi (track/multi.py) is not merged yet")
+def test_online_max_targets_is_the_online_multi_tracker(tmp_path, data, model):
+    """``- --online --max-targets 2 --calibration CAL --lag 3`` through a pipe: the lines are
+    those of ``et.OnlineMultiTracker`` calibrated on the same frames and fed them in the
+    library, its last three frames from ``flush``: every frame answered once, in order,
+    ``frame,,,`` where it finds no target."""
+    mesh, protocol, _ = model
+    np.savetxt(tmp_path / "ref.csv", data["ref"][None], delimiter=",")
+    np.savetxt(tmp_path / "cal.csv", data["frames"], delimiter=",")
+    proc = eittrack(
+        "-", "--online", "--max-targets", 2, "--contrast", "insulating", "--lag", 3,
+        "--calibration", tmp_path / "cal.csv", "--reference", tmp_path / "ref.csv",
+        stdin=csv_lines(data["frames"]),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0] == "frame,track,x,y"
+    ot = et.OnlineMultiTracker(mesh, max_targets=2, lag=3, protocol=protocol, contrast="insulating")
+    ot.calibrate(data["y"])
+    est = [e for e in (ot.update(y) for y in data["y"]) if e is not None] + ot.flush()
+    assert [e[0] for e in est] == list(range(T))
+    want = [(frame, lab, *xy) for frame, centers, labels in est for lab, xy in zip(labels, centers)]
+    got = [tuple(float(v) for v in s.split(",")) for s in lines[1:] if not s.endswith(",,,")]
+    empty = [int(s.split(",")[0]) for s in lines[1:] if s.endswith(",,,")]
+    assert empty == [frame for frame, _, labels in est if len(labels) == 0]
+    np.testing.assert_allclose(np.array(got), np.array(want, dtype=float), atol=1e-6)
+    assert len(lines) - 1 == len(want) + len(empty)
 
 
 def _nan_in_a_kept_channel(data) -> str:

@@ -1,6 +1,7 @@
 """The multi-target scenario as specified, and ``et.track_multi`` on it."""
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
@@ -125,6 +126,36 @@ def test_one_slot_tracks_one_target(small_setup):
     ot.calibrate(y)
     outs = [o for o in (ot.update(f) for f in y[:20]) if o is not None]
     assert len(outs) == 18 and all(len(o[2]) <= 1 for o in outs)
+
+
+def test_online_flush_ends_each_frame_as_a_shorter_lag_would(small_setup):
+    """``OnlineMultiTracker.flush`` at the end of the input: the last ``lag`` frames, oldest
+    first, each estimated from the frames that follow it, so frame T - k (k <= lag) at the
+    states a tracker of lag k - 1 gives it (its window then ends at the last frame too; the
+    filtered messages do not depend on the lag); the window is empty after it, and a frame
+    fed later is numbered on."""
+    s = small_setup
+    _, y = sequence(s, 6, 0, 0)
+    y, lag = y[:40], 4
+    base = et.OnlineMultiTracker(None, model=s.model, lag=lag)
+    base.calibrate(y)
+
+    def fed(lag_):
+        ot = pickle.loads(pickle.dumps(base))
+        ot.lag = lag_
+        return ot, [e for e in (ot.update(f) for f in y) if e is not None]
+
+    ot, early = fed(lag)
+    tail = ot.flush()
+    assert [e[0] for e in early + tail] == list(range(len(y)))
+    assert ot.flush() == []
+    for k in range(1, lag + 1):
+        _, shorter = fed(k - 1)
+        frame, centers, _ = tail[lag - k]
+        assert frame == len(y) - k == shorter[-1][0]
+        assert sorted(map(tuple, centers)) == sorted(map(tuple, shorter[-1][1]))
+    assert ot.update(y[0]) is None  # the window refills: the estimate comes lag frames on
+    assert ot.flush()[0][0] == len(y)
 
 
 @pytest.mark.slow

@@ -17,7 +17,11 @@ tracker. Blank lines and ``#`` comments are skipped. Ctrl-C ends it like the end
 
 The tracker (:func:`online_tracker`) is the likelihood ``OnlineTracker`` calibrated on the
 recorded frames of ``--calibration`` (et.track's choices for them; the positions are
-posterior means), else the paper-emission ``OnlineTracker`` on the model mesh.
+posterior means), else the paper-emission ``OnlineTracker`` on the model mesh. With
+``--max-targets K`` (and ``--calibration``, which it needs) it is ``OnlineMultiTracker``
+calibrated on those frames (``track_multi``'s choices for them), and the output is
+``frame,track,x,y``: one line per target found in the frame (``track`` its identity), or one
+line ``frame,,,`` for a frame without any, so that every frame is answered.
 """
 
 from __future__ import annotations
@@ -75,8 +79,19 @@ def online_tracker(args, mesh, protocol, fwd, ref):
     ``OnlineTracker`` (automatic state mesh) calibrated on those frames, calibrated against
     the stream's reference; otherwise the paper-emission ``OnlineTracker``."""
     from ..model.reconstruction import DEFAULT_LAM
-    from ..track import OnlineTracker
+    from ..track import OnlineMultiTracker, OnlineTracker
 
+    if args.max_targets is not None:
+        frames = read_rows(args.calibration, "--calibration")
+        multi = OnlineMultiTracker(
+            mesh,
+            max_targets=args.max_targets,
+            lag=args.lag,
+            protocol=protocol,
+            contrast=args.contrast,
+        )
+        multi.calibrate(calibrate(frames, ref.frame, fwd, part=args.part))
+        return multi
     if args.calibration is not None:
         frames = read_rows(args.calibration, "--calibration")
         tracker = OnlineTracker(
@@ -97,6 +112,16 @@ def _line(e) -> str:
     return f"{e.frame},{e.center[0]:.6f},{e.center[1]:.6f},{e.state}\n"
 
 
+def _multi_lines(e) -> str:
+    """An ``OnlineMultiTracker`` estimate (frame, centers, labels) as its output lines."""
+    frame, centers, labels = e
+    if len(labels) == 0:
+        return f"{frame},,,\n"
+    return "".join(
+        f"{frame},{lab},{x:.6f},{y:.6f}\n" for lab, (x, y) in zip(labels.tolist(), centers)
+    )
+
+
 def run_online(args, mesh, protocol, fwd, stdin=None, stdout=None) -> int:
     stdin = sys.stdin if stdin is None else stdin
     stdout = sys.stdout if stdout is None else stdout
@@ -104,21 +129,28 @@ def run_online(args, mesh, protocol, fwd, stdin=None, stdout=None) -> int:
     ref.check_divisible(args.part)
     stream = _Stream(ref, fwd, args.part)
     tracker = online_tracker(args, mesh, protocol, fwd, ref)
+    if args.max_targets is None:
+        header, lines = "frame,x,y,element", _line
+
+        def estimate(y):
+            return tracker.update(y)[1]
+    else:
+        header, lines, estimate = "frame,track,x,y", _multi_lines, tracker.update
     try:
-        stdout.write("frame,x,y,element\n")
+        stdout.write(header + "\n")
         stdout.flush()
         try:
             for n, text in enumerate(stdin, start=1):
                 row = parse_csv_line(text, f"stdin line {n}")
                 if row is None:
                     continue
-                _, smoothed = tracker.update(stream(row, f"stdin line {n}"))
+                smoothed = estimate(stream(row, f"stdin line {n}"))
                 if smoothed is not None:
-                    stdout.write(_line(smoothed))
+                    stdout.write(lines(smoothed))
                     stdout.flush()
         finally:
             for e in tracker.flush():
-                stdout.write(_line(e))
+                stdout.write(lines(e))
             stdout.flush()
     except KeyboardInterrupt:
         return 130  # stopped by the user (Ctrl-C): the window was flushed, as at end of input

@@ -106,9 +106,10 @@ def add_track_parser(sub) -> None:
         "--online",
         action="store_true",
         help="read frames from standard input (FILE '-'), one CSV line per frame, and print "
-        "'frame,x,y,element' per frame as it goes (a header line first; flushed per line). "
-        "A malformed line stops the command: the frames before it are all printed, then "
-        "one error line on stderr and exit status 1",
+        "'frame,x,y,element' per frame as it goes (a header line first; flushed per line; "
+        "with --max-targets 'frame,track,x,y', a line per target found, or 'frame,,,' for "
+        "a frame without any). A malformed line stops the command: the frames before it "
+        "are all printed, then one error line on stderr and exit status 1",
     )
     t.add_argument(
         "--lag",
@@ -125,8 +126,10 @@ def add_track_parser(sub) -> None:
         "per row, as on standard input, the same --reference) from which the likelihood "
         "tracker takes et.track's choices for them (state-mesh resolution, step, noise and "
         "mismatch: OnlineTracker.calibrate); the positions are then posterior means and "
-        "element indexes that tracker's state mesh. Without it, --online tracks with the "
-        "paper's emission (it has nothing to calibrate)",
+        "element indexes that tracker's state mesh; with --max-targets, the several-target "
+        "tracker's (OnlineMultiTracker.calibrate: track_multi on them). Without it, "
+        "--online tracks one target with the paper's emission (it has nothing to "
+        "calibrate)",
     )
     t.add_argument(
         "--max-targets",
@@ -134,13 +137,14 @@ def add_track_parser(sub) -> None:
         default=None,
         metavar="K",
         help="track up to K targets with et.track_multi; positions.csv then has one row per "
-        "target per frame, with a track column (the target's identity)",
+        "target per frame, with a track column (the target's identity); with --online (and "
+        "--calibration) et.OnlineMultiTracker, its lines 'frame,track,x,y'",
     )
     t.add_argument(
         "--presence",
         choices=("path", "marginal"),
         default=None,
-        help="with --max-targets: a target is present where its marginal posterior of "
+        help="with --max-targets, offline: a target is present where its marginal posterior of "
         "presence exceeds 1/2 (marginal, the default: the Bayes decision for counting "
         "frames right) or where its track's Viterbi path is (path: fewer of the weak "
         "targets at low SNR; docs/multi-target.md)",
@@ -174,12 +178,17 @@ def _check_options(args) -> None:
             "--calibration: sets up the online likelihood tracker; only with "
             "--online and --method track"
         )
-    if args.max_targets is not None and (args.online or args.method != "track"):
+    if args.max_targets is not None and args.method != "track":
+        raise ValueError("--max-targets: uses et.track_multi; not with another --method")
+    if args.max_targets is not None and args.online and args.calibration is None:
         raise ValueError(
-            "--max-targets: uses et.track_multi; not with --online or another --method"
+            "--max-targets with --online: the online tracker takes its noise, mismatch and "
+            "step from recorded frames; give them with --calibration"
         )
-    if args.presence is not None and args.max_targets is None:
-        raise ValueError("--presence: where et.track_multi's targets are; only with --max-targets")
+    if args.presence is not None and (args.max_targets is None or args.online):
+        raise ValueError(
+            "--presence: where et.track_multi's targets are; only with --max-targets, offline"
+        )
     if args.errors != "absolute" and (
         args.method != "track"
         or args.max_targets is not None

@@ -43,7 +43,8 @@ class OnlineMultiTracker:
     recorded frames (it runs :func:`track_multi` on them). Each estimate's states are handed
     to the identities of the last one in the order the prior likes best (:func:`relabel`'s
     step for one pair of frames), so a crossing or a hand-over between slots keeps each
-    target's identity; a stretch of presence is one identity."""
+    target's identity; a stretch of presence is one identity. :meth:`flush` gives the last
+    ``lag`` frames' estimates at the end of the input."""
 
     def __init__(
         self,
@@ -186,15 +187,28 @@ class OnlineMultiTracker:
         self._t += 1
         if len(self._window) <= self.lag:
             return None
+        return self._oldest()
+
+    def flush(self) -> list:
+        """The estimates of the frames still in the window (the last ``lag``), oldest first,
+        each as :meth:`update` would give it with the frames that follow it (fewer than
+        ``lag``: the end of the input); the window is then empty. More frames may follow, as
+        after a pause: their estimates start from the filtered messages."""
+        with single_threaded():
+            return [self._oldest() for _ in range(len(self._window))]
+
+    def _oldest(self):
+        """The estimate of the window's first frame: each slot's Viterbi path over the
+        window, from that frame's predicted message; the frame leaves the window."""
         start, _ = self._window[0]
-        le = np.stack([w[1] for w in self._window], axis=1)  # (K, L + 1, M + 1)
+        le = np.stack([w[1] for w in self._window], axis=1)  # (K, window, M + 1)
         out = np.empty(self.max_targets, dtype=np.int64)
         for j in range(self.max_targets):
             prior = np.where(np.isfinite(start[j]), start[j], -1e300)
             path, _ = self._blocked.viterbi(le[j], prior)
             out[j] = path[0] - 1
         self._window.popleft()
-        return self._emit(self._t - 1 - self.lag, out)
+        return self._emit(self._t - 1 - len(self._window), out)
 
     def _emit(self, frame: int, states: np.ndarray):
         if frame > 0:
