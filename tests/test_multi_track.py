@@ -268,8 +268,10 @@ def test_noise_estimate_is_not_biased_by_moving_targets(small_setup):
 def test_blocked_viterbi_is_the_plain_viterbi(mesh, seed):
     """The branch-and-bound Viterbi (``_core.BlockedTransition``, as ``decode`` builds it)
     gives the plain Viterbi's path and score, to the bit, on the birth/death chain with
-    peaked log-emissions (large gaps between states, as the joint likelihood's) and with
-    rounded ones (many exact ties)."""
+    peaked log-emissions (large gaps between states, as the joint likelihood's), with
+    rounded ones (many exact ties) and with the absent state 1e10 below the rest in half the
+    frames (a slot's absence at high SNR, which widens the pruning's margin no more: it
+    must stay safe)."""
     from eittrack_rs import _core
     from eittrack_rs.track.multi import CUTOFF, birth_death_transition, viterbi_blocks
 
@@ -282,7 +284,9 @@ def test_blocked_viterbi_is_the_plain_viterbi(mesh, seed):
     m = mesh.n_elements + 1
     peaked = -200.0 * rng.random((60, m)) ** 4
     rounded = np.round(-5.0 * rng.random((60, m)))
-    for le in (peaked, rounded):
+    far = -200.0 * rng.random((60, m)) ** 4
+    far[rng.random(60) < 0.5, 0] = -1e10
+    for le in (peaked, rounded, far):
         le[rng.random(le.shape) < 0.05] = -np.inf
         path, score = blocked.viterbi(le, log_prior)
         ref_path, ref_score = _core.viterbi(le, trans, log_prior)

@@ -311,10 +311,21 @@ impl PathBound {
             lower += v;
             scale += v.abs();
         }
-        // The scale of the scores: the magnitudes of the terms that any of the sums adds.
-        let finite_abs = |v: &f64| if v.is_finite() { v.abs() } else { 0.0 };
-        scale += prior.iter().map(finite_abs).fold(0.0, f64::max);
-        scale += emax.iter().map(finite_abs).sum::<f64>();
+        // The scale of the sums compared: a sum's rounding is at most a small multiple of the
+        // magnitudes it adds, and sum |x| = -sum x + 2 sum max(x, 0). Every sum that decides
+        // whether a best path's state is kept (its prefix, the block chain's continuation,
+        // the greedy path) is at least the greedy path's score less what positive terms can
+        // add, so the greedy path's magnitudes and twice the largest positive prior and each
+        // frame's largest positive emission bound them all (log-transitions are <= 0). A
+        // frame's emissions far below the rest (-1e10 where a slot's absence cannot explain
+        // a target at high SNR) are in none of these sums and widen no margin.
+        let positive = |v: &f64| if v.is_finite() { v.max(0.0) } else { 0.0 };
+        scale += 2.0 * prior.iter().map(positive).fold(0.0, f64::max);
+        scale += 2.0
+            * emax
+                .chunks(nb)
+                .map(|row| row.iter().map(positive).fold(0.0, f64::max))
+                .sum::<f64>();
         (lower, future, MARGIN * scale)
     }
 }
@@ -416,6 +427,41 @@ mod tests {
             }
         }
         assert!(pruned > 100, "only {pruned} first-frame states pruned");
+    }
+
+    /// Emissions far below the rest (-1e10: a slot's absence at high SNR) widen no margin:
+    /// with every state but the greedy path's pushed there in every other frame, the margin
+    /// is the same (it once summed every block's largest emission, so it grew to thousands
+    /// of nats and pruned nothing), and the result is still the plain Viterbi's.
+    #[test]
+    fn far_emissions_widen_no_margin() {
+        for seed in 0..20 {
+            let (n, t) = (6 + (seed as usize % 20), 3 + (seed as usize % 7));
+            let (tr, le, prior) = problem(n, t, seed + 3000);
+            let labels: Vec<usize> = (0..n).map(|i| i * 3 / n).collect();
+            let bt = BlockedTransition::new(&tr, &labels).unwrap();
+            let mut x = first_max(prior.iter().zip(&le[..n]).map(|(a, b)| a + b)).0;
+            let mut far = le.clone();
+            for f in 1..t {
+                let (dst, lp) = tr.outgoing_log(x);
+                let k = first_max(dst.iter().zip(lp).map(|(&i, &l)| l + le[f * n + i])).0;
+                x = dst[k];
+                if f % 2 == 1 {
+                    let row = &mut far[f * n..(f + 1) * n];
+                    row.iter_mut()
+                        .enumerate()
+                        .filter(|(i, _)| *i != x)
+                        .for_each(|(_, v)| *v = -1e10);
+                }
+            }
+            let (_, _, margin) = bt.bound.plan(&bt, &le, &prior);
+            let (_, _, far_margin) = bt.bound.plan(&bt, &far, &prior);
+            assert_eq!(far_margin, margin, "seed {seed}");
+            assert_eq!(
+                bt.viterbi(&far, &prior).unwrap(),
+                viterbi(&far, &tr, &prior).unwrap()
+            );
+        }
     }
 
     #[test]
