@@ -27,20 +27,19 @@ SNR_INDEX = 4  # 20 dB
 C = 0.3
 
 
-def single_target_errors(reps: int = 8) -> np.ndarray:
+def error_vectors(snr_index: int, reps: int = 8) -> np.ndarray:
+    """(reps, T, 2) ``et.track``'s error vectors on single-target sequences of the
+    experiment (seed 9) at SNR ``snr_index``; ``benches/switch_floor.py`` uses them too."""
     cfg = Config(reps=reps, seed=9)
     s = build_setup(cfg)
     paths = simulate_paths(s, cfg, cfg.seed, reps)
-    ys = simulate_frames(s, paths, cfg.snrs[SNR_INDEX], noise_seeds(cfg.seed, reps, SNR_INDEX))
-    errs = []
-    for rep in range(reps):
-        truth = s.forward_mesh.centroids[paths[rep]]
-        errs.append(np.linalg.norm(et.track(ys[rep], s.inverse_mesh).centers - truth, axis=1))
-    return np.concatenate(errs)
+    ys = simulate_frames(s, paths, cfg.snrs[snr_index], noise_seeds(cfg.seed, reps, snr_index))
+    truth = s.forward_mesh.centroids[paths]
+    return np.stack([et.track(ys[r], s.inverse_mesh).centers - truth[r] for r in range(reps)])
 
 
 def main() -> None:
-    err = single_target_errors()
+    err = np.linalg.norm(error_vectors(SNR_INDEX), axis=-1).ravel()
     print(f"et.track, one target at 20 dB: mean error {err.mean():.4f} over {err.size} frames")
     cfg = Config(reps=5)
     setup = build_multi_setup(cfg)

@@ -7,7 +7,7 @@ whose label differs from its last one), when each target is localised as well as
 Each true track gets ``et.track``'s error vectors from a stretch of one of 8 single-target
 sequences (seed 9) at the same SNR, so the errors keep their correlation in time; the
 labels are the true identities. A switch here is only two targets close enough that their
-estimates pair crosswise. About 2 min.
+estimates pair crosswise. About 1-2 min.
 
     cd /tmp && PYTHONPATH=/path/to/eittrack-rs/python \
         python /path/to/eittrack-rs/benches/switch_floor.py
@@ -20,32 +20,21 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from gospa_floor import error_vectors  # noqa: E402
 
-import eittrack_rs as et  # noqa: E402
 from eittrack_rs.experiment.config import Config  # noqa: E402
 from eittrack_rs.experiment.metrics import sequence_metrics  # noqa: E402
 from eittrack_rs.experiment.multi import build_multi_setup, sequence  # noqa: E402
-from eittrack_rs.experiment.setup import build_setup  # noqa: E402
-from eittrack_rs.experiment.simulation import noise_seeds, simulate_frames, simulate_paths  # noqa: E402
 
+#: The single-target sequences whose errors are drawn (``gospa_floor.error_vectors``).
 REPS = 8
-
-
-def error_series(snr_index: int) -> np.ndarray:
-    """(REPS, T, 2) ``et.track``'s error vectors on single-target sequences (seed 9)."""
-    cfg = Config(reps=REPS, seed=9)
-    s = build_setup(cfg)
-    paths = simulate_paths(s, cfg, cfg.seed, REPS)
-    ys = simulate_frames(s, paths, cfg.snrs[snr_index], noise_seeds(cfg.seed, REPS, snr_index))
-    truth = s.forward_mesh.centroids[paths]
-    return np.stack([et.track(ys[r], s.inverse_mesh).centers - truth[r] for r in range(REPS)])
 
 
 def main() -> None:
     cfg = Config(reps=5)
     setup = build_multi_setup(cfg)
     for si in (0, 3, 4):
-        err = error_series(si)
+        err = error_vectors(si, REPS)
         rng = np.random.default_rng(0)
         per_seq, total = [], 0
         for rep in range(cfg.reps):

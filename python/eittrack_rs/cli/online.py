@@ -76,13 +76,18 @@ class _Stream:
 
 def online_tracker(args, mesh, protocol, fwd, ref):
     """The tracker behind ``--online``: with ``--calibration``, the likelihood
-    ``OnlineTracker`` (automatic state mesh) calibrated on those frames, calibrated against
-    the stream's reference; otherwise the paper-emission ``OnlineTracker``."""
+    ``OnlineTracker`` (automatic state mesh), or with ``--max-targets`` the
+    ``OnlineMultiTracker``, calibrated on those frames, calibrated against the stream's
+    reference; otherwise the paper-emission ``OnlineTracker``."""
     from ..model.reconstruction import DEFAULT_LAM
     from ..track import OnlineMultiTracker, OnlineTracker
 
+    if args.calibration is None:
+        lam = DEFAULT_LAM if args.lam is None else args.lam
+        return OnlineTracker(mesh, protocol=protocol, lag=args.lag, lam=lam, contrast=args.contrast)
+    recorded = read_rows(args.calibration, "--calibration")
+    y = calibrate(recorded, ref.frame, fwd, part=args.part)
     if args.max_targets is not None:
-        frames = read_rows(args.calibration, "--calibration")
         multi = OnlineMultiTracker(
             mesh,
             max_targets=args.max_targets,
@@ -90,22 +95,18 @@ def online_tracker(args, mesh, protocol, fwd, ref):
             protocol=protocol,
             contrast=args.contrast,
         )
-        multi.calibrate(calibrate(frames, ref.frame, fwd, part=args.part))
+        multi.calibrate(y)
         return multi
-    if args.calibration is not None:
-        frames = read_rows(args.calibration, "--calibration")
-        tracker = OnlineTracker(
-            mesh,
-            protocol=protocol,
-            lag=args.lag,
-            contrast=args.contrast,
-            emission="likelihood",
-            estimate="posterior_mean",
-            errors=args.errors,
-        )
-        return tracker.calibrate(calibrate(frames, ref.frame, fwd, part=args.part))
-    lam = DEFAULT_LAM if args.lam is None else args.lam
-    return OnlineTracker(mesh, protocol=protocol, lag=args.lag, lam=lam, contrast=args.contrast)
+    tracker = OnlineTracker(
+        mesh,
+        protocol=protocol,
+        lag=args.lag,
+        contrast=args.contrast,
+        emission="likelihood",
+        estimate="posterior_mean",
+        errors=args.errors,
+    )
+    return tracker.calibrate(y)
 
 
 def _line(e) -> str:
